@@ -1,0 +1,50 @@
+"""Error hierarchy of occbench.
+
+Library code raises these; only :mod:`occbench.cli` turns them into one-line messages and exit status 2.
+Every error carries a list of ``problems`` (one human-readable line each, naming the file or frame), so a
+validator can report all problems at once instead of stopping at the first.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable
+
+
+class OccbenchError(Exception):
+    """Base class of every error occbench reports to a user.
+
+    Args:
+        problems: one line per problem; each names the file or frame and what is wrong.
+    """
+
+    def __init__(self, problems: str | Iterable[str]) -> None:
+        if isinstance(problems, str):
+            problems = [problems]
+        self.problems: list[str] = [p for p in problems]
+        if not self.problems:
+            self.problems = ["unknown error"]
+        super().__init__("\n".join(self.problems))
+
+
+class ProtocolError(OccbenchError):
+    """A protocol file is missing, malformed, or two protocols are mixed."""
+
+
+class SubmissionError(OccbenchError):
+    """A submission (prediction directory or file) is invalid."""
+
+
+class DataError(OccbenchError):
+    """Ground-truth data is missing, incomplete or malformed."""
+
+
+class UnsafePickleError(DataError):
+    """A pickle tried to build an object outside the allowed set (numpy arrays, dtypes, plain containers)."""
+
+
+class ResultError(OccbenchError):
+    """A result file is malformed, inconsistent with its confusion matrix, or from another protocol."""
+
+
+class UsageError(OccbenchError):
+    """Options that do not fit together (unknown split, unknown dataset, ...)."""
