@@ -8,6 +8,7 @@ refused *before* it is called, so a hostile payload never runs. Plain ``pickle.l
 
 from __future__ import annotations
 
+import _compat_pickle
 import io
 import pickle
 from pathlib import Path
@@ -34,6 +35,12 @@ class _RestrictedUnpickler(pickle.Unpickler):
         self._origin = origin
 
     def find_class(self, module: str, name: str) -> Any:
+        # protocol 0-2 pickles spell Python-3 names the Python-2 way (__builtin__.bytes for b""); map them
+        # as pickle's fix_imports does, then check the allow-list on the real name
+        if (module, name) in _compat_pickle.NAME_MAPPING:
+            module, name = _compat_pickle.NAME_MAPPING[(module, name)]
+        elif module in _compat_pickle.IMPORT_MAPPING:
+            module = _compat_pickle.IMPORT_MAPPING[module]
         if (module, name) in _ALLOWED_GLOBALS:
             return super().find_class(module, name)
         # numpy dtype classes (numpy.dtypes.Float32DType ...) appear in some numpy-2 pickles

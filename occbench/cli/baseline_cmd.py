@@ -1,9 +1,79 @@
-"""Commands of this group (placeholder until written)."""
+"""``occbench run-baseline NAME``: train (or load weights), predict, score; generic over installed baselines.
+
+Baselines are found through the ``occbench.baselines`` entry points (:mod:`occbench.baseline_api`); this
+module never imports one by name, and imports torch only through the baseline it runs.
+"""
 
 from __future__ import annotations
 
+from pathlib import Path
+from typing import Any
+
 import click
+
+from occbench.baseline_api import RunOptions, available_baselines, load_baseline, parse_overrides
+from occbench.errors import UsageError
+
+
+def format_result_table(result: dict[str, Any]) -> str:
+    """The per-class IoU table and the headline scores of a result, as text (percentages)."""
+    from tabulate import tabulate
+
+    rows = [[name, f"{100 * value:.2f}"] for name, value in result["per_class_iou"].items()]
+    table = tabulate(rows, headers=["class", "IoU %"], tablefmt="github")
+    head = (f"IoU {100 * result['iou']:.2f}  mIoU {100 * result['miou']:.2f}  "
+            f"precision {100 * result['precision']:.2f}  recall {100 * result['recall']:.2f}  "
+            f"({result.get('n_frames')} frames, {result['protocol']['name']}"
+            f"{'' if result.get('complete', True) else ', incomplete'})")
+    return f"{table}\n{head}"
 
 
 def register(cli: click.Group, data: click.Group) -> None:
-    """Add this module's commands to the top-level group and the `data` group."""
+    """Add ``run-baseline`` to the top-level group."""
+
+    @cli.command("run-baseline")
+    @click.argument("name", required=False)
+    @click.option("--list", "list_only", is_flag=True, help="List the installed baselines and exit.")
+    @click.option("--dataset", default="synth-occscannet", show_default=True, help="Dataset registry name.")
+    @click.option("--data-root", type=click.Path(path_type=Path), default=None,
+                  help="Ground-truth root (default: the dataset's environment variable / synthetic default).")
+    @click.option("--preset", default=None, help="cpu (default) or paper.")
+    @click.option("--train-fraction", type=float, default=1.0, show_default=True,
+                  help="Seeded, scene-stratified fraction of the training frames.")
+    @click.option("--epochs", type=int, default=None, help="Training epochs (default: the preset's).")
+    @click.option("--weights", type=click.Path(path_type=Path), default=None,
+                  help="Checkpoint to load instead of training (e.g. the released monoscene_nyu.ckpt).")
+    @click.option("--out", type=click.Path(path_type=Path), default=None,
+                  help="Output directory (default runs/<name>-<dataset>-<preset>-seed<seed>).")
+    @click.option("--device", default="cpu", show_default=True, help="cpu or cuda.")
+    @click.option("--seed", type=int, default=0, show_default=True)
+    @click.option("--set", "set_pairs", multiple=True, metavar="KEY=VALUE",
+                  help="Baseline option or preset field (model.*, data.*, train.*); repeatable.")
+    @click.option("--show-options", is_flag=True, help="List the --set keys of NAME and exit.")
+    def run_baseline(name: str | None, list_only: bool, dataset: str, data_root: Path | None, preset: str | None,
+                     train_fraction: float, epochs: int | None, weights: Path | None, out: Path | None,
+                     device: str, seed: int, set_pairs: tuple[str, ...], show_options: bool) -> None:
+        """Run baseline NAME end to end: data -> train (or --weights) -> predict -> DIR/results.json."""
+        if list_only or name is None:
+            eps = available_baselines()
+            if not eps:
+                raise UsageError("no baseline installed: install occbench[baselines]")
+            for ep_name in sorted(eps):
+                click.echo(f"{ep_name}\t{eps[ep_name].value}")
+            return
+        spec = load_baseline(name)
+        if show_options:
+            for key, opt in sorted(spec.options.items()):
+                choices = f" [{'|'.join(opt.choices)}]" if opt.choices else ""
+                click.echo(f"{key}={opt.default}{choices}\t{opt.help}")
+            return
+        options = RunOptions(dataset=dataset, data_root=data_root, preset=preset or spec.presets[0],
+                             train_fraction=train_fraction, epochs=epochs, weights=weights, out=out,
+                             device=device, seed=seed, overrides=parse_overrides(list(set_pairs)))
+        if options.preset not in spec.presets:
+            raise UsageError(f"unknown preset {options.preset!r} for {name}; known: {', '.join(spec.presets)}")
+        result = spec.run(options)
+        if not result:  # a non-main rank of a distributed run
+            return
+        click.echo(format_result_table(result))
+        click.echo(f"wrote {options.output_dir(spec.name) / 'results.json'}")

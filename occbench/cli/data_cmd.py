@@ -1,9 +1,75 @@
-"""Commands of this group (placeholder until written)."""
+"""``occbench data prepare nyuv2``, ``occbench data check``, ``occbench data info`` (``data synth`` lives in
+synth_cmd)."""
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import click
+
+from occbench.errors import UsageError
+
+
+def _root_for(dataset: str, data_root: Path | None) -> Path:
+    """``--data-root``, else the dataset's environment variable, else the synthetic default root."""
+    from occbench.datasets import dataset_info, resolve_root
+
+    root = resolve_root(dataset, data_root)
+    if root is not None:
+        return root
+    info = dataset_info(dataset)
+    if info.synthetic:
+        try:
+            from occbench.synth import default_root  # type: ignore[attr-defined]
+        except ImportError:
+            raise UsageError(f"dataset {dataset}: no --data-root and the synthetic generator is unavailable") from None
+        return Path(default_root(dataset))
+    raise UsageError(f"dataset {dataset}: give --data-root or set {info.root_env}")
 
 
 def register(cli: click.Group, data: click.Group) -> None:
-    """Add this module's commands to the top-level group and the `data` group."""
+    """Add the ``prepare``, ``check`` and ``info`` commands to the ``data`` group."""
+
+    @data.group("prepare")
+    def prepare() -> None:
+        """Convert raw official data into the preprocessed layout the official code reads."""
+
+    @prepare.command("nyuv2")
+    @click.option("--raw", "raw", required=True, type=click.Path(path_type=Path),
+                  help="raw NYU root holding NYUtrain/ and NYUtest/ (*.bin)")
+    @click.option("--out", "out", required=True, type=click.Path(path_type=Path),
+                  help="output root; pickles go to OUT/base/NYU{train,test}/<name>.pkl")
+    @click.option("--overwrite", is_flag=True, help="rewrite pickles that already exist (default: skip them)")
+    def prepare_nyuv2_cmd(raw: Path, out: Path, overwrite: bool) -> None:
+        """MonoScene's preprocess.py: x4 / x16 block-downsampled targets with the 36->11 class map."""
+        from occbench.datasets.nyuv2 import prepare_nyuv2
+
+        summary = prepare_nyuv2(raw, out, overwrite=overwrite)
+        for sub in summary.written:
+            click.echo(f"{sub}: {summary.written[sub]} written, {summary.skipped[sub]} already present (skipped)"
+                       f" -> {out / 'base' / sub}")
+
+    @data.command("check")
+    @click.option("--dataset", required=True, help="dataset name (nyuv2, occscannet, synth-occscannet, ...)")
+    @click.option("--data-root", type=click.Path(path_type=Path), default=None,
+                  help="ground-truth root (default: the dataset's environment variable)")
+    @click.option("--protocol", default=None, help="protocol whose splits and counts are checked")
+    @click.option("--targets-only", is_flag=True, help="do not require images and depth (enough to score)")
+    def check_cmd(dataset: str, data_root: Path | None, protocol: str | None, targets_only: bool) -> None:
+        """Check frame counts, target shapes, dtypes and labels, images and depth; exit 2 on problems."""
+        from occbench.datasets.check import check_dataset
+
+        report = check_dataset(dataset, _root_for(dataset, data_root), protocol, media=not targets_only)
+        for line in report.lines():
+            click.echo(line)
+        report.raise_if_problems()
+
+    @data.command("info")
+    @click.option("--dataset", required=True, help="dataset name")
+    @click.option("--data-root", type=click.Path(path_type=Path), default=None, help="ground-truth root")
+    def info_cmd(dataset: str, data_root: Path | None) -> None:
+        """Show the reader, stored grid and the frames found per protocol split."""
+        from occbench.datasets.check import dataset_summary
+
+        for line in dataset_summary(dataset, _root_for(dataset, data_root)):
+            click.echo(line)

@@ -1,9 +1,290 @@
-"""Commands of this group (placeholder until written)."""
+"""``occbench eval``, ``validate``, ``merge`` and ``list``: the evaluator's commands.
+
+They parse options, resolve the ground-truth root (``--data-root``, else the dataset's environment variable,
+else for synthetic datasets :func:`occbench.synth.default_root`), call :mod:`occbench.evaluate`, and print.
+
+``--out results.json`` writes the result atomically. With several protocols (``--protocol all`` or a comma
+list) one file per protocol is written, the protocol name inserted before the suffix:
+``results.json`` -> ``results.occscannet.json``, ``results.occscannet-embodiedocc.json``.
+"""
 
 from __future__ import annotations
 
+import json
+import sys
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
 import click
+
+from occbench.errors import DataError, UsageError
+from occbench.labels import CLASS_NAMES
+
+FORMATS = ("table", "json", "markdown", "csv")
+
+
+def parse_shard(text: str | None) -> tuple[int, int] | None:
+    """``"i/N"`` -> ``(i, N)`` (UsageError when malformed)."""
+    if text is None:
+        return None
+    try:
+        index_text, count_text = text.split("/")
+        index, count = int(index_text), int(count_text)
+    except ValueError:
+        raise UsageError(f"--shard {text!r}: expected i/N, e.g. 0/4") from None
+    if count < 1 or not 0 <= index < count:
+        raise UsageError(f"--shard {text!r}: need 0 <= i < N")
+    return index, count
+
+
+def resolve_data_root(dataset: str, data_root: str | None) -> Path:
+    """``--data-root``, else the dataset's environment variable, else a synthetic dataset's default root."""
+    from occbench.datasets import dataset_info, resolve_root
+
+    root = resolve_root(dataset, data_root)
+    if root is not None:
+        return root
+    info = dataset_info(dataset)
+    if info.synthetic:
+        try:
+            from occbench.synth import default_root
+        except ImportError:
+            default_root = None
+        if default_root is not None:
+            return Path(default_root(dataset))
+    raise DataError(f"no ground-truth root for dataset {dataset!r}: pass --data-root or set {info.root_env}")
+
+
+def out_paths(out: Path, protocol_names: list[str]) -> list[Path]:
+    """One output file per protocol (``results.json`` -> ``results.<protocol>.json`` when several)."""
+    if len(protocol_names) == 1:
+        return [out]
+    return [out.with_name(f"{out.stem}.{name}{out.suffix or '.json'}") for name in protocol_names]
+
+
+def _pct(x: float) -> str:
+    return f"{100 * float(x):.2f}"
+
+
+def score_rows(result: dict[str, Any], label: str) -> tuple[list[str], list[list[str]]]:
+    """Headers and the one row of the ISO-paper table: IoU, Prec, Rec, the 11 classes, mIoU (x100)."""
+    classes = [c for c in CLASS_NAMES[1:] if c in result["per_class_iou"]]
+    headers = ["method", "IoU", "Prec", "Rec", *classes, "mIoU"]
+    row = [label, _pct(result["iou"]), _pct(result["precision"]), _pct(result["recall"]),
+           *(_pct(result["per_class_iou"][c]) for c in classes), _pct(result["miou"])]
+    return headers, [row]
+
+
+def describe(result: dict[str, Any]) -> str:
+    """One header line: protocol, split, frames, completeness."""
+    proto = result["protocol"]
+    shard = result.get("shard")
+    parts = [f"protocol {proto['name']} ({proto['id']})", f"dataset {result['dataset']}", f"split {result['split']}",
+             f"{result['n_frames']}/{result['n_frames_expected']} frames"]
+    if shard:
+        parts.append(f"shard {shard['index']}/{shard['count']}")
+    if not result["complete"]:
+        parts.append("INCOMPLETE")
+    masked = result["voxels_masked"] / max(1, result["voxels_scored"] + result["voxels_masked"])
+    parts.append(f"{100 * masked:.2f}% voxels masked")
+    return ", ".join(parts) + "; scores x100"
+
+
+def render(results: list[dict[str, Any]], fmt: str, label: str) -> str:
+    """Text of the results in ``fmt`` (table / markdown / csv / json)."""
+    from tabulate import tabulate
+
+    if fmt == "json":
+        from occbench.results import dumps_result
+
+        if len(results) == 1:
+            return dumps_result(results[0]).rstrip("\n")
+        return json.dumps(results, indent=2, sort_keys=True, allow_nan=False)
+    blocks: list[str] = []
+    if fmt == "csv":
+        import csv
+        import io
+
+        buf = io.StringIO()
+        writer = csv.writer(buf, lineterminator="\n")
+        for i, result in enumerate(results):
+            headers, rows = score_rows(result, label)
+            if i == 0:
+                writer.writerow(["protocol", "split", "n_frames", *headers])
+            for row in rows:
+                writer.writerow([result["protocol"]["name"], result["split"], result["n_frames"], *row])
+        return buf.getvalue().rstrip("\n")
+    tablefmt = "pipe" if fmt == "markdown" else "simple"
+    for result in results:
+        headers, rows = score_rows(result, label)
+        table = tabulate(rows, headers=headers, tablefmt=tablefmt, disable_numparse=True,
+                         colalign=("left",) + ("right",) * (len(headers) - 1))
+        blocks.append(f"{describe(result)}\n\n{table}" if fmt == "markdown" else f"{describe(result)}\n{table}")
+        if result.get("ci"):
+            try:
+                from occbench.stats import format_ci
+
+                blocks.append(format_ci(result))
+            except ImportError:
+                pass
+    return "\n\n".join(blocks)
+
+
+def warnings_of(results: list[dict[str, Any]]) -> list[str]:
+    """Warning lines about results (incomplete, axis order, checkpoint selection)."""
+    lines: list[str] = []
+    for result in results:
+        name = result["protocol"]["name"]
+        if not result["complete"] and not result.get("shard"):
+            lines.append(f"{name}: only {result['n_frames']} of {result['n_frames_expected']} frames scored "
+                         "(--partial); not comparable with full-split numbers")
+        axis = result.get("axis_check") or {}
+        if axis.get("warning"):
+            lines.append(f"{name}: {axis['warning']}")
+    return lines
+
+
+class _Progress:
+    """A tqdm bar on stderr, shown only on a terminal and after two seconds."""
+
+    def __init__(self, desc: str) -> None:
+        self.desc = desc
+        self.bar: Any = None
+
+    def __call__(self, done: int, total: int) -> None:
+        if self.bar is None:
+            from tqdm import tqdm
+
+            self.bar = tqdm(total=total, desc=self.desc, unit="frame", file=sys.stderr, disable=None, delay=2.0,
+                            leave=False)
+        self.bar.update(1)
+
+    def close(self) -> None:
+        if self.bar is not None:
+            self.bar.close()
+
+
+def _with_progress(desc: str, fn: Callable[[_Progress], Any]) -> Any:
+    bar = _Progress(desc)
+    try:
+        return fn(bar)
+    finally:
+        bar.close()
 
 
 def register(cli: click.Group, data: click.Group) -> None:
-    """Add this module's commands to the top-level group and the `data` group."""
+    """Add ``eval``, ``validate``, ``merge`` and ``list`` to the top-level group."""
+
+    @cli.command("eval")
+    @click.option("--pred", "pred", required=True, type=click.Path(path_type=Path),
+                  help="Submission: directory of per-frame .npy/.npz/.pkl files, or one .h5 file.")
+    @click.option("--split", required=True, help="Split to score (val, test, train; aliases allowed).")
+    @click.option("--dataset", default=None, help="Dataset name (default: from submission.json or the frames).")
+    @click.option("--data-root", default=None, help="Ground-truth root (default: the dataset's env variable).")
+    @click.option("--protocol", "protocol", default=None,
+                  help="Protocol name, 'all' (every protocol of the dataset, one pass), or a comma list.")
+    @click.option("--partial", is_flag=True, help="Score a root with fewer frames than expected (incomplete).")
+    @click.option("--out", default=None, type=click.Path(path_type=Path),
+                  help="Write the result JSON here (several protocols: <stem>.<protocol>.json).")
+    @click.option("--format", "fmt", type=click.Choice(FORMATS), default="table", show_default=True)
+    @click.option("--workers", default=1, show_default=True, type=click.IntRange(1, 64),
+                  help="Threads reading predictions.")
+    @click.option("--shard", default=None, help="Score frames i::N only (i/N); merge with 'occbench merge'.")
+    @click.option("--ci", is_flag=True, help="Add scene-clustered bootstrap confidence intervals.")
+    @click.option("--n-resamples", default=10000, show_default=True, type=click.IntRange(1))
+    @click.option("--seed", default=0, show_default=True, type=int)
+    @click.option("--breakdowns", is_flag=True, help="Add per-distance / per-visibility breakdowns.")
+    def eval_command(pred: Path, split: str, dataset: str | None, data_root: str | None, protocol: str | None,
+                     partial: bool, out: Path | None, fmt: str, workers: int, shard: str | None, ci: bool,
+                     n_resamples: int, seed: int, breakdowns: bool) -> None:
+        """Score a submission against the ground truth of a split; prints the per-class table."""
+        from occbench.evaluate import add_confidence_intervals, evaluate, infer_dataset
+        from occbench.results import write_result
+        from occbench.submission import open_submission
+
+        shard_spec = parse_shard(shard)
+        sub = open_submission(pred)
+        name = infer_dataset(sub, dataset)
+        root = resolve_data_root(name, data_root)
+        results = _with_progress("eval", lambda bar: evaluate(
+            sub, split=split, dataset=name, data_root=root, protocols=protocol, partial=partial,
+            workers=workers, shard=shard_spec, progress=bar, breakdowns=breakdowns))
+        if ci:
+            for result in results:
+                add_confidence_intervals(result, n_resamples=n_resamples, seed=seed)
+        label = str((sub.manifest or {}).get("method") or Path(pred).name)
+        if out is not None:
+            for result, path in zip(results, out_paths(out, [r["protocol"]["name"] for r in results]),
+                                    strict=True):
+                write_result(result, path)
+        for line in warnings_of(results):
+            click.echo(f"warning: {line}", err=True)
+        click.echo(render(results, fmt, label))
+        if out is not None and fmt != "json":
+            for path in out_paths(out, [r["protocol"]["name"] for r in results]):
+                click.echo(f"wrote {path}", err=True)
+
+    @cli.command("validate")
+    @click.option("--pred", "pred", required=True, type=click.Path(path_type=Path))
+    @click.option("--dataset", default=None, help="Dataset name (default: from submission.json or the frames).")
+    @click.option("--split", default=None, help="Also check the frames against this split's list.")
+    @click.option("--data-root", default=None, help="Ground-truth root (needed with --split).")
+    @click.option("--protocol", "protocol", default=None, help="Protocol name, 'all' or a comma list.")
+    @click.option("--workers", default=1, show_default=True, type=click.IntRange(1, 64))
+    def validate_command(pred: Path, dataset: str | None, split: str | None, data_root: str | None,
+                         protocol: str | None, workers: int) -> None:
+        """Check a submission without scoring it (exit 0 when valid, 2 with every problem listed)."""
+        from occbench.evaluate import infer_dataset, validate
+        from occbench.submission import open_submission
+
+        sub = open_submission(pred)
+        name = infer_dataset(sub, dataset)
+        root = resolve_data_root(name, data_root) if split is not None else None
+        summary = _with_progress("validate", lambda bar: validate(
+            sub, split=split, dataset=name, data_root=root, protocols=protocol, workers=workers, progress=bar))
+        click.echo(f"ok: {pred}: {summary['n_frames']} valid frames for dataset {summary['dataset']} "
+                   f"(grid {tuple(summary['grid_shape'])}); coverage: {summary['coverage']}")
+
+    @cli.command("merge")
+    @click.argument("shards", nargs=-1, required=True, type=click.Path(path_type=Path))
+    @click.option("--out", required=True, type=click.Path(path_type=Path), help="Merged result file.")
+    @click.option("--format", "fmt", type=click.Choice(FORMATS), default="table", show_default=True)
+    def merge_command(shards: tuple[Path, ...], out: Path, fmt: str) -> None:
+        """Merge the shard results of one evaluation (occbench eval --shard i/N) into one result."""
+        from occbench.evaluate import merge_results
+        from occbench.results import load_result, write_result
+
+        loaded = [load_result(p) for p in shards]
+        merged = merge_results(loaded, [str(p) for p in shards])
+        write_result(merged, out)
+        click.echo(render([merged], fmt, out.stem))
+        if fmt != "json":
+            click.echo(f"wrote {out}", err=True)
+
+    @cli.command("list")
+    @click.argument("what", type=click.Choice(["protocols", "datasets"]))
+    def list_command(what: str) -> None:
+        """List the shipped protocols or the registered datasets."""
+        from tabulate import tabulate
+
+        from occbench.datasets import dataset_info, list_datasets
+        from occbench.protocol import list_protocols, load_protocol
+
+        if what == "protocols":
+            rows = []
+            for name in list_protocols():
+                p = load_protocol(name)
+                splits = ", ".join(f"{s} {spec.expected_frames}" for s, spec in p.splits.items())
+                rows.append([p.name, p.id, p.dataset, p.unknown_policy, "x".join(map(str, p.grid_shape)),
+                             "none" if p.gt_axes_transform is None else str(tuple(p.gt_axes_transform)), splits])
+            click.echo(tabulate(rows, headers=["name", "id", "dataset", "unknown (255)", "grid", "GT axes",
+                                               "splits (frames)"], tablefmt="simple"))
+        else:
+            rows = []
+            for name in list_datasets():
+                info = dataset_info(name)
+                rows.append([info.name, info.default_protocol, ", ".join(info.protocols), info.root_env,
+                             "yes" if info.synthetic else "no"])
+            click.echo(tabulate(rows, headers=["name", "default protocol", "protocols", "root variable",
+                                               "synthetic"], tablefmt="simple"))

@@ -66,11 +66,20 @@ def list_datasets() -> list[str]:
 
 
 def resolve_root(name: str, data_root: str | Path | None) -> Path | None:
-    """The ground-truth root: ``data_root`` if given, else the dataset's environment variable, else None."""
+    """The ground-truth root: ``data_root`` if given, else the dataset's environment variable, else (for a
+    synthetic dataset) its default data generated on first use (:func:`occbench.synth.default_root`),
+    else None."""
     if data_root is not None:
         return Path(data_root)
-    env = os.environ.get(dataset_info(name).root_env)
-    return Path(env) if env else None
+    info = dataset_info(name)
+    env = os.environ.get(info.root_env)
+    if env:
+        return Path(env)
+    if info.synthetic:
+        from occbench.synth import default_root  # lazy: the generator is only needed for synthetic data
+
+        return default_root(name)
+    return None
 
 
 def open_dataset(name: str, root: str | Path) -> DatasetReader:

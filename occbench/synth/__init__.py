@@ -1,1 +1,81 @@
-"""(package)"""
+"""The embedded procedural synthetic indoor benchmark (``synth-occscannet``, ``synth-nyuv2``).
+
+Rooms of varied size with floor, ceiling, walls, windows and composite furniture of the eight object
+classes are ray-cast into RGB and metric depth and voxelised into labels, then written in exactly the
+official Occ-ScanNet or NYUv2 layout (:mod:`occbench.synth.generator`), so that every reader, evaluator and
+baseline runs on a fresh machine without a download.
+
+* :func:`generate_dataset` / :class:`SynthConfig`: write a dataset (``occbench data synth``).
+* :func:`default_root`: the default dataset of a registered synthetic name, generated on first use into
+  ``$OCCBENCH_CACHE`` (default ``~/.cache/occbench``) ``/synth/<name>-v<version>-seed<seed>/``.
+* :func:`render_frame_png`: image | depth | label views of one frame, for visual checks.
+"""
+
+from __future__ import annotations
+
+import fcntl
+import os
+import shutil
+from pathlib import Path
+
+from occbench.errors import DataError, UsageError
+from occbench.synth.generator import (
+    FORMATS,
+    INFO_FILE,
+    SYNTH_VERSION,
+    SynthConfig,
+    SynthSummary,
+    generate_dataset,
+    read_info,
+)
+from occbench.synth.preview import render_frame_png
+
+#: the default configuration of each registered synthetic dataset; their protocol files state the counts
+DEFAULT_CONFIGS: dict[str, SynthConfig] = {
+    # 30 rooms x 10 views = 300 frames, 7/3 per room -> 210 train / 90 val
+    "synth-occscannet": SynthConfig("occscannet", scenes=30, views_per_scene=10, seed=0),
+    # 90 rooms x 1 view, 2/3 of the rooms in train -> 60 train / 30 test
+    "synth-nyuv2": SynthConfig("nyuv2", scenes=90, views_per_scene=1, seed=0),
+}
+
+
+def cache_dir() -> Path:
+    """``$OCCBENCH_CACHE`` or ``~/.cache/occbench``."""
+    env = os.environ.get("OCCBENCH_CACHE")
+    return Path(env).expanduser() if env else Path.home() / ".cache" / "occbench"
+
+
+def default_root(name: str, *, generate: bool = True) -> Path:
+    """Root of the default dataset ``name`` (``synth-occscannet`` or ``synth-nyuv2``), generated if missing.
+
+    The directory is ``<cache>/synth/<name>-v<SYNTH_VERSION>-seed<seed>/``. Generation happens under an
+    exclusive lock file beside it (a second process waits, then finds the data) and into a temporary
+    directory renamed into place, so a crash never leaves a partial dataset behind.
+
+    Raises:
+        UsageError: ``name`` is not a synthetic dataset.
+        DataError: ``generate`` is False and the data are not there yet.
+    """
+    if name not in DEFAULT_CONFIGS:
+        raise UsageError(f"no default synthetic dataset {name!r}; known: {', '.join(DEFAULT_CONFIGS)}")
+    config = DEFAULT_CONFIGS[name]
+    root = cache_dir() / "synth" / f"{name}-v{SYNTH_VERSION}-seed{config.seed}"
+    if (root / INFO_FILE).is_file():
+        return root
+    if not generate:
+        raise DataError(f"{root}: default {name} data not generated yet (run `occbench data synth --default {name}`)")
+    root.parent.mkdir(parents=True, exist_ok=True)
+    with open(root.parent / f".{root.name}.lock", "a+b") as lock:
+        fcntl.flock(lock.fileno(), fcntl.LOCK_EX)
+        try:
+            if not (root / INFO_FILE).is_file():
+                if root.exists():  # not ours to trust: no info file means not a completed generation
+                    shutil.rmtree(root)
+                generate_dataset(config, root)
+        finally:
+            fcntl.flock(lock.fileno(), fcntl.LOCK_UN)
+    return root
+
+
+__all__ = ["DEFAULT_CONFIGS", "FORMATS", "SYNTH_VERSION", "SynthConfig", "SynthSummary", "cache_dir",
+           "default_root", "generate_dataset", "read_info", "render_frame_png"]

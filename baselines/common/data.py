@@ -1,0 +1,203 @@
+"""Torch dataset and batch contract shared by MonoScene and ISO.
+
+One item (and, stacked, one batch) is a dict; voxel tensors are in the reader's *stored* grid (the
+network grid: NYUv2 (60, 36, 60), Occ-ScanNet (60, 60, 36)):
+
+=====================  =======================================================================
+``frame_id``           str (list in a batch)
+``img``                (3, H, W) float32, ImageNet-normalised, at the network input size
+``target``             (*grid) int64 training labels (255 = ignored; 255 -> 0 when ``unknown_as_empty``)
+``projected_pix``      (N, 2) int64 (u, v) in the network image (flipped with the image)
+``fov_mask``           (N,) bool;  ``pix_z`` (N,) float32
+``frustum_index``      (*grid) int64 frustum id (-1 = none), in the full 640x480 image, before the flip
+``frustum_dists``      (64, 12) float32
+``cp_matrix``          (4, 2025, 196) uint8 (only when ``with_cp``)
+``cam_k``              (3, 3) float32 intrinsics of the network image; ``cam_pose`` (4, 4); ``vox_origin`` (3,)
+``raw_img``            (H, W, 3) uint8 un-normalised network image (only when ``with_raw_image``; ISO)
+``depth``              (H, W) float32 metres, 0 = none (only when ``with_depth``; ISO)
+=====================  =======================================================================
+
+Augmentation (train only, models.md §6): colour jitter (brightness, contrast, saturation factors uniform
+in [1-j, 1+j], applied in that order), then with p = 0.5 a horizontal flip of the image (and raw image
+and depth) with ``u <- W-1-u``; voxel tensors are unchanged. Its randomness is a pure function of
+(seed, epoch, frame index), so an interrupted and resumed run sees the same samples.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+from PIL import Image
+
+from occbench.datasets.base import DatasetReader
+from occbench.errors import DataError
+from occbench_baselines.common.pipeline import (FrameCache, compute_frame_tensors, input_digest,
+                                                scale_intrinsics)
+
+IMAGENET_MEAN = (0.485, 0.456, 0.406)
+IMAGENET_STD = (0.229, 0.224, 0.225)
+
+
+@dataclass(frozen=True)
+class DataConfig:
+    """How frames become items (see the module docstring).
+
+    Attributes:
+        image_size: network input (W, H); (640, 480) in the paper, smaller for the cpu preset.
+        frustum_size: 8.
+        with_cp: compute the CRP relation matrix (needs ``target_1_16``).
+        unknown_as_empty: train with 255 -> 0 (ISO on Occ-ScanNet) instead of ignoring 255.
+        color_jitter: jitter strength j (0.4), train only.
+        flip: random horizontal flip, train only.
+        with_raw_image, with_depth: extra keys for ISO.
+    """
+
+    image_size: tuple[int, int] = (640, 480)
+    frustum_size: int = 8
+    with_cp: bool = True
+    unknown_as_empty: bool = False
+    color_jitter: float = 0.4
+    flip: bool = True
+    with_raw_image: bool = False
+    with_depth: bool = False
+
+
+class SSCDataset(torch.utils.data.Dataset):
+    """Items of ``frame_ids`` read through ``reader`` (see the module docstring).
+
+    Args:
+        reader: any :class:`occbench.datasets.DatasetReader`.
+        frame_ids: the frames, in order.
+        config: :class:`DataConfig`.
+        train: apply augmentation.
+        cache_dir: where derived tensors are cached (None = no cache).
+        seed: augmentation seed.
+    """
+
+    def __init__(self, reader: DatasetReader, frame_ids: Sequence[str], config: DataConfig, *, train: bool,
+                 cache_dir: str | Path | None = None, seed: int = 0) -> None:
+        self.reader = reader
+        self.frame_ids = list(frame_ids)
+        self.config = config
+        self.train = train
+        self.cache = FrameCache(cache_dir) if cache_dir is not None else None
+        self.seed = seed
+        self.epoch = 0
+
+    def set_epoch(self, epoch: int) -> None:
+        """Select the augmentation stream of ``epoch``."""
+        self.epoch = epoch
+
+    def __len__(self) -> int:
+        return len(self.frame_ids)
+
+    def _tensors(self, frame, target: np.ndarray):  # noqa: ANN001, ANN202
+        cfg = self.config
+        digest = input_digest(frame.cam_pose, frame.cam_k, frame.voxel_origin, target, frame.target_1_16,
+                              extra=f"{self.reader.stored_axis_order}|{cfg.image_size}|{cfg.frustum_size}|{cfg.with_cp}")
+        if self.cache is not None:
+            hit = self.cache.load(frame.frame_id, digest)
+            if hit is not None:
+                return hit
+        tensors = compute_frame_tensors(frame.cam_pose, frame.cam_k, frame.voxel_origin, target,
+                                        frame.target_1_16 if cfg.with_cp else None, self.reader.stored_axis_order,
+                                        cfg.image_size, frustum_size=cfg.frustum_size, with_cp=cfg.with_cp)
+        if cfg.with_cp and tensors.cp_matrix is None:
+            raise DataError(f"frame {frame.frame_id}: no target_1_16, needed for the CRP relation matrix")
+        if self.cache is not None:
+            self.cache.save(frame.frame_id, digest, tensors)
+        return tensors
+
+    def __getitem__(self, index: int) -> dict:
+        cfg = self.config
+        frame_id = self.frame_ids[index]
+        frame = self.reader.load_frame(frame_id, with_image=True)
+        if frame.image is None:
+            raise DataError(f"frame {frame_id}: no RGB image, needed by the baseline")
+        target = np.asarray(frame.target, dtype=np.uint8)
+        t16 = frame.target_1_16
+        if cfg.unknown_as_empty:
+            target = np.where(target == 255, 0, target).astype(np.uint8)
+            if t16 is not None:
+                t16 = np.where(t16 == 255, 0, t16).astype(np.uint8)
+        frame.target_1_16 = t16
+        tensors = self._tensors(frame, target)
+        w, h = cfg.image_size
+        image = frame.image
+        if image.shape[:2] != (h, w):
+            image = np.asarray(Image.fromarray(image).resize((w, h), Image.BILINEAR))
+        depth = None
+        if cfg.with_depth:
+            depth = frame.depth if frame.depth is not None else np.zeros(frame.image.shape[:2], np.float32)
+            if depth.shape != (h, w):
+                depth = np.asarray(Image.fromarray(depth.astype(np.float32)).resize((w, h), Image.NEAREST))
+        img = torch.from_numpy(np.ascontiguousarray(image)).permute(2, 0, 1).float() / 255.0
+        pix = torch.from_numpy(tensors.projected_pix.copy())
+        raw = torch.from_numpy(np.ascontiguousarray(image))
+        if self.train:
+            gen = torch.Generator().manual_seed(hash_seed(self.seed, self.epoch, index))
+            img = color_jitter(img, cfg.color_jitter, gen)
+            if cfg.flip and torch.rand((), generator=gen).item() < 0.5:
+                img = img.flip(-1)
+                raw = raw.flip(1)
+                pix[:, 0] = w - 1 - pix[:, 0]
+                if depth is not None:
+                    depth = depth[:, ::-1].copy()
+        mean = torch.tensor(IMAGENET_MEAN).view(3, 1, 1)
+        std = torch.tensor(IMAGENET_STD).view(3, 1, 1)
+        item = {
+            "frame_id": frame_id,
+            "img": (img - mean) / std,
+            "target": torch.from_numpy(target.astype(np.int64)),
+            "projected_pix": pix,
+            "fov_mask": torch.from_numpy(tensors.fov_mask.copy()),
+            "pix_z": torch.from_numpy(tensors.pix_z.copy()),
+            "frustum_index": torch.from_numpy(tensors.frustum_index.astype(np.int64)).reshape(target.shape),
+            "frustum_dists": torch.from_numpy(tensors.frustum_dists.astype(np.float32)),
+            "cam_k": torch.from_numpy(scale_intrinsics(frame.cam_k, w / 640, h / 480).astype(np.float32)),
+            "cam_pose": torch.from_numpy(np.asarray(frame.cam_pose, dtype=np.float32)),
+            "vox_origin": torch.from_numpy(np.asarray(frame.voxel_origin, dtype=np.float32)),
+        }
+        if tensors.cp_matrix is not None:
+            item["cp_matrix"] = torch.from_numpy(tensors.cp_matrix)
+        if cfg.with_raw_image:
+            item["raw_img"] = raw
+        if depth is not None:
+            item["depth"] = torch.from_numpy(np.ascontiguousarray(depth, dtype=np.float32))
+        return item
+
+
+def hash_seed(*parts: int) -> int:
+    """A 63-bit seed from integers (numpy's SeedSequence), stable across runs and platforms."""
+    return int(np.random.SeedSequence([int(p) & 0xFFFFFFFF for p in parts]).generate_state(2, np.uint64)[0]
+               >> np.uint64(1))
+
+
+def color_jitter(img: torch.Tensor, strength: float, gen: torch.Generator) -> torch.Tensor:
+    """Brightness, contrast, saturation with factors uniform in [1-s, 1+s]; img (3, H, W) in [0, 1]."""
+    if strength <= 0:
+        return img
+    f = 1.0 + (torch.rand(3, generator=gen) * 2 - 1) * strength
+    img = (img * f[0]).clamp(0, 1)
+    gray = (0.299 * img[0] + 0.587 * img[1] + 0.114 * img[2])
+    img = ((img - gray.mean()) * f[1] + gray.mean()).clamp(0, 1)
+    gray = (0.299 * img[0] + 0.587 * img[1] + 0.114 * img[2]).unsqueeze(0)
+    return ((img - gray) * f[2] + gray).clamp(0, 1)
+
+
+def collate(items: list[dict]) -> dict:
+    """Stack every tensor key; ``frame_id`` becomes a list."""
+    out: dict = {"frame_id": [it["frame_id"] for it in items]}
+    for key in items[0]:
+        if key != "frame_id":
+            out[key] = torch.stack([it[key] for it in items])
+    return out
+
+
+def to_device(batch: dict, device: torch.device) -> dict:
+    """Move every tensor of a batch to ``device``."""
+    return {k: (v.to(device, non_blocking=True) if torch.is_tensor(v) else v) for k, v in batch.items()}

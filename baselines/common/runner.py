@@ -1,0 +1,350 @@
+"""``run-baseline`` machinery shared by the torch baselines: data, presets, overrides, train, predict, score.
+
+A torch baseline is a :class:`TorchBaseline` (it fulfils :class:`occbench.baseline_api.BaselineSpec`):
+a name, a dict of :class:`Preset` factories, and ``build_model(preset, grid_shape, extra) -> nn.Module``
+(the model follows :class:`occbench_baselines.common.trainer.SSCModel`). Everything else is here:
+
+1. data: ``--data-root`` / the dataset's environment variable, or for a synthetic dataset
+   ``occbench.synth.default_root`` (generated on first use); the protocol is the dataset's default one;
+2. frames: the protocol's ``train`` split minus empty frames (reported), then a seeded, scene-stratified
+   subset of ``--train-fraction``; the eval split is ``val`` (NYUv2: ``test``);
+3. train (resuming from ``<out>/checkpoints/last.ckpt``) or load ``--weights`` strictly;
+4. predict the eval split into ``<out>/predictions`` (``occbench.submission.SubmissionWriter``);
+5. score it with ``occbench.evaluate`` and write ``<out>/results.json`` (the result schema), with the run
+   settings under ``extra``.
+
+Generic overrides: ``--set model.FIELD=V``, ``--set data.FIELD=V``, ``--set train.FIELD=V`` change a field
+of the preset's model / data / train config (parsed after the field's current type: ``160x120`` or
+``1,2,3`` for tuples, ``none`` for None); keys without a dot are the baseline's own ``options``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import time
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, fields, replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from occbench.baseline_api import ExtraOption, RunOptions, check_overrides
+from occbench.datasets import dataset_info, open_dataset, resolve_root
+from occbench.errors import DataError, UsageError
+from occbench.protocol import Protocol, load_protocol
+
+GENERIC_PREFIXES = ("model", "data", "train")
+
+
+@dataclass(frozen=True)
+class Preset:
+    """One named configuration: model, data and training settings.
+
+    ``eval_batch_size`` is the inference batch; ``max_eval_frames`` (None = all) limits the eval split for
+    quick runs (the result is then marked incomplete).
+    """
+
+    name: str
+    model: Any
+    data: Any
+    train: Any
+    eval_batch_size: int = 1
+    max_eval_frames: int | None = None
+
+
+def parse_value(text: str, current: Any, where: str) -> Any:
+    """Parse ``text`` to the type of ``current`` (bool, int, float, str, Path, tuple, None)."""
+    low = text.strip().lower()
+    try:
+        if low in ("none", "null"):
+            return None
+        if isinstance(current, bool):
+            if low in ("1", "true", "yes", "on"):
+                return True
+            if low in ("0", "false", "no", "off"):
+                return False
+            raise ValueError(text)
+        if isinstance(current, int):
+            return int(text)
+        if isinstance(current, float):
+            return float(text)
+        if isinstance(current, tuple):
+            parts = [p for p in text.replace("x", ",").split(",") if p.strip()]
+            elem = current[0] if current else 0
+            return tuple(type(elem)(p) for p in parts) if isinstance(elem, (int, float)) else tuple(parts)
+        if current is None:
+            return _guess(text)
+        if isinstance(current, Path):
+            return Path(text)
+        return text
+    except ValueError:
+        raise UsageError(f"--set {where}={text}: cannot parse as {type(current).__name__}") from None
+
+
+def _guess(text: str) -> Any:
+    """A value for a field whose default is None: int, float, a path (has ``/`` or a suffix), else text."""
+    for conv in (int, float):
+        try:
+            return conv(text)
+        except ValueError:
+            pass
+    return Path(text) if "/" in text or Path(text).suffix else text
+
+
+def apply_overrides(preset: Preset, overrides: Mapping[str, str]) -> Preset:
+    """The preset with every dotted ``--set`` override applied (unknown fields refused, all listed)."""
+    parts = {"model": preset.model, "data": preset.data, "train": preset.train}
+    problems = []
+    top: dict[str, Any] = {}
+    for key, text in overrides.items():
+        prefix, _, name = key.partition(".")
+        if not name:
+            continue
+        if prefix == "preset" and name in ("eval_batch_size", "max_eval_frames"):
+            top[name] = parse_value(text, getattr(preset, name) or 0, key)
+            continue
+        obj = parts.get(prefix)
+        if obj is None or name not in {f.name for f in fields(obj)}:
+            known = ", ".join(f"{prefix}.{f.name}" for f in fields(obj)) if obj is not None else "model., data., train."
+            problems.append(f"--set {key}: unknown setting (known: {known})")
+            continue
+        parts[prefix] = replace(obj, **{name: parse_value(text, getattr(obj, name), key)})
+    if problems:
+        raise UsageError(problems)
+    return replace(preset, model=parts["model"], data=parts["data"], train=parts["train"], **top)
+
+
+def settings_dict(preset: Preset) -> dict[str, Any]:
+    """Plain-JSON view of a preset (paths as strings)."""
+    def plain(obj: Any) -> Any:
+        d = dataclasses.asdict(obj)
+        return {k: (str(v) if isinstance(v, Path) else list(v) if isinstance(v, tuple) else v) for k, v in d.items()}
+
+    return {"name": preset.name, "model": plain(preset.model), "data": plain(preset.data),
+            "train": plain(preset.train), "eval_batch_size": preset.eval_batch_size,
+            "max_eval_frames": preset.max_eval_frames}
+
+
+def open_data(dataset: str, data_root: Path | None) -> tuple[Any, Path, Protocol]:
+    """The reader, root and default protocol of ``dataset`` (synthetic data generated on first use)."""
+    info = dataset_info(dataset)
+    root = resolve_root(dataset, data_root)
+    if root is None:
+        if not info.synthetic:
+            raise UsageError(f"dataset {dataset!r}: give --data-root or set {info.root_env}")
+        from occbench.synth import default_root
+
+        root = default_root(dataset)
+    if not Path(root).exists():
+        raise DataError(f"{root}: data root of {dataset!r} does not exist")
+    return open_dataset(dataset, root), Path(root), load_protocol(info.default_protocol)
+
+
+def find_empty_frames(reader: Any, frame_ids: list[str], cache_dir: Path | None) -> list[str]:
+    """Frames with no occupied voxel: the reader's ``empty_frames`` when it has one, else read the targets."""
+    method = getattr(reader, "empty_frames", None)
+    if callable(method):
+        return list(method(frame_ids, cache_dir=cache_dir))
+    if isinstance(method, (set, frozenset, list, tuple)):
+        return [f for f in frame_ids if f in method]
+    from occbench_baselines.common.pipeline import frame_is_empty
+
+    return [f for f in frame_ids if frame_is_empty(np.asarray(reader.load_target(f)))]
+
+
+def select_fraction(frame_ids: list[str], fraction: float, seed: int, scene_of: Callable[[str], str]) -> list[str]:
+    """A deterministic ``fraction`` of the frames, stratified by scene, in the original order.
+
+    Scenes and the frames within each scene are shuffled with ``seed``; frames are then taken round-robin
+    over the scenes (one per scene per round) until ``max(1, round(fraction * n))`` are chosen, so every
+    scene contributes before any contributes twice.
+    """
+    if fraction >= 1.0:
+        return list(frame_ids)
+    k = max(1, round(fraction * len(frame_ids)))
+    rng = np.random.default_rng(seed)
+    scenes: dict[str, list[str]] = {}
+    for f in frame_ids:
+        scenes.setdefault(scene_of(f), []).append(f)
+    names = sorted(scenes)
+    rng.shuffle(names)
+    pools = [list(rng.permutation(scenes[n])) for n in names]
+    chosen: set[str] = set()
+    rnd = 0
+    while len(chosen) < k:
+        for pool in pools:
+            if rnd < len(pool) and len(chosen) < k:
+                chosen.add(pool[rnd])
+        rnd += 1
+    return [f for f in frame_ids if f in chosen]
+
+
+class TorchBaseline:
+    """A torch baseline for ``occbench run-baseline`` (fulfils :class:`occbench.baseline_api.BaselineSpec`).
+
+    Args:
+        name, description: as shown by the CLI.
+        presets: preset name -> ``factory(dataset_name) -> Preset`` (the first is the default).
+        build_model: ``(preset, grid_shape, extra_options) -> nn.Module`` following ``SSCModel``.
+        extra_options: the baseline's own ``--set`` keys (no dot).
+        weights_key_map: maps checkpoint keys to model keys when loading ``--weights`` (None = identity).
+    """
+
+    requires_torch = True
+
+    def __init__(self, name: str, description: str, presets: Mapping[str, Callable[[str], Preset]],
+                 build_model: Callable[[Preset, tuple[int, int, int], dict[str, str]], Any],
+                 extra_options: Mapping[str, ExtraOption] | None = None,
+                 weights_key_map: Callable[[str], str] | None = None) -> None:
+        self.name = name
+        self.description = description
+        self._presets = dict(presets)
+        self.presets = tuple(self._presets)
+        self.build_model = build_model
+        self.extra_options = dict(extra_options or {})
+        self.weights_key_map = weights_key_map
+
+    @property
+    def options(self) -> dict[str, ExtraOption]:
+        """The baseline's own keys plus every generic ``model.* / data.* / train.*`` field of the default preset."""
+        out = dict(self.extra_options)
+        preset = self.preset(self.presets[0], "synth-occscannet")
+        for prefix in GENERIC_PREFIXES:
+            for f in fields(getattr(preset, prefix)):
+                out[f"{prefix}.{f.name}"] = ExtraOption(f"{prefix} setting {f.name}",
+                                                        str(getattr(getattr(preset, prefix), f.name)))
+        out["preset.eval_batch_size"] = ExtraOption("inference batch size", str(preset.eval_batch_size))
+        out["preset.max_eval_frames"] = ExtraOption("score only the first N eval frames", "none")
+        return out
+
+    def preset(self, name: str, dataset: str) -> Preset:
+        """The preset ``name`` for ``dataset``."""
+        if name not in self._presets:
+            raise UsageError(f"unknown preset {name!r} for {self.name}; known: {', '.join(self.presets)}")
+        return self._presets[name](dataset)
+
+    def run(self, options: RunOptions) -> dict[str, Any]:
+        """See :func:`run_torch_baseline`."""
+        return run_torch_baseline(self, options)
+
+
+def run_torch_baseline(spec: TorchBaseline, options: RunOptions, *, show_progress: bool = True) -> dict[str, Any]:
+    """Run a torch baseline end to end (module docstring) and return its result dict."""
+    import torch
+
+    from occbench.evaluate import evaluate
+    from occbench.results import write_result
+    from occbench.submission import SubmissionWriter
+    from occbench_baselines.common import trainer as T
+    from occbench_baselines.common.data import SSCDataset, hash_seed
+
+    t_start = time.perf_counter()
+    options.validate()
+    check_overrides(spec, options.overrides)
+    preset = apply_overrides(spec.preset(options.preset, options.dataset), options.overrides)
+    extra = {k: v for k, v in options.overrides.items() if "." not in k}
+    if options.epochs is not None:
+        preset = replace(preset, train=replace(preset.train, epochs=options.epochs))
+    out_dir = options.output_dir(spec.name)
+    dist_info = T.init_distributed(options.device)
+    device = T.resolve_device(options.device, dist_info)
+    torch.manual_seed(hash_seed(options.seed, 1))
+
+    reader, root, protocol = open_data(options.dataset, options.data_root)
+    cache_dir = Path(root) / ".occbench-cache" if _writable(root) else out_dir / "cache"
+    train_split = protocol.resolve_split("train")
+    eval_split_name = "val" if "val" in protocol.splits or "val" in protocol.split_aliases else "test"
+    eval_split = protocol.resolve_split(eval_split_name)
+    data_cfg = preset.data
+    if protocol.unknown_policy == "as_empty" and not data_cfg.unknown_as_empty and "data.unknown_as_empty" \
+            not in options.overrides:
+        data_cfg = replace(data_cfg, unknown_as_empty=True)  # ISO trains Occ-ScanNet with 255 -> 0
+    preset = replace(preset, data=data_cfg)
+    grid = tuple(reader.stored_grid)
+    model = spec.build_model(preset, grid, extra).to(device)  # type: ignore[arg-type]
+
+    settings = {"baseline": spec.name, "preset": settings_dict(preset), "dataset": options.dataset,
+                "train_fraction": options.train_fraction, "seed": options.seed, "extra": extra,
+                "weights": str(options.weights) if options.weights else None}
+    report: dict[str, Any] = {}
+    t_train = time.perf_counter()
+    if options.weights is not None:
+        T.load_weights(model, Path(options.weights), spec.weights_key_map)
+        report["weights"] = str(options.weights)
+    elif preset.train.epochs > 0:
+        all_train = reader.frame_ids(train_split)
+        empty = find_empty_frames(reader, all_train, cache_dir)
+        usable = [f for f in all_train if f not in set(empty)]
+        chosen = select_fraction(usable, options.train_fraction, options.seed, reader.scene_of)
+        if not chosen:
+            raise DataError(f"{root}: no non-empty training frame in split {train_split.name!r}")
+        train_ds = SSCDataset(reader, chosen, preset.data, train=True, cache_dir=cache_dir, seed=options.seed)
+        meta = {"config_hash": T.config_hash({**settings, "frames": chosen}), "settings": _jsonable(settings)}
+        rep = T.train(model, train_ds, preset.train, out_dir, device=device, seed=options.seed,
+                      dist_info=dist_info, meta=meta, show_progress=show_progress)
+        report.update({"epochs": rep.epochs, "steps": rep.steps, "resumed_from_step": rep.resumed_from_step,
+                       "final_losses": rep.final_losses, "n_train_frames": rep.n_train_frames,
+                       "n_train_frames_available": len(all_train), "empty_frames_skipped": len(empty),
+                       "empty_frame_ids": empty[:20]})
+    else:
+        report["note"] = "epochs = 0 and no --weights: an untrained model was evaluated"
+    train_s = time.perf_counter() - t_train
+
+    eval_ids = reader.frame_ids(eval_split)
+    if preset.max_eval_frames is not None:
+        eval_ids = eval_ids[: preset.max_eval_frames]
+    eval_data = replace(preset.data, with_cp=False)  # the relation matrix is only used by the loss
+    eval_ds = SSCDataset(reader, eval_ids, eval_data, train=False, cache_dir=cache_dir, seed=options.seed)
+    pred_dir = out_dir / "predictions"
+    t_pred = time.perf_counter()
+    manifest = {"dataset": options.dataset, "split": eval_split.name, "method": spec.name,
+                "protocol": protocol.name}
+    writer = SubmissionWriter(pred_dir, manifest if dist_info.is_main else None,
+                              grid_shape=tuple(protocol.grid_shape))  # type: ignore[arg-type]
+
+    def sink(frame_id: str, pred: np.ndarray) -> None:
+        if protocol.gt_axes_transform is not None:
+            pred = np.transpose(pred, protocol.gt_axes_transform)
+        writer.add(frame_id, np.ascontiguousarray(pred))
+
+    T.predict(model, eval_ds, device=device, batch_size=preset.eval_batch_size, dist_info=dist_info,
+              show_progress=show_progress, sink=sink)
+    if dist_info.world > 1:
+        import torch.distributed as dist
+
+        dist.barrier()
+    writer.close()
+    pred_s = time.perf_counter() - t_pred
+    if not dist_info.is_main:
+        return {}
+    results = evaluate(pred_dir, split=eval_split.name, dataset=options.dataset, data_root=root,
+                       protocols=protocol.name, partial=True)
+    result = results[0]
+    result["extra"] = _jsonable({"run": settings, "training": report, "data_root": str(root),
+                                 "device": str(device), "world_size": dist_info.world,
+                                 "timings_s": {"train": round(train_s, 1), "predict": round(pred_s, 1),
+                                               "total": round(time.perf_counter() - t_start, 1)}})
+    write_result(result, out_dir / "results.json")
+    return result
+
+
+def _writable(path: Path) -> bool:
+    import os
+
+    return os.access(path, os.W_OK)
+
+
+def _jsonable(obj: Any) -> Any:
+    if isinstance(obj, dict):
+        return {str(k): _jsonable(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_jsonable(v) for v in obj]
+    if isinstance(obj, Path):
+        return str(obj)
+    if isinstance(obj, float) and not math.isfinite(obj):
+        return str(obj)
+    if isinstance(obj, (np.integer, np.floating)):
+        return obj.item()
+    return obj

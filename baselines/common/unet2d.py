@@ -1,0 +1,182 @@
+"""The 2D UNet of MonoScene/ISO: an EfficientNet encoder (timm) and the AdaBins-style ``DecoderBN``.
+
+Module names reproduce the official state-dict layout (``encoder.original_model.*``, ``decoder.*``;
+checkpoints/README.md): timm's ``tf_efficientnet_b7`` has exactly gen-efficientnet's parameter names, so
+the key map is the identity.
+
+Encoder taps (models.md §1.1): the input, stage 0 (1/2), stage 1 (1/4), stage 2 (1/8), stage 4 (1/16) and
+the ``conv_head`` output (1/32) taken *before* ``bn2``/``act2``. Decoder (§1.2), with ``nf`` features:
+``conv2`` 1x1 nf->nf (padding 1 in MonoScene, 0 in ISO), then ``up16 .. up1`` =
+[bilinear resize (align_corners=True) to the skip, concat, (conv3x3-BN-LeakyReLU) x2] with nf/2 .. nf/32
+channels, and a 1x1 ``resize_output_1_s`` to ``out_features`` at each scale.
+"""
+
+from __future__ import annotations
+
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+_TORCHVISION_SHIM: object | None = None
+
+
+def import_timm():  # noqa: ANN201 - returns the timm module
+    """Import timm, working around a torchvision whose compiled ops fail to load.
+
+    timm imports torchvision; a CUDA torchvision wheel next to a CPU torch fails at import with
+    ``operator torchvision::nms does not exist`` (its fake-kernel registration needs the op schema). We
+    then declare the two schemas it registers unconditionally and import again; no torchvision op is used.
+    """
+    global _TORCHVISION_SHIM
+    try:
+        import timm
+
+        return timm
+    except RuntimeError as exc:
+        if "torchvision::" not in str(exc):
+            raise
+    for name in [n for n in sys.modules if n.split(".")[0] in ("torchvision", "timm")]:
+        del sys.modules[name]
+    lib = torch.library.Library("torchvision", "FRAGMENT")
+    lib.define("nms(Tensor dets, Tensor scores, float iou_threshold) -> Tensor")
+    lib.define("qnms(Tensor qdets, Tensor scores, float iou_threshold) -> Tensor")
+    _TORCHVISION_SHIM = lib  # keep the library object alive
+    import timm
+
+    return timm
+
+
+@dataclass(frozen=True)
+class EncoderConfig:
+    """Which EfficientNet and which weights.
+
+    Attributes:
+        name: a timm EfficientNet name (``tf_efficientnet_b7`` for the paper preset, ``efficientnet_b0`` ...).
+        weights: a local file of pretrained weights (timm ``pretrained_cfg_overlay=dict(file=...)``), or None
+            for random initialisation. Nothing is ever downloaded.
+        skip_stages: the stage indices tapped at 1/2, 1/4, 1/8, 1/16 (official: 0, 1, 2, 4).
+    """
+
+    name: str = "tf_efficientnet_b7"
+    weights: Path | None = None
+    skip_stages: tuple[int, int, int, int] = (0, 1, 2, 4)
+
+
+class Encoder(nn.Module):
+    """EfficientNet trunk returning ``[input, s2, s4, s8, s16, head]`` (see the module docstring)."""
+
+    def __init__(self, config: EncoderConfig) -> None:
+        super().__init__()
+        timm = import_timm()
+        kwargs: dict = {"pretrained": False, "num_classes": 0, "global_pool": ""}
+        if config.weights is not None:
+            if not Path(config.weights).is_file():
+                from occbench.errors import UsageError
+
+                raise UsageError(f"{config.weights}: encoder weights file not found")
+            kwargs.update(pretrained=True, pretrained_cfg_overlay={"file": str(config.weights)})
+        self.original_model = timm.create_model(config.name, **kwargs)
+        self.skip_stages = config.skip_stages
+        blocks = self.original_model.blocks
+        self.channels: tuple[int, ...] = (
+            3, *(self._stage_channels(blocks[i]) for i in config.skip_stages),
+            self.original_model.conv_head.out_channels,
+        )
+
+    @staticmethod
+    def _stage_channels(stage: nn.Module) -> int:
+        """Output channels of a stage: its last block's point-wise projection (``conv_pwl``, or the
+        ``conv_pw`` of a depthwise-separable block)."""
+        last = list(stage.children())[-1]
+        conv = getattr(last, "conv_pwl", None)
+        if conv is None:
+            conv = getattr(last, "conv_pw")
+        return int(conv.out_channels)
+
+    def forward(self, x: torch.Tensor) -> list[torch.Tensor]:
+        """The six feature maps used by the decoder."""
+        m = self.original_model
+        feats = [x]
+        y = m.bn1(m.conv_stem(x))  # timm's bn1 includes the activation (act1 in geffnet)
+        stage_out = []
+        for stage in m.blocks:
+            y = stage(y)
+            stage_out.append(y)
+        feats.extend(stage_out[i] for i in self.skip_stages)
+        feats.append(m.conv_head(y))  # before bn2/act2, as the official encoder's features[11]
+        return feats
+
+
+class UpSampleBN(nn.Module):
+    """Resize to the skip (bilinear, align_corners=True), concat, (conv3x3-BN-LeakyReLU) x2."""
+
+    def __init__(self, skip_input: int, output_features: int) -> None:
+        super().__init__()
+        self._net = nn.Sequential(
+            nn.Conv2d(skip_input, output_features, kernel_size=3, stride=1, padding=1),
+            nn.BatchNorm2d(output_features), nn.LeakyReLU(),
+            nn.Conv2d(output_features, output_features, kernel_size=3, stride=1, padding=1),
+            nn.BatchNorm2d(output_features), nn.LeakyReLU(),
+        )
+
+    def forward(self, x: torch.Tensor, skip: torch.Tensor) -> torch.Tensor:
+        up = F.interpolate(x, size=skip.shape[-2:], mode="bilinear", align_corners=True)
+        return self._net(torch.cat([up, skip], dim=1))
+
+
+class DecoderBN(nn.Module):
+    """The official 2D decoder; returns ``{"1_1", "1_2", "1_4", "1_8", "1_16"}`` with ``out_features``."""
+
+    def __init__(self, encoder_channels: tuple[int, ...], num_features: int, out_features: int,
+                 conv2_padding: int = 1) -> None:
+        super().__init__()
+        c_in, c2, c4, c8, c16, c_head = encoder_channels
+        nf = num_features
+        self.conv2 = nn.Conv2d(c_head, nf, kernel_size=1, stride=1, padding=conv2_padding)
+        self.up16 = UpSampleBN(nf + c16, nf // 2)
+        self.up8 = UpSampleBN(nf // 2 + c8, nf // 4)
+        self.up4 = UpSampleBN(nf // 4 + c4, nf // 8)
+        self.up2 = UpSampleBN(nf // 8 + c2, nf // 16)
+        self.up1 = UpSampleBN(nf // 16 + c_in, nf // 32)
+        self.resize_output_1_1 = nn.Conv2d(nf // 32, out_features, kernel_size=1)
+        self.resize_output_1_2 = nn.Conv2d(nf // 16, out_features, kernel_size=1)
+        self.resize_output_1_4 = nn.Conv2d(nf // 8, out_features, kernel_size=1)
+        self.resize_output_1_8 = nn.Conv2d(nf // 4, out_features, kernel_size=1)
+        self.resize_output_1_16 = nn.Conv2d(nf // 2, out_features, kernel_size=1)
+
+    def forward(self, feats: list[torch.Tensor]) -> dict[str, torch.Tensor]:
+        x_in, x2, x4, x8, x16, x_head = feats
+        d0 = self.conv2(x_head)
+        x_1_16 = self.up16(d0, x16)
+        x_1_8 = self.up8(x_1_16, x8)
+        x_1_4 = self.up4(x_1_8, x4)
+        x_1_2 = self.up2(x_1_4, x2)
+        x_1_1 = self.up1(x_1_2, x_in)
+        return {"1_1": self.resize_output_1_1(x_1_1), "1_2": self.resize_output_1_2(x_1_2),
+                "1_4": self.resize_output_1_4(x_1_4), "1_8": self.resize_output_1_8(x_1_8),
+                "1_16": self.resize_output_1_16(x_1_16)}
+
+
+class UNet2D(nn.Module):
+    """Encoder + decoder: image (B, 3, H, W), ImageNet-normalised -> dict of (B, out_features, H/s, W/s).
+
+    Args:
+        encoder: which EfficientNet.
+        out_features: channels of every output scale (200 in the paper).
+        num_features: decoder width ``nf`` (official: the head's 2560 channels); None = the head's width.
+        conv2_padding: 1 for MonoScene, 0 for ISO.
+    """
+
+    def __init__(self, encoder: EncoderConfig, out_features: int, num_features: int | None = None,
+                 conv2_padding: int = 1) -> None:
+        super().__init__()
+        self.encoder = Encoder(encoder)
+        nf = num_features or self.encoder.channels[-1]
+        self.decoder = DecoderBN(self.encoder.channels, nf, out_features, conv2_padding)
+
+    def forward(self, img: torch.Tensor) -> dict[str, torch.Tensor]:
+        return self.decoder(self.encoder(img))

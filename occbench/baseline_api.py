@@ -1,0 +1,183 @@
+"""The contract a baseline fulfils so that ``occbench run-baseline NAME`` can run it (torch-free).
+
+occbench never imports a baseline by name: a baseline package declares an entry point in the group
+``occbench.baselines`` whose target is an object satisfying :class:`BaselineSpec` (the ``SPEC`` of
+``occbench_baselines.prior`` / ``.monoscene`` / ``.iso``). The CLI lists the entry points, loads the one
+asked for, builds a :class:`RunOptions` and calls ``spec.run(options)``, which returns the result dict
+(the schema of :mod:`occbench.results`) after writing ``<out>/results.json``.
+
+Baseline-specific switches (ISO's ``--depth-source``, ``--fusion``, ...) travel in
+``RunOptions.overrides`` as ``key -> value`` strings, given on the command line as ``--set key=value``.
+A spec declares the keys it understands in :attr:`BaselineSpec.options` (name -> :class:`ExtraOption`),
+so that unknown keys are refused with a one-line error before any work starts (:func:`check_overrides`).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from importlib.metadata import entry_points
+from pathlib import Path
+from typing import Any, Protocol, runtime_checkable
+
+from occbench.errors import UsageError
+
+#: the entry-point group baselines register under (pyproject.toml)
+ENTRY_POINT_GROUP = "occbench.baselines"
+
+
+@dataclass(frozen=True)
+class ExtraOption:
+    """A baseline-specific switch accepted through ``--set key=value``.
+
+    Attributes:
+        help: one line shown by ``occbench run-baseline NAME --help-options``.
+        default: the value used when the key is not given (as a string, parsed by the baseline).
+        choices: allowed values, or empty for free text.
+    """
+
+    help: str
+    default: str | None = None
+    choices: tuple[str, ...] = ()
+
+
+@dataclass
+class RunOptions:
+    """Everything one ``run-baseline`` invocation asks for.
+
+    Attributes:
+        dataset: dataset registry name (default ``synth-occscannet``, generated on first use).
+        data_root: ground-truth root; None = the dataset's environment variable / synthetic default.
+        preset: ``cpu`` (small, minutes on 2 cores) or ``paper`` (the published configuration).
+        train_fraction: fraction in (0, 1] of the training frames, a seeded deterministic subset.
+        epochs: number of training epochs; None = the preset's.
+        weights: a checkpoint to load instead of training (``.ckpt`` with a ``state_dict``).
+        out: output directory (``results.json``, ``predictions/``, ``checkpoints/``); None = the default
+            ``runs/<name>-<dataset>-<preset>-seed<seed>``.
+        device: ``cpu`` or ``cuda``.
+        seed: the seed of every random choice (subset, initialisation, shuffling, augmentation).
+        overrides: baseline-specific ``key -> value`` strings (``--set key=value``).
+    """
+
+    dataset: str = "synth-occscannet"
+    data_root: Path | None = None
+    preset: str = "cpu"
+    train_fraction: float = 1.0
+    epochs: int | None = None
+    weights: Path | None = None
+    out: Path | None = None
+    device: str = "cpu"
+    seed: int = 0
+    overrides: dict[str, str] = field(default_factory=dict)
+
+    def output_dir(self, baseline: str) -> Path:
+        """``out`` if given, else ``runs/<baseline>-<dataset>-<preset>-seed<seed>`` (train fraction if < 1)."""
+        if self.out is not None:
+            return Path(self.out)
+        frac = "" if self.train_fraction >= 1.0 else f"-frac{self.train_fraction:g}"
+        return Path("runs") / f"{baseline}-{self.dataset}-{self.preset}{frac}-seed{self.seed}"
+
+    def validate(self) -> None:
+        """Raise :class:`UsageError` listing every inconsistent option."""
+        problems = []
+        if not 0.0 < self.train_fraction <= 1.0:
+            problems.append(f"--train-fraction must be in (0, 1], got {self.train_fraction}")
+        if self.epochs is not None and self.epochs < 0:
+            problems.append(f"--epochs must be >= 0, got {self.epochs}")
+        if self.device not in ("cpu", "cuda") and not self.device.startswith("cuda:"):
+            problems.append(f"--device must be cpu or cuda, got {self.device!r}")
+        if self.weights is not None and not Path(self.weights).is_file():
+            problems.append(f"{self.weights}: weights file not found")
+        if problems:
+            raise UsageError(problems)
+
+
+@runtime_checkable
+class BaselineSpec(Protocol):
+    """What an ``occbench.baselines`` entry point must provide.
+
+    Attributes:
+        name: the name used on the command line (``monoscene``).
+        description: one line for ``occbench run-baseline --list``.
+        presets: preset names the baseline accepts (the first is the default).
+        options: the ``--set`` keys it accepts.
+        requires_torch: True when ``run`` needs the ``baselines`` extra.
+    """
+
+    name: str
+    description: str
+    presets: tuple[str, ...]
+    options: Mapping[str, ExtraOption]
+    requires_torch: bool
+
+    def run(self, options: RunOptions) -> dict[str, Any]:
+        """Train (or load ``options.weights``), predict the eval split, score it, write ``results.json``.
+
+        Returns the result dict (schema of :mod:`occbench.results`). Raises :class:`OccbenchError`
+        subclasses for bad input; never prints (progress bars go to stderr through tqdm).
+        """
+        ...
+
+
+def parse_overrides(pairs: list[str] | tuple[str, ...]) -> dict[str, str]:
+    """Parse ``["key=value", ...]`` (``--set`` arguments) into a dict; later keys win.
+
+    Raises:
+        UsageError: an item without ``=`` or with an empty key (all such items listed).
+    """
+    out: dict[str, str] = {}
+    problems = []
+    for item in pairs:
+        key, sep, value = item.partition("=")
+        key = key.strip()
+        if not sep or not key:
+            problems.append(f"--set {item!r}: expected key=value")
+            continue
+        out[key] = value.strip()
+    if problems:
+        raise UsageError(problems)
+    return out
+
+
+def check_overrides(spec: BaselineSpec, overrides: Mapping[str, str]) -> None:
+    """Refuse keys the spec does not declare and values outside declared choices (one line each)."""
+    problems = []
+    for key, value in overrides.items():
+        opt = spec.options.get(key)
+        if opt is None:
+            known = ", ".join(sorted(spec.options)) or "none"
+            problems.append(f"--set {key}={value}: unknown option for baseline {spec.name!r} (known: {known})")
+        elif opt.choices and value not in opt.choices:
+            problems.append(f"--set {key}={value}: must be one of {', '.join(opt.choices)}")
+    if problems:
+        raise UsageError(problems)
+
+
+def available_baselines() -> dict[str, Any]:
+    """Installed baseline entry points, ``name -> EntryPoint`` (not loaded: loading may import torch)."""
+    return {ep.name: ep for ep in entry_points(group=ENTRY_POINT_GROUP)}
+
+
+def load_baseline(name: str) -> BaselineSpec:
+    """Load the ``SPEC`` of baseline ``name`` through its entry point.
+
+    Raises:
+        UsageError: unknown name (listing the installed ones), or the baseline's dependencies (torch)
+            are not installed ("install occbench[baselines]").
+    """
+    eps = available_baselines()
+    if name not in eps:
+        known = ", ".join(sorted(eps)) or "none (install occbench[baselines])"
+        raise UsageError(f"unknown baseline {name!r}; installed: {known}")
+    try:
+        spec = eps[name].load()
+    except ModuleNotFoundError as exc:
+        missing = exc.name or str(exc)
+        raise UsageError(f"baseline {name!r} needs {missing!r}: install occbench[baselines]") from None
+    if not isinstance(spec, BaselineSpec):
+        raise UsageError(f"baseline {name!r}: entry point {eps[name].value} is not a BaselineSpec")
+    return spec
+
+
+__all__ = ["ENTRY_POINT_GROUP", "BaselineSpec", "ExtraOption", "RunOptions", "available_baselines",
+           "check_overrides", "load_baseline", "parse_overrides"]

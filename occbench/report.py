@@ -1,0 +1,306 @@
+"""Comparison tables (markdown, CSV, LaTeX booktabs) and PNG plots from any set of result files.
+
+Pure functions: :func:`comparison_table` returns text; :func:`per_class_bars_png` and
+:func:`data_scaling_png` return PNG bytes (matplotlib, headless Agg canvas); only :func:`write_plots`
+writes files (atomically). Tables follow the ISO paper's layout: method, IoU, the 11 class IoUs, mIoU,
+all x100 with 2 decimals, the best value of each column in bold.
+
+Results are comparable only when their protocol fingerprints (protocol semantics + frame list) are equal;
+a set of results with different fingerprints is refused unless ``allow_mixed`` is set, and then every row
+names its protocol and nothing is set in bold (a "best" across protocols would be meaningless).
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from occbench.errors import ResultError
+from occbench.io_utils import atomic_write_bytes
+from occbench.labels import CLASS_COLORS, CLASS_NAMES
+from occbench.results import load_result, verify_result
+
+SEMANTIC = CLASS_NAMES[1:]
+#: (key, header) of the numeric columns, in table order
+COLUMNS: tuple[tuple[str, str], ...] = (("iou", "IoU"), *((c, c) for c in SEMANTIC), ("miou", "mIoU"))
+
+
+@dataclass(frozen=True)
+class ReportEntry:
+    """One result file with the label it is shown under.
+
+    ``label`` is the ``method`` of a ``meta.json`` next to the file, else ``extra.method`` of the result,
+    else the file name (its folder's name for ``results.json``). Incomplete results are marked ``(partial)``. ``training_fraction`` comes from the same places
+    (``training_data_fraction`` / ``extra.train_fraction``), default 1.
+    """
+
+    path: Path
+    result: dict[str, Any]
+    label: str
+    training_fraction: float
+
+    @property
+    def protocol_name(self) -> str:
+        """Name of the protocol the result was scored with."""
+        return str(self.result["protocol"]["name"])
+
+    @property
+    def fingerprint(self) -> str:
+        """Protocol fingerprint (semantics hash + frame-list hash)."""
+        return str(self.result["protocol"].get("fingerprint"))
+
+    def percent(self, key: str) -> float:
+        """A score x100: ``iou``, ``miou``, ``precision``, ``recall`` or a class name."""
+        if key in ("iou", "miou", "precision", "recall"):
+            return 100.0 * float(self.result[key])
+        return 100.0 * float(self.result["per_class_iou"][key])
+
+
+def _describe(path: Path, result: dict[str, Any]) -> tuple[str, float]:
+    extra = result.get("extra") or {}
+    # a generic file name (results.json) says nothing: its folder names the run
+    label: str = extra.get("method") or (path.parent.resolve().name if path.stem == "results" else path.stem)
+    fraction = extra.get("train_fraction", extra.get("training_data_fraction", 1.0))
+    meta_path = path.parent / "meta.json"
+    if meta_path.is_file():
+        try:
+            meta = json.loads(meta_path.read_text())
+            label = meta.get("method", label)
+            fraction = meta.get("training_data_fraction", fraction)
+        except (OSError, json.JSONDecodeError):
+            pass  # a broken meta.json is the leaderboard's business; the result itself is still usable
+    try:
+        fraction = float(fraction)
+    except (TypeError, ValueError):
+        fraction = 1.0
+    return label, fraction
+
+
+def load_report_entries(paths: Sequence[str | Path]) -> list[ReportEntry]:
+    """Load and verify result files.
+
+    Raises:
+        ResultError: one line per problem over all files (unreadable, numbers not following from the
+            confusion matrix).
+    """
+    problems: list[str] = []
+    entries: list[ReportEntry] = []
+    for raw in paths:
+        path = Path(raw)
+        try:
+            result = load_result(path)
+        except ResultError as exc:
+            problems.extend(exc.problems)
+            continue
+        found = verify_result(result, str(path))
+        if not isinstance(result.get("protocol"), dict) or "name" not in result["protocol"]:
+            found.append(f"{path}: no protocol name")
+        if found:
+            problems.extend(found)
+            continue
+        label, fraction = _describe(path, result)
+        if result.get("complete") is not True or result.get("shard"):
+            label += f" (partial: {result.get('n_frames')}/{result.get('n_frames_expected')} frames)"
+        entries.append(ReportEntry(path=path, result=result, label=label, training_fraction=fraction))
+    if problems:
+        raise ResultError(problems)
+    return entries
+
+
+def check_comparable(entries: Sequence[ReportEntry]) -> list[str]:
+    """Problems when ``entries`` were scored under different protocol fingerprints (empty = comparable)."""
+    prints = {e.fingerprint for e in entries}
+    if len(prints) <= 1:
+        return []
+    return [f"{e.path}: protocol {e.protocol_name} (fingerprint {e.fingerprint})" for e in entries] + [
+        "results of different protocols or frame lists are not comparable; pass --allow-mixed to tabulate them "
+        "anyway (rows marked with their protocol, no best-per-column bold)"]
+
+
+def _best(entries: Sequence[ReportEntry], key: str) -> set[int]:
+    """Indices of the rows holding the best value of a column at the displayed rounding (ties all bold)."""
+    shown = [round(e.percent(key), 2) for e in entries]
+    top = max(shown)
+    return {i for i, v in enumerate(shown) if v == top}
+
+
+def _latex_escape(text: str) -> str:
+    for a, b in (("\\", r"\textbackslash{}"), ("&", r"\&"), ("%", r"\%"), ("_", r"\_"), ("#", r"\#"),
+                 ("$", r"\$"), ("{", r"\{"), ("}", r"\}"), ("^", r"\^{}"), ("~", r"\~{}")):
+        text = text.replace(a, b)
+    return text
+
+
+def comparison_table(entries: Sequence[ReportEntry], *, fmt: str = "markdown", allow_mixed: bool = False) -> str:
+    """The comparison table of ``entries`` as ``markdown``, ``csv`` or ``latex`` (booktabs).
+
+    Raises:
+        ResultError: different protocol fingerprints without ``allow_mixed``; unknown format.
+    """
+    if not entries:
+        raise ResultError("no results to tabulate")
+    problems = check_comparable(entries)
+    mixed = bool(problems)
+    if mixed and not allow_mixed:
+        raise ResultError(problems)
+    if fmt == "csv":
+        return _csv(entries)
+    bold = {key: (set() if mixed or len(entries) < 2 else _best(entries, key)) for key, _ in COLUMNS}
+    if fmt == "markdown":
+        return _markdown(entries, bold, mixed)
+    if fmt == "latex":
+        return _latex(entries, bold, mixed)
+    raise ResultError(f"unknown table format {fmt!r} (markdown, csv, latex)")
+
+
+def _markdown(entries: Sequence[ReportEntry], bold: dict[str, set[int]], mixed: bool) -> str:
+    head = ["method", *(["protocol"] if mixed else []), *(h for _, h in COLUMNS)]
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" + "---|" * (len(head) - 1)]
+    for i, e in enumerate(entries):
+        cells = [e.label.replace("|", "/")] + ([f"{e.protocol_name} ⚠"] if mixed else [])
+        for key, _ in COLUMNS:
+            v = f"{e.percent(key):.2f}"
+            cells.append(f"**{v}**" if i in bold[key] else v)
+        lines.append("| " + " | ".join(cells) + " |")
+    protos = sorted({(e.protocol_name, e.fingerprint) for e in entries})
+    note = ("\n⚠ rows scored under different protocols or frame lists: not comparable, not ranked "
+            f"({'; '.join(f'{n} {f}' for n, f in protos)}).\n" if mixed
+            else f"\nAll rows: protocol `{protos[0][0]}`, fingerprint `{protos[0][1]}`; values x100.\n")
+    return "\n".join(lines) + "\n" + note
+
+
+def _latex(entries: Sequence[ReportEntry], bold: dict[str, set[int]], mixed: bool) -> str:
+    ncols = len(COLUMNS)
+    spec = "l" + ("l" if mixed else "") + "c" * ncols
+    head = ["Method", *(["Protocol"] if mixed else []), "IoU",
+            *(rf"\rotatebox{{90}}{{{c}}}" for c in SEMANTIC), "mIoU"]
+    lines = [rf"\begin{{tabular}}{{{spec}}}", r"\toprule", " & ".join(head) + r" \\", r"\midrule"]
+    for i, e in enumerate(entries):
+        cells = [_latex_escape(e.label)] + ([_latex_escape(e.protocol_name)] if mixed else [])
+        for key, _ in COLUMNS:
+            v = f"{e.percent(key):.2f}"
+            cells.append(rf"\textbf{{{v}}}" if i in bold[key] else v)
+        lines.append(" & ".join(cells) + r" \\")
+    lines += [r"\bottomrule", r"\end{tabular}"]
+    if mixed:
+        lines.append("% WARNING: rows scored under different protocols; not comparable")
+    return "\n".join(lines) + "\n"
+
+
+def _csv(entries: Sequence[ReportEntry]) -> str:
+    buf = io.StringIO()
+    writer = csv.writer(buf, lineterminator="\n")
+    writer.writerow(["method", "result_file", "protocol", "fingerprint", "n_frames", "complete",
+                     "training_fraction", "iou", "precision", "recall", *SEMANTIC, "miou"])
+    for e in entries:
+        writer.writerow([e.label, str(e.path), e.protocol_name, e.fingerprint, e.result.get("n_frames"),
+                         e.result.get("complete"), e.training_fraction,
+                         *(f"{e.percent(k):.4f}" for k in ("iou", "precision", "recall", *SEMANTIC, "miou"))])
+    return buf.getvalue()
+
+
+# ------------------------------------------------------------------------------------------------ plots
+
+
+def _figure(width: float, height: float) -> Any:
+    # the object-oriented API with an Agg canvas: no pyplot, no display, no global state
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=(width, height), dpi=110)
+    FigureCanvasAgg(fig)
+    return fig
+
+
+def _png(fig: Any) -> bytes:
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png")
+    return buf.getvalue()
+
+
+def per_class_bars_png(entries: Sequence[ReportEntry]) -> bytes:
+    """Grouped bars: per-class IoU (and mIoU) in %, one bar colour per method; class names in their colour."""
+    import numpy as np
+
+    keys = [*SEMANTIC, "miou"]
+    fig = _figure(max(8.0, 0.9 * len(keys) + 0.25 * len(entries) * len(keys) / 3), 4.6)
+    ax = fig.add_subplot(1, 1, 1)
+    x = np.arange(len(keys))
+    width = 0.8 / max(1, len(entries))
+    cmap = [("#4c72b0"), ("#dd8452"), ("#55a868"), ("#c44e52"), ("#8172b3"), ("#937860"), ("#da8bc3"),
+            ("#8c8c8c")]
+    for i, e in enumerate(entries):
+        vals = [e.percent(k) for k in keys]
+        ax.bar(x - 0.4 + width * (i + 0.5), vals, width, label=f"{e.label} ({e.protocol_name})",
+               color=cmap[i % len(cmap)])
+    ax.set_xticks(x)
+    ax.set_xticklabels([k if k != "miou" else "mIoU" for k in keys], rotation=45, ha="right")
+    for tick, key in zip(ax.get_xticklabels(), keys, strict=True):
+        if key != "miou":
+            rgb = CLASS_COLORS[CLASS_NAMES.index(key)]
+            tick.set_color(tuple(c / 255 * 0.8 for c in rgb))  # darkened: light colours stay readable
+            tick.set_fontweight("bold")
+    ax.set_ylabel("IoU (%)")
+    ax.set_ylim(0, 100)
+    ax.grid(axis="y", alpha=0.3)
+    ax.set_title("Per-class IoU")
+    ax.legend(fontsize=8, loc="upper right")
+    fig.tight_layout()
+    return _png(fig)
+
+
+def scaling_series(entries: Sequence[ReportEntry]) -> dict[str, list[tuple[float, float, float]]]:
+    """``label -> [(training fraction, IoU %, mIoU %), ...]`` sorted by fraction, for labels with >1 fraction."""
+    by_label: dict[str, list[tuple[float, float, float]]] = {}
+    for e in entries:
+        by_label.setdefault(e.label, []).append((e.training_fraction, e.percent("iou"), e.percent("miou")))
+    return {k: sorted(v) for k, v in sorted(by_label.items()) if len({f for f, _, _ in v}) > 1}
+
+
+def data_scaling_png(series: dict[str, list[tuple[float, float, float]]]) -> bytes:
+    """Training fraction (%) against IoU (dashed) and mIoU (solid), one colour per method."""
+    fig = _figure(6.4, 4.2)
+    ax = fig.add_subplot(1, 1, 1)
+    colours = ["#4c72b0", "#dd8452", "#55a868", "#c44e52", "#8172b3"]
+    for i, (label, points) in enumerate(series.items()):
+        xs = [100 * f for f, _, _ in points]
+        c = colours[i % len(colours)]
+        ax.plot(xs, [m for _, _, m in points], "-o", color=c, label=f"{label} mIoU")
+        ax.plot(xs, [u for _, u, _ in points], "--s", color=c, label=f"{label} IoU")
+    ax.set_xscale("log")
+    ticks = sorted({100 * f for points in series.values() for f, _, _ in points})
+    ax.set_xticks(ticks)
+    ax.set_xticklabels([f"{t:g} %" for t in ticks])
+    ax.minorticks_off()
+    ax.set_xlabel("training data (% of the train split, log scale)")
+    ax.set_ylabel("score (%)")
+    ax.set_ylim(0, 100)
+    ax.grid(alpha=0.3, which="both")
+    ax.set_title("Data scaling")
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    return _png(fig)
+
+
+def write_plots(entries: Sequence[ReportEntry], plot_dir: str | Path, *, allow_mixed: bool = False) -> list[Path]:
+    """Write ``per_class_iou.png`` and, when some method has several training fractions, ``data_scaling.png``.
+
+    Raises:
+        ResultError: different protocols without ``allow_mixed``.
+    """
+    problems = check_comparable(entries)
+    if problems and not allow_mixed:
+        raise ResultError(problems)
+    out_dir = Path(plot_dir)
+    written = [out_dir / "per_class_iou.png"]
+    atomic_write_bytes(written[0], per_class_bars_png(entries))
+    series = scaling_series(entries)
+    if series:
+        written.append(out_dir / "data_scaling.png")
+        atomic_write_bytes(written[-1], data_scaling_png(series))
+    return written

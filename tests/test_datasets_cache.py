@@ -1,0 +1,135 @@
+"""Ground-truth cache: packs on first pass, memory-maps later, invalidates on source change, rebuilds corrupt."""
+
+from __future__ import annotations
+
+import json
+import os
+import pickle
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from datasets_fixtures import occscannet_record, random_occ_target, write_occscannet
+from occbench.datasets.cache import cache_key, clear_cache, default_cache_root, iter_targets
+from occbench.datasets.occscannet import OccScanNetReader
+
+IDS = [f"scene{s:04d}_00/{f:05d}" for s in range(2) for f in range(3)]
+
+
+@pytest.fixture()
+def root(tmp_path: Path) -> Path:
+    frames = {fid: occscannet_record(random_occ_target(i)) for i, fid in enumerate(IDS)}
+    write_occscannet(tmp_path / "data", frames, {"val_subscenes.txt": IDS}, media=False)
+    return tmp_path / "data"
+
+
+class CountingReader(OccScanNetReader):
+    """Counts how many targets are read from the sources."""
+
+    def __init__(self, root: Path) -> None:
+        super().__init__(root)
+        self.loads = 0
+
+    def load_target(self, frame_id: str) -> np.ndarray:
+        self.loads += 1
+        return super().load_target(frame_id)
+
+
+def _entries(cache: Path) -> list[str]:
+    return sorted(p.name for p in (cache / "gt").iterdir())
+
+
+def test_first_pass_packs_later_passes_mmap(root: Path, tmp_path: Path) -> None:
+    cache = tmp_path / "cache"
+    reader = CountingReader(root)
+    first = [(fid, t.copy()) for fid, t in iter_targets(reader, IDS, cache_dir=cache)]
+    assert [fid for fid, _ in first] == IDS and reader.loads == len(IDS)
+    for i, (_, t) in enumerate(first):
+        assert np.array_equal(t, random_occ_target(i))
+    names = _entries(cache)
+    assert len(names) == 2 and {Path(n).suffix for n in names} == {".npy", ".json"}  # no pickle, no tmp
+    packed = np.load(cache / "gt" / [n for n in names if n.endswith(".npy")][0], allow_pickle=False)
+    assert packed.shape == (len(IDS), 60, 60, 36) and packed.dtype == np.uint8
+    second = list(iter_targets(reader, IDS, cache_dir=cache))
+    assert reader.loads == len(IDS), "warm pass must not read the sources"
+    for (fid, t), (fid1, t1) in zip(second, first):
+        assert fid == fid1 and np.array_equal(t, t1)
+        assert not t.flags.writeable
+
+
+def test_changed_source_invalidates(root: Path, tmp_path: Path) -> None:
+    cache = tmp_path / "cache"
+    reader = CountingReader(root)
+    list(iter_targets(reader, IDS, cache_dir=cache))
+    key_before = cache_key(reader, IDS)
+    pkl = root / "gathered_data" / "scene0001_00" / "00002.pkl"
+    new_target = random_occ_target(99)
+    pkl.write_bytes(pickle.dumps(occscannet_record(new_target)))
+    st = pkl.stat()
+    os.utime(pkl, ns=(st.st_atime_ns, st.st_mtime_ns + 1_000_000))  # make sure mtime_ns differs
+    assert cache_key(reader, IDS) != key_before
+    loads = reader.loads
+    got = dict((fid, t.copy()) for fid, t in iter_targets(reader, IDS, cache_dir=cache))
+    assert reader.loads == loads + len(IDS), "rebuilt from the sources"
+    assert np.array_equal(got[IDS[-1]], new_target)
+    # a different frame list or a different root is a different key
+    assert cache_key(reader, IDS[:3]) != cache_key(reader, IDS)
+
+
+def test_corrupt_cache_is_never_trusted(root: Path, tmp_path: Path) -> None:
+    cache = tmp_path / "cache"
+    reader = CountingReader(root)
+    list(iter_targets(reader, IDS, cache_dir=cache))
+    npy = next((cache / "gt").glob("*.npy"))
+    # flip bytes inside frame 3's data: the CRC check catches it, the frame comes from its source
+    raw = bytearray(npy.read_bytes())
+    offset = len(raw) - (len(IDS) - 3) * 60 * 60 * 36 + 1000
+    raw[offset:offset + 10] = bytes([7] * 10)
+    npy.write_bytes(bytes(raw))
+    got = [(fid, t.copy()) for fid, t in iter_targets(reader, IDS, cache_dir=cache)]
+    for i, (_, t) in enumerate(got):
+        assert np.array_equal(t, random_occ_target(i))
+    assert not list((cache / "gt").iterdir()), "corrupt entry removed"
+    list(iter_targets(reader, IDS, cache_dir=cache))  # rebuilt
+    assert len(_entries(cache)) == 2
+    # truncated array and garbage index: rebuilt, correct
+    npy = next((cache / "gt").glob("*.npy"))
+    npy.write_bytes(npy.read_bytes()[:5000])
+    loads = reader.loads
+    got = [t.copy() for _, t in iter_targets(reader, IDS, cache_dir=cache)]
+    assert reader.loads == loads + len(IDS) and np.array_equal(got[0], random_occ_target(0))
+    index = next((cache / "gt").glob("*.json"))
+    index.write_text("{not json")
+    got = [t.copy() for _, t in iter_targets(reader, IDS, cache_dir=cache)]
+    assert np.array_equal(got[5], random_occ_target(5))
+    assert json.loads(index.read_text())["frame_ids"] == IDS
+
+
+def test_interrupted_first_pass_leaves_nothing(root: Path, tmp_path: Path) -> None:
+    cache = tmp_path / "cache"
+    reader = CountingReader(root)
+    it = iter_targets(reader, IDS, cache_dir=cache)
+    next(it)
+    it.close()
+    assert _entries(cache) == []
+    # a missing source fails loudly and leaves no entry
+    (root / "gathered_data" / "scene0000_00" / "00001.pkl").unlink()
+    with pytest.raises(Exception, match="00001.pkl"):
+        list(iter_targets(reader, IDS, cache_dir=cache))
+    assert _entries(cache) == []
+
+
+def test_default_cache_root_from_env(monkeypatch: pytest.MonkeyPatch, tmp_path: Path, root: Path) -> None:
+    monkeypatch.setenv("OCCBENCH_CACHE", str(tmp_path / "envcache"))
+    assert default_cache_root() == tmp_path / "envcache"
+    list(iter_targets(OccScanNetReader(root), IDS))
+    assert len(list((tmp_path / "envcache" / "gt").iterdir())) == 2
+    assert clear_cache() == 2
+
+
+def test_unwritable_cache_still_streams(root: Path, tmp_path: Path) -> None:
+    blocker = tmp_path / "file"
+    blocker.write_text("x")  # a file where the cache folder should be
+    got = [fid for fid, _ in iter_targets(OccScanNetReader(root), IDS, cache_dir=blocker)]
+    assert got == IDS

@@ -1,0 +1,294 @@
+"""Tests of submissions/ metadata, the leaderboard renderer and `occbench leaderboard render [--check]`."""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+import shutil
+from pathlib import Path
+from typing import Any
+
+import pytest
+from click.testing import CliRunner
+
+from occbench.cli import cli
+from occbench.errors import SubmissionError
+from occbench.leaderboard import (
+    HEADER,
+    build_leaderboard,
+    check_leaderboard,
+    collect_entries,
+    consistency_gap,
+    render_leaderboard,
+)
+from occbench.results import write_result
+from occbench.submission_meta import load_meta, parse_meta, parse_reported
+
+REPO = Path(__file__).resolve().parents[1]
+SUBMISSIONS = REPO / "submissions"
+
+_spec = importlib.util.spec_from_file_location("make_historic", REPO / "tests/data/historic/make_historic.py")
+assert _spec is not None and _spec.loader is not None
+make_historic = importlib.util.module_from_spec(_spec)
+_spec.loader.exec_module(make_historic)
+
+FRAMES = ["scene0000_00/00000", "scene0000_00/00010", "scene0001_00/00020"]
+
+
+def _meta(**over: Any) -> dict[str, Any]:
+    meta = {"method": "Test method", "paper": None, "venue": None, "year": None, "code_url": None,
+            "input_modality": "rgb", "pretrained_depth_prior": None, "extra_data": [],
+            "training_data_fraction": 1.0, "protocol": "occscannet-embodiedocc-mini", "protocol_verified": True,
+            "dataset": "occscannet", "split": "val", "source": "reproduced"}
+    meta.update(over)
+    return meta
+
+
+def _write_entry(root: Path, slug: str, meta: dict[str, Any], result: dict[str, Any] | None = None,
+                 reported: dict[str, Any] | None = None) -> Path:
+    folder = root / slug
+    folder.mkdir(parents=True)
+    (folder / "meta.json").write_text(json.dumps(meta))
+    if result is not None:
+        write_result(result, folder / "results.json")
+    if reported is not None:
+        (folder / "reported.json").write_text(json.dumps(reported))
+    return folder
+
+
+def _result(**kw: Any) -> dict[str, Any]:
+    return make_historic.build_result("occscannet-embodiedocc-mini", "occscannet", "val", FRAMES,
+                                      make_historic.frame_confusions(3, 11), **kw)
+
+
+@pytest.fixture()
+def board(tmp_path: Path) -> tuple[Path, Path]:
+    """A submissions dir with one reproduced and one reported entry, and its rendered LEADERBOARD.md."""
+    subs = tmp_path / "submissions"
+    _write_entry(subs, "repro", _meta(), result=_result())
+    shutil.copytree(SUBMISSIONS / "nyuv2-ndc-scene", subs / "nyuv2-ndc-scene")
+    out = tmp_path / "LEADERBOARD.md"
+    res = CliRunner().invoke(cli, ["leaderboard", "render", "--submissions", str(subs), "--out", str(out)])
+    assert res.exit_code == 0, res.output
+    return subs, out
+
+
+def _check(subs: Path, out: Path) -> Any:
+    return CliRunner().invoke(cli, ["leaderboard", "render", "--check", "--submissions", str(subs), "--out", str(out)])
+
+
+# ------------------------------------------------------------------------------------------- metadata
+
+
+def test_every_shipped_entry_is_valid() -> None:
+    collected = collect_entries(SUBMISSIONS)
+    assert collected.problems == []
+    assert len(collected.rows) >= 20
+
+
+def test_meta_refuses_unknown_missing_and_mistyped_fields(tmp_path: Path) -> None:
+    data = _meta(colour="red", year="2024")
+    del data["split"]
+    with pytest.raises(SubmissionError) as err:
+        parse_meta(data, tmp_path / "x" / "meta.json")
+    text = "\n".join(err.value.problems)
+    assert "unknown field 'colour'" in text
+    assert "missing field 'split'" in text
+    assert "field 'year' must be int/null" in text
+    assert all("meta.json" in p for p in err.value.problems)
+
+
+def test_meta_value_rules(tmp_path: Path) -> None:
+    with pytest.raises(SubmissionError, match="training_data_fraction"):
+        parse_meta(_meta(training_data_fraction=1.5), tmp_path / "meta.json")
+    with pytest.raises(SubmissionError, match="reported_in"):
+        parse_meta(_meta(source="reported"), tmp_path / "meta.json")
+    with pytest.raises(SubmissionError, match="must name its protocol"):
+        parse_meta(_meta(protocol=None, protocol_verified=False), tmp_path / "meta.json")
+    with pytest.raises(SubmissionError, match="must be bool"):
+        parse_meta(_meta(protocol_verified=1), tmp_path / "meta.json")
+
+
+def test_reported_values_must_be_strings_as_printed(tmp_path: Path) -> None:
+    with pytest.raises(SubmissionError, match="written as a string"):
+        parse_reported({"miou": 29.03}, tmp_path / "reported.json")
+    with pytest.raises(SubmissionError, match="exactly the 11 classes"):
+        parse_reported({"miou": "29.03", "per_class_iou": {"wall": "1.00"}}, tmp_path / "reported.json")
+
+
+# ----------------------------------------------------------------------------------------- consistency
+
+
+def _classes(values: list[str]) -> dict[str, str]:
+    names = ["ceiling", "floor", "wall", "window", "chair", "bed", "sofa", "table", "tvs", "furniture", "objects"]
+    return dict(zip(names, values, strict=True))
+
+
+def test_consistency_gap_bound_follows_printed_decimals(tmp_path: Path) -> None:
+    rep = parse_reported({"miou": "10.00", "per_class_iou": _classes(["10.00"] * 11)}, tmp_path / "r.json")
+    gap, bound = consistency_gap(rep)  # type: ignore[misc]
+    assert gap == pytest.approx(0.0)
+    assert bound == pytest.approx(0.01)
+    rep = parse_reported({"miou": "10.00", "per_class_iou": _classes(["10.0"] * 11)}, tmp_path / "r.json")
+    assert consistency_gap(rep)[1] == pytest.approx(0.055)  # type: ignore[index]
+    rep = parse_reported({"miou": "10.00", "per_class_iou": _classes(["10.00"] * 11),
+                          "per_class_printed_decimals": 1}, tmp_path / "r.json")
+    assert consistency_gap(rep)[1] == pytest.approx(0.055)  # type: ignore[index]
+
+
+def test_only_the_known_inconsistent_rows_are_flagged() -> None:
+    rows = collect_entries(SUBMISSIONS).rows
+    flagged = {r.meta.slug for r in rows if r.inconsistency}
+    assert flagged == {"nyuv2-ndc-scene", "occscannet-roboocc"}
+    ndc = next(r for r in rows if r.meta.slug == "nyuv2-ndc-scene")
+    assert "29.580" in (ndc.inconsistency or "") and "29.03" in (ndc.inconsistency or "")
+
+
+# ---------------------------------------------------------------------------------------------- render
+
+
+def test_committed_leaderboard_is_up_to_date() -> None:
+    assert check_leaderboard(SUBMISSIONS, REPO / "LEADERBOARD.md") == []
+
+
+def test_render_is_pure_and_marks_sources() -> None:
+    text = build_leaderboard(SUBMISSIONS)
+    assert text == build_leaderboard(SUBMISSIONS)
+    assert text.startswith(HEADER) and "do not edit" in HEADER
+    assert "reported: ISO paper Table 2 (tab:perf_nyu)" in text
+    assert "29.03 ⚠" in text  # NDC-Scene flagged in the table
+    assert "## NYUv2: protocol `nyuv2`" in text and "## Occ-ScanNet: protocol `occscannet-embodiedocc`" in text
+    assert "Unknown (255) voxels are **ignored**" in text and "**scored as empty**" in text
+    assert "### Data scaling: Occ-ScanNet, protocol `occscannet`" in text
+    assert "| ISO | reported: ISO paper Table 5 (tab:data_scale) | 10 % | 21.79 | 9.57 |" in text
+    assert "? unverified protocol" in text  # TPVFormer's 'S-EO?'
+    assert "‡" in text  # ISO / MonoScene printed in mixed-protocol tables
+
+
+def test_protocols_are_never_ranked_together() -> None:
+    text = build_leaderboard(SUBMISSIONS)
+    # each table restarts its ranks: the S-ISO ISO row is rank 1 of its own table, although S-EO rows score higher
+    section = text.split("## Occ-ScanNet: protocol `occscannet`\n", 1)[1].split("\n## ", 1)[0]
+    assert "| 1 | ISO |" in section
+    ranked = [line.split(" | ")[:2] for line in section.splitlines() if line[:3] in ("| 1", "| 2", "| 3", "| -")]
+    assert ranked == [["| 1", "ISO"], ["| 2", "MonoScene*"]]
+
+
+def test_ranking_sorted_by_miou_with_floor_last(tmp_path: Path) -> None:
+    subs = tmp_path / "s"
+    _write_entry(subs, "a", _meta(method="Weak"), result=_result())
+    strong_cms = make_historic.frame_confusions(3, 12, scale=4000)
+    _write_entry(subs, "b", _meta(method="Strong"), result=make_historic.build_result(
+        "occscannet-embodiedocc-mini", "occscannet", "val", FRAMES, strong_cms))
+    floor_cms = make_historic.frame_confusions(3, 13, absent=(1, 2, 3, 4, 5, 6, 7, 8, 9, 10))
+    _write_entry(subs, "c", _meta(method="prior", floor=True), result=make_historic.build_result(
+        "occscannet-embodiedocc-mini", "occscannet", "val", FRAMES, floor_cms))
+    rows = collect_entries(subs).rows
+    text = render_leaderboard(rows)
+    body = [line for line in text.splitlines() if line.startswith("| ") and "reproduced here" in line]
+    assert [line.split(" | ")[1] for line in body] == sorted(
+        ["Strong", "Weak"], key=lambda m: -next(r.miou_value for r in rows if r.meta.method == m)) + ["prior"]
+    assert body[-1].startswith("| floor | prior |")
+
+
+def test_scaling_table_for_reproduced_fractions(tmp_path: Path) -> None:
+    subs = tmp_path / "s"
+    _write_entry(subs, "full", _meta(method="ISO"), result=_result())
+    _write_entry(subs, "tenth", _meta(method="ISO", training_data_fraction=0.1), result=_result())
+    text = build_leaderboard(subs)
+    assert "### Data scaling" in text
+    assert "| ISO | reproduced here (`submissions/tenth`, 3 frames) | 10 % |" in text
+    assert "| ISO | reproduced here (`submissions/full`, 3 frames) | 100 % |" in text
+
+
+# ----------------------------------------------------------------------------------------------- check
+
+
+def test_check_passes_when_fresh(board: tuple[Path, Path]) -> None:
+    res = _check(*board)
+    assert res.exit_code == 0, res.output
+
+
+def test_check_fails_when_stale(board: tuple[Path, Path]) -> None:
+    subs, out = board
+    out.write_text(out.read_text() + "hand edit\n")
+    res = _check(subs, out)
+    assert res.exit_code == 2
+    assert "stale" in res.output and "Traceback" not in res.output
+
+
+def test_check_fails_when_missing(board: tuple[Path, Path]) -> None:
+    subs, out = board
+    out.unlink()
+    res = _check(subs, out)
+    assert res.exit_code == 2 and "missing" in res.output
+
+
+def test_check_fails_when_numbers_do_not_follow_from_the_matrix(board: tuple[Path, Path]) -> None:
+    subs, out = board
+    path = subs / "repro" / "results.json"
+    data = json.loads(path.read_text())
+    data["miou"] += 0.01
+    path.write_text(json.dumps(data))
+    res = _check(subs, out)
+    assert res.exit_code == 2
+    lines = [line for line in res.output.splitlines() if line.startswith("error:")]
+    assert any("results.json: miou" in line and "does not follow from the confusion matrix" in line
+               for line in lines)
+
+
+def test_check_fails_on_protocol_semantics_change(board: tuple[Path, Path]) -> None:
+    subs, out = board
+    path = subs / "repro" / "results.json"
+    write_result(_result(semantics_hash="0123456789abcdef"), path)
+    res = _check(subs, out)
+    assert res.exit_code == 2
+    assert "semantics hash '0123456789abcdef' does not match the current protocol file" in res.output
+
+
+@pytest.mark.parametrize(("kw", "message"), [
+    ({"complete": False, "n_frames_expected": 2375}, "incomplete result (3 of 2375 expected frames)"),
+    ({"shard": {"index": 0, "count": 2}}, "partial (shard) result"),
+])
+def test_check_fails_on_incomplete_or_partial(board: tuple[Path, Path], kw: dict[str, Any], message: str) -> None:
+    subs, out = board
+    write_result(_result(**kw), subs / "repro" / "results.json")
+    res = _check(subs, out)
+    assert res.exit_code == 2
+    assert message in res.output
+
+
+def test_check_lists_every_problem_one_line_each(board: tuple[Path, Path]) -> None:
+    subs, out = board
+    write_result(_result(complete=False, semantics_hash="ffffffffffffffff"), subs / "repro" / "results.json")
+    (subs / "nyuv2-ndc-scene" / "meta.json").write_text(json.dumps({**json.loads(
+        (subs / "nyuv2-ndc-scene" / "meta.json").read_text()), "bogus": 1}))
+    res = _check(subs, out)
+    assert res.exit_code == 2
+    errors = [line for line in res.output.splitlines() if line.startswith("error:")]
+    assert len(errors) >= 4  # hash, incomplete, unknown field, stale
+    assert any("unknown field 'bogus'" in e for e in errors)
+
+
+def test_render_refuses_invalid_entries_and_writes_nothing(tmp_path: Path) -> None:
+    subs = tmp_path / "s"
+    _write_entry(subs, "repro", _meta(), result=_result(complete=False, n_frames_expected=99))
+    out = tmp_path / "LB.md"
+    res = CliRunner().invoke(cli, ["leaderboard", "render", "--submissions", str(subs), "--out", str(out)])
+    assert res.exit_code == 2
+    assert "incomplete result" in res.output
+    assert not out.exists()
+
+
+def test_missing_result_file_is_named(tmp_path: Path) -> None:
+    subs = tmp_path / "s"
+    _write_entry(subs, "repro", _meta())
+    collected = collect_entries(subs)
+    assert len(collected.problems) == 1 and "repro/results.json" in collected.problems[0]
+
+
+def test_load_meta_names_the_file(tmp_path: Path) -> None:
+    (tmp_path / "e").mkdir()
+    (tmp_path / "e" / "meta.json").write_text("{not json")
+    with pytest.raises(SubmissionError, match=r"e/meta.json: not readable JSON"):
+        load_meta(tmp_path / "e")
