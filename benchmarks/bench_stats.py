@@ -18,6 +18,7 @@ import numpy as np
 
 from occbench.breakdowns import BreakdownAccumulator
 from occbench.datasets.base import Frame
+from occbench.geometry import vox2pix
 from occbench.metrics import confusion_matrix, scores_from_confusion
 from occbench.protocol import load_protocol
 from occbench.results import encode_frame_confusions, scores_dict
@@ -119,7 +120,8 @@ def main() -> None:
 
     def result(cms: np.ndarray) -> dict:
         return {"protocol": {**proto.summary(), "fingerprint": proto.fingerprint(frame_ids)},
-                "per_frame": {"frame_ids": frame_ids, "scene_ids": scene_ids, "confusion": encode_frame_confusions(cms)},
+                "per_frame": {"frame_ids": frame_ids, "scene_ids": scene_ids,
+                              "confusion": encode_frame_confusions(cms)},
                 **scores_dict(cms.sum(axis=0))}
 
     a, b = result(cms_a), result(cms_b)
@@ -142,8 +144,14 @@ def main() -> None:
     for _ in range(args.breakdown_frames):
         confusion_matrix(pred, gt)
     t_cm = (time.perf_counter() - t0) / args.breakdown_frames
-    print(f"breakdown per frame: {1e3 * t_bd:.2f} ms  (confusion matrix alone {1e3 * t_cm:.3f} ms; "
-          f"{t_bd / t_cm:.0f}x); {args.frames} frames -> {t_bd * args.frames:.0f} s")
+    frame = reader.load_frame("x/0")
+    t0 = time.perf_counter()
+    for _ in range(args.breakdown_frames):
+        vox2pix(frame.cam_pose, frame.cam_k, frame.voxel_origin)
+    t_proj = (time.perf_counter() - t0) / args.breakdown_frames
+    print(f"breakdown per frame: {1e3 * t_bd:.2f} ms, of which occbench.geometry.vox2pix {1e3 * t_proj:.2f} ms "
+          f"(confusion matrix alone {1e3 * t_cm:.3f} ms; breakdown/confusion {t_bd / t_cm:.0f}x); "
+          f"{args.frames} frames -> {t_bd * args.frames:.0f} s")
     t_dict, _ = timed(acc.to_dict)
     print(f"breakdown to_dict ({len(acc.scene_cms)} scenes): {1e3 * t_dict:.1f} ms")
 

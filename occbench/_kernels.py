@@ -93,8 +93,9 @@ if HAVE_NUMBA:
 
     @njit(cache=True, nogil=True)
     def _confusion_general(pred: np.ndarray, gt: np.ndarray, n_classes: int, ignore_id: int,
-                           out: np.ndarray) -> int:
-        """Direct loop for any integer dtypes into ``out`` (n_classes, n_classes) int64; returns a flag."""
+                           out: np.ndarray, unknown: np.ndarray) -> int:
+        """Direct loop for any integer dtypes into ``out`` (n_classes, n_classes) and ``unknown``
+        (n_classes,) int64 (predictions on ``gt == ignore_id`` voxels); returns a flag."""
         flag = 0
         for i in range(pred.shape[0]):
             p = np.int64(pred[i])
@@ -103,6 +104,7 @@ if HAVE_NUMBA:
                 continue
             g = np.int64(gt[i])
             if g == ignore_id:
+                unknown[p] += 1
                 continue
             if g < 0 or g >= n_classes:
                 flag |= 2
@@ -150,6 +152,22 @@ def confusion(pred: np.ndarray, gt: np.ndarray, n_classes: int, ignore_id: int) 
         ValueError: shapes differ, a prediction is outside ``[0, n_classes)``, or a GT value is neither a
             class nor ``ignore_id``.
     """
+    return confusion_split(pred, gt, n_classes, ignore_id)[0]
+
+
+def confusion_split(pred: np.ndarray, gt: np.ndarray, n_classes: int,
+                    ignore_id: int) -> tuple[np.ndarray, np.ndarray]:
+    """The confusion matrix over voxels with ``gt != ignore_id``, and the predictions on the others.
+
+    Returns ``(cm, unknown)``: ``cm`` as :func:`confusion`; ``unknown[p]`` = number of voxels with
+    ``gt == ignore_id`` predicted ``p`` (int64, length ``n_classes``). ``cm`` with ``unknown`` added to row
+    ``empty_id`` is the matrix of the ground truth with ignore remapped to empty (ISO's 255 -> 0), in the
+    same single pass; ``unknown.sum()`` is the number of masked voxels under the ignore policy.
+
+    Raises:
+        ValueError: shapes differ, a prediction is outside ``[0, n_classes)``, or a GT value is neither a
+            class nor ``ignore_id``.
+    """
     pred = np.asarray(pred)
     gt = np.asarray(gt)
     if pred.shape != gt.shape:
@@ -157,7 +175,7 @@ def confusion(pred: np.ndarray, gt: np.ndarray, n_classes: int, ignore_id: int) 
     if pred.dtype.kind not in "iub" or gt.dtype.kind not in "iub":
         raise ValueError(f"integer arrays expected, got pred {pred.dtype} and gt {gt.dtype}")
     if not HAVE_NUMBA:
-        return confusion_numpy(pred, gt, n_classes, ignore_id)
+        return confusion_numpy(pred, gt, n_classes, ignore_id), _unknown_numpy(pred, gt, n_classes, ignore_id)
     p = np.ascontiguousarray(pred).reshape(-1)
     g = np.ascontiguousarray(gt).reshape(-1)
     if p.dtype == np.uint8 and g.dtype == np.uint8 and _fast_path_ok(n_classes, ignore_id):
@@ -166,15 +184,32 @@ def confusion(pred: np.ndarray, gt: np.ndarray, n_classes: int, ignore_id: int) 
         flag = _confusion_u8x8(p[:n_main].view(np.uint64), g[:n_main].view(np.uint64), n_classes, ignore_id,
                                hist)
         cm = hist[: n_classes * n_classes].reshape(n_classes, n_classes).copy()
+        unknown = hist[_unknown_codes(n_classes, ignore_id)]
         if n_main < p.shape[0]:  # the last < 8 voxels
-            flag |= _confusion_general(p[n_main:], g[n_main:], n_classes, ignore_id, cm)
+            flag |= _confusion_general(p[n_main:], g[n_main:], n_classes, ignore_id, cm, unknown)
         _raise_flag(flag, n_classes, ignore_id)
-        return cm
+        return cm, unknown
     if p.dtype == np.bool_:
         p = p.view(np.uint8)
     if g.dtype == np.bool_:
         g = g.view(np.uint8)
     out = np.zeros((n_classes, n_classes), dtype=np.int64)
-    flag = _confusion_general(p, g, n_classes, ignore_id, out)
+    unknown = np.zeros(n_classes, dtype=np.int64)
+    flag = _confusion_general(p, g, n_classes, ignore_id, out, unknown)
     _raise_flag(flag, n_classes, ignore_id)
-    return out
+    return out, unknown
+
+
+@functools.cache
+def _unknown_codes_tuple(n_classes: int, ignore_id: int) -> tuple[int, ...]:
+    return tuple((ignore_id * n_classes + p) % 256 for p in range(n_classes))
+
+
+def _unknown_codes(n_classes: int, ignore_id: int) -> np.ndarray:
+    """Byte codes of (gt = ignore_id, pred = p) for p in 0..n_classes-1 (the fast path's sentinel bins)."""
+    return np.array(_unknown_codes_tuple(n_classes, ignore_id), dtype=np.intp)
+
+
+def _unknown_numpy(pred: np.ndarray, gt: np.ndarray, n_classes: int, ignore_id: int) -> np.ndarray:
+    p = np.asarray(pred).ravel()[np.asarray(gt).ravel() == ignore_id].astype(np.int64)
+    return np.bincount(p, minlength=n_classes).astype(np.int64)

@@ -125,7 +125,7 @@ class BreakdownAccumulator:
         self.stored_axis_order: tuple[str, str, str] = tuple(  # type: ignore[assignment]
             getattr(reader, "stored_axis_order", None) or protocol.axis_order)
         transform = protocol.gt_axes_transform
-        self.gt_axes_transform: tuple[int, int, int] = tuple(transform) if transform else (0, 1, 2)  # type: ignore[assignment]
+        self.gt_axes_transform: tuple[int, ...] = tuple(transform) if transform else (0, 1, 2)
         # world axis (0 = X, 1 = Y, 2 = Z) held by each evaluation-grid axis
         stored_world_axes = tuple("xyz".index(a) for a in self.stored_axis_order)
         self.eval_world_axes = tuple(stored_world_axes[t] for t in self.gt_axes_transform)
@@ -151,11 +151,13 @@ class BreakdownAccumulator:
         self.total = np.zeros(c2, dtype=np.int64)
         self.scene_cms: dict[str, np.ndarray] = {}
         self.scene_frames: dict[str, int] = {}
-        self.scene_floor_m2: dict[str, float] = {}
+        self.scene_floor_columns: dict[str, int] = {}
         self.n_frames = 0
         self.n_frames_without_depth = 0
         self.floor_id = protocol.classes.index("floor") if "floor" in protocol.classes else None
-        self._visibility_lut = np.array([VISIBILITY_GROUPS.index(name) for name in VISIBILITY_NAMES], dtype=np.int64)
+        # geometry's visibility codes -> index in VISIBILITY_GROUPS (our print order)
+        self._visibility_lut = np.array([VISIBILITY_GROUPS.index(name) for name in VISIBILITY_NAMES],
+                                        dtype=np.int64)
 
     def to_eval_grid(self, world_flat: np.ndarray) -> np.ndarray:
         """A per-voxel map in world enumeration order (N,) -> the protocol's evaluation grid (C order)."""
@@ -219,12 +221,15 @@ class BreakdownAccumulator:
         self.scene_cms[scene] = self.scene_cms.get(scene, 0) + frame_cm
         self.scene_frames[scene] = self.scene_frames.get(scene, 0) + 1
         if self.floor_id is not None:
-            columns = np.any(np.asarray(gt_eval) == self.floor_id, axis=self.height_axis)
-            area = float(np.count_nonzero(columns)) * VOXEL_SIZE * VOXEL_SIZE
-            self.scene_floor_m2[scene] = max(self.scene_floor_m2.get(scene, 0.0), area)
+            columns = int(np.count_nonzero(np.any(np.asarray(gt_eval) == self.floor_id, axis=self.height_axis)))
+            self.scene_floor_columns[scene] = max(self.scene_floor_columns.get(scene, 0), columns)
         self.n_frames += 1
         if frame.depth is None:
             self.n_frames_without_depth += 1
+
+    def floor_area_m2(self, scene: str) -> float:
+        """The room-size proxy of ``scene``: its largest count of GT floor columns x 0.08^2 m^2."""
+        return self.scene_floor_columns.get(scene, 0) * VOXEL_SIZE * VOXEL_SIZE
 
     def _groups(self, names: list[str], cms: np.ndarray) -> dict[str, Any]:
         n = self.n_classes
@@ -233,13 +238,13 @@ class BreakdownAccumulator:
     def to_dict(self) -> dict[str, Any]:
         """The ``result["breakdowns"]`` object (fractions in [0, 1]; matrices rows = GT)."""
         n = self.n_classes
-        scenes = list(self.scene_cms)
+        scenes = sorted(self.scene_cms)  # sorted: the same for an unsharded run and merged shards
         scene_cms = (np.stack([self.scene_cms[s].reshape(n, n) for s in scenes]) if scenes
                      else np.zeros((0, n, n), dtype=np.int64))
         room_groups = np.zeros((len(self.room_names), n * n), dtype=np.int64)
         room_scene_counts = [0] * len(self.room_names)
         for s in scenes:
-            band = int(np.searchsorted(self.room_edges, self.scene_floor_m2.get(s, 0.0), side="right"))
+            band = int(np.searchsorted(self.room_edges, self.floor_area_m2(s), side="right"))
             room_groups[band] += self.scene_cms[s]
             room_scene_counts[band] += 1
         room = self._groups(self.room_names, room_groups)
@@ -250,7 +255,8 @@ class BreakdownAccumulator:
                                     epsilon=self.protocol.class_iou_epsilon) for cm in scene_cms]
         present = [miou_present(cm, self.protocol) for cm in scene_cms]
         per_scene = [{"scene": s, "n_frames": self.scene_frames[s], "miou": sc["miou"], "miou_present": p,
-                      "iou": sc["iou"], "floor_area_m2": round(self.scene_floor_m2.get(s, 0.0), 4)}
+                      "iou": sc["iou"], "floor_columns": self.scene_floor_columns.get(s, 0),
+                      "floor_area_m2": self.floor_area_m2(s)}
                      for s, sc, p in zip(scenes, scene_scores, present, strict=True)]
         ranked = sorted((e for e in per_scene if e["miou_present"] is not None),
                         key=lambda e: (e["miou_present"], e["scene"]))
@@ -288,6 +294,58 @@ class BreakdownAccumulator:
                 "worst_by": "miou_present (mean IoU over the classes 1..11 present in the scene's GT)",
             },
         }
+
+
+def merge_breakdowns(parts: Sequence[dict[str, Any]], protocol: Protocol,
+                     origins: Sequence[str] | None = None) -> dict[str, Any]:
+    """Merge the ``breakdowns`` of shard results of one evaluation into those of the whole run.
+
+    Group and scene matrices add; a scene seen in several shards keeps its largest floor-column count, so
+    the room-size bands come out as in an unsharded run (tested).
+
+    Raises:
+        ResultError: the parts use different band edges or tolerances, or are malformed.
+    """
+    from occbench.errors import ResultError
+    from occbench.results import decode_frame_confusions
+
+    origins = list(origins) if origins is not None else [f"<breakdowns {i}>" for i in range(len(parts))]
+    if not parts:
+        raise ResultError("no breakdowns to merge")
+    first = parts[0]
+    settings = lambda b: (b["visibility"]["tolerance_m"], b["distance"]["edges_m"],  # noqa: E731
+                          b["height"]["edges_m"], b["room_size"]["edges_m2"])
+    try:
+        acc = BreakdownAccumulator(protocol, None, distance_edges_m=first["distance"]["edges_m"],
+                                   height_edges_m=first["height"]["edges_m"],
+                                   room_edges_m2=first["room_size"]["edges_m2"],
+                                   visibility_tolerance_m=first["visibility"]["tolerance_m"],
+                                   n_worst=max(len(first["scenes"]["worst"]), 10))
+        problems = [f"{o}: breakdown settings {settings(b)} differ from {origins[0]}'s {settings(first)}"
+                    for b, o in zip(parts, origins, strict=True) if settings(b) != settings(first)]
+        if problems:
+            raise ResultError(problems)
+        n = acc.n_classes
+        for b in parts:
+            for partition, names in (("visibility", acc.visibility_names), ("distance", acc.distance_names),
+                                     ("height", acc.height_names)):
+                groups = b[partition]["groups"]
+                acc._cms[partition] += np.stack([np.asarray(groups[name]["confusion_matrix"], dtype=np.int64)
+                                                 .reshape(n * n) for name in names])
+            acc.total += np.asarray(b["confusion_matrix"], dtype=np.int64).reshape(n * n)
+            acc.n_frames += int(b["n_frames"])
+            acc.n_frames_without_depth += int(b["visibility"]["n_frames_without_depth"])
+            per_scene = b["scenes"]["per_scene"]
+            cms = decode_frame_confusions(b["scenes"]["confusion"], len(per_scene), n)
+            for entry, cm in zip(per_scene, cms, strict=True):
+                scene = entry["scene"]
+                acc.scene_cms[scene] = acc.scene_cms.get(scene, 0) + cm.reshape(n * n)
+                acc.scene_frames[scene] = acc.scene_frames.get(scene, 0) + int(entry["n_frames"])
+                acc.scene_floor_columns[scene] = max(acc.scene_floor_columns.get(scene, 0),
+                                                     int(entry["floor_columns"]))
+    except (KeyError, TypeError, ValueError) as exc:
+        raise ResultError(f"malformed breakdowns ({type(exc).__name__}: {exc})") from None
+    return acc.to_dict()
 
 
 # --------------------------------------------------------------------------------------------------------

@@ -32,7 +32,7 @@ import numpy as np
 from occbench import __version__
 from occbench.datasets import DatasetReader, dataset_info, list_datasets, open_dataset, resolve_root
 from occbench.errors import DataError, OccbenchError, ResultError, SubmissionError, UsageError
-from occbench.metrics import confusion_matrix
+from occbench.metrics import confusion_matrix, confusion_matrix_with_unknown
 from occbench.protocol import Protocol, frame_list_hash, load_protocol
 from occbench.results import SCHEMA_VERSION, decode_frame_confusions, encode_frame_confusions, scores_dict
 from occbench.results import verify_result
@@ -317,6 +317,10 @@ def evaluate(
             _score_frame(runs, item, target, root)
         if progress is not None:
             progress(done, total)
+    if targets is not None:
+        # run the iterator to its end: the cache publishes its entry after the last frame
+        for tid, _ in targets:
+            raise DataError(f"{root}: ground-truth cache returned an unrequested frame {tid}")
     if problems:
         raise SubmissionError(problems)
     return [_build_result(run, dataset, shard) for run in runs]
@@ -371,21 +375,36 @@ def _score_frame(runs: list[_ProtocolRun], item: _Loaded, target: np.ndarray | N
         if pos is None:
             continue
         proto = run.protocol
-        gt = proto.prepare_gt(target)
-        if gt.shape != item.pred.shape:
-            raise DataError(f"{root}: target of frame {item.frame_id} has shape {gt.shape} under protocol "
-                            f"{proto.name}, expected {tuple(proto.grid_shape)}")
+        wants_gt = run.breakdown is not None or (run.axis_check is not None and run.axis_frames < AXIS_CHECK_FRAMES)
         try:
-            cm = confusion_matrix(item.pred, gt, n_classes=proto.n_classes, ignore_id=proto.ignore_id)
+            if proto.gt_axes_transform is None and not wants_gt:
+                # one kernel pass does prepare_gt's remap: for "as_empty" the predictions on unknown voxels
+                # become the empty row (ISO: 255 -> 0), for "ignore" they are the masked voxels
+                if target.shape != item.pred.shape:
+                    raise DataError(f"{root}: target of frame {item.frame_id} has shape {target.shape}, "
+                                    f"expected {tuple(proto.grid_shape)} (protocol {proto.name})")
+                cm, unknown = confusion_matrix_with_unknown(item.pred, target, n_classes=proto.n_classes,
+                                                            ignore_id=proto.ignore_id)
+                if proto.unknown_policy == "as_empty":
+                    cm[proto.empty_id] += unknown
+                else:
+                    run.voxels_masked += int(unknown.sum())
+                gt = None
+            else:
+                gt = proto.prepare_gt(target)
+                if gt.shape != item.pred.shape:
+                    raise DataError(f"{root}: target of frame {item.frame_id} has shape {gt.shape} under "
+                                    f"protocol {proto.name}, expected {tuple(proto.grid_shape)}")
+                cm = confusion_matrix(item.pred, gt, n_classes=proto.n_classes, ignore_id=proto.ignore_id)
+                run.voxels_masked += int(gt.size - cm.sum())
         except ValueError as exc:  # GT values outside the classes: the data, not the submission
             raise DataError(f"{root}: frame {item.frame_id}: {exc}") from None
         assert run.cms is not None  # noqa: S101
         run.cms[pos] = cm
         run.digests[pos] = item.digest
-        run.voxels_masked += int(gt.size - cm.sum())
-        if run.breakdown is not None:
+        if gt is not None and run.breakdown is not None:
             run.breakdown.add(item.frame_id, item.pred, gt)
-        if run.axis_check is not None and run.axis_frames < AXIS_CHECK_FRAMES:
+        if gt is not None and run.axis_check is not None and run.axis_frames < AXIS_CHECK_FRAMES:
             run.axis_check.add(item.pred, gt)
             run.axis_frames += 1
 
@@ -537,7 +556,7 @@ def merge_results(results: Sequence[dict[str, Any]], origins: Sequence[str] | No
         "n_frames": n_total,
         "n_frames_expected": first["n_frames_expected"],
         "shard": None,
-        **scores_dict(cm, list(first["per_class_iou"]), empty_id=proto["empty_id"],
+        **scores_dict(cm, proto["classes"], empty_id=proto["empty_id"],
                       miou_classes=proto["miou_classes"], epsilon=proto["epsilon"]),
         "voxels_scored": int(cm.sum()),
         "voxels_masked": int(sum(int(r["voxels_masked"]) for r, _ in shards)),
@@ -549,15 +568,23 @@ def merge_results(results: Sequence[dict[str, Any]], origins: Sequence[str] | No
 
 
 def load_protocol_for_result(result: dict[str, Any]) -> dict[str, Any]:
-    """Scoring constants of a result's protocol (the shipped file when known; MonoScene's defaults else)."""
-    try:
-        proto = load_protocol(result["protocol"]["id"])
-    except OccbenchError:
-        try:
-            proto = load_protocol(result["protocol"]["name"])
-        except OccbenchError:
-            return {"empty_id": 0, "miou_classes": tuple(range(1, 12)), "epsilon": 1e-5}
-    return {"empty_id": proto.empty_id, "miou_classes": proto.miou_classes, "epsilon": proto.class_iou_epsilon}
+    """Scoring constants of a result's protocol: the shipped protocol with the same id and semantics hash,
+    else MonoScene's (class-id order of the canonical names, empty 0, mIoU over 1..11, eps 1e-5).
+
+    A result read back from JSON has its ``per_class_iou`` keys sorted, so the class order cannot come from it.
+    """
+    from occbench.labels import CLASS_NAMES
+    from occbench.protocol import list_protocols
+
+    for proto in map(load_protocol, list_protocols()):
+        if proto.id == result["protocol"]["id"] and proto.semantics_hash() == result["protocol"]["semantics_hash"]:
+            return {"classes": proto.classes, "empty_id": proto.empty_id, "miou_classes": proto.miou_classes,
+                    "epsilon": proto.class_iou_epsilon}
+    names = set(result["per_class_iou"])
+    if names != set(CLASS_NAMES):
+        raise ResultError(f"protocol {result['protocol']['id']!r} is not shipped and its classes are not the "
+                          "canonical 12; cannot re-derive its scores")
+    return {"classes": CLASS_NAMES, "empty_id": 0, "miou_classes": tuple(range(1, 12)), "epsilon": 1e-5}
 
 
 # -------------------------------------------------------------------------------------------- validation

@@ -19,6 +19,7 @@ Per-voxel visibility (:func:`voxel_visibility`) compares ``pix_z`` with the dept
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import lru_cache
 
 import numpy as np
 
@@ -53,6 +54,14 @@ def voxel_indices(grid: tuple[int, int, int] = WORLD_GRID) -> np.ndarray:
     return np.stack([ii.ravel(), jj.ravel(), kk.ravel()], axis=1)
 
 
+@lru_cache(maxsize=4)
+def _float_indices(grid: tuple[int, int, int]) -> np.ndarray:
+    """:func:`voxel_indices` as float64 (read-only, cached: every projection of a grid reuses it)."""
+    idx = voxel_indices(grid).astype(np.float32).astype(np.float64)
+    idx.setflags(write=False)
+    return idx
+
+
 def voxel_centres(voxel_origin: np.ndarray, voxel_size: float = VOXEL_SIZE,
                   grid: tuple[int, int, int] = WORLD_GRID) -> np.ndarray:
     """World coordinates (N, 3) float32 of the voxel centres in world enumeration order.
@@ -60,7 +69,7 @@ def voxel_centres(voxel_origin: np.ndarray, voxel_size: float = VOXEL_SIZE,
     ``c = float32(float64(origin_f32) + size*idx + size*0.5)``, the operation order and precision of
     MonoScene's numba ``TSDFVolume.vox2world`` (float32 origin and indices, Python-float voxel size).
     """
-    idx = voxel_indices(grid).astype(np.float32).astype(np.float64)
+    idx = _float_indices(tuple(int(g) for g in grid))  # type: ignore[arg-type]
     origin = np.asarray(voxel_origin, dtype=np.float32).reshape(1, 3).astype(np.float64)
     size = float(voxel_size)
     return ((origin + size * idx) + size * 0.5).astype(np.float32)

@@ -283,15 +283,16 @@ def _main_table(rows: list[Row]) -> str:
 
 
 def _scaling_rows(rows: list[Row]) -> list[Row]:
-    """Rows of methods with more than one training fraction (same method name and source kind)."""
+    """All rows of the methods that have a row trained on less than 100 % (grouped by method name and
+    source kind, sorted by fraction), so that a reduced-data row is always shown next to its full-data row."""
     by_method: dict[tuple[str, str], list[Row]] = defaultdict(list)
     for r in rows:
         by_method[(r.meta.method, r.meta.source)].append(r)
     out: list[Row] = []
     for key in sorted(by_method):
         group = by_method[key]
-        if len({r.meta.training_data_fraction for r in group}) > 1:
-            out.extend(sorted(group, key=lambda r: r.meta.training_data_fraction))
+        if any(r.meta.training_data_fraction < 1.0 for r in group):
+            out.extend(sorted(group, key=lambda r: (r.meta.training_data_fraction, r.meta.slug)))
     return out
 
 

@@ -51,6 +51,28 @@ def confusion_matrix(
     return _kernels.confusion(pred, gt, n_classes, ignore_id)
 
 
+def confusion_matrix_with_unknown(
+    pred: np.ndarray,
+    gt: np.ndarray,
+    *,
+    n_classes: int = N_CLASSES_DEFAULT,
+    ignore_id: int = 255,
+) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`confusion_matrix` plus the predictions on the ignored voxels, in one pass.
+
+    Returns:
+        ``(cm, unknown)``; ``unknown[p]`` = number of voxels with ``gt == ignore_id`` predicted ``p``. Adding
+        ``unknown`` to row ``empty_id`` of ``cm`` gives the matrix of ISO's Occ-ScanNet protocol, where
+        unknown ground truth is scored as empty (``unknown_policy = "as_empty"``); ``unknown.sum()`` is the
+        number of voxels the ``ignore`` policy masks.
+    """
+    if pred.shape != gt.shape:
+        raise ValueError(f"pred shape {pred.shape} != gt shape {gt.shape}")
+    from occbench import _kernels
+
+    return _kernels.confusion_split(pred, gt, n_classes, ignore_id)
+
+
 @dataclass(frozen=True)
 class SSCScores:
     """Scores derived from a confusion matrix; all fractions in [0, 1]."""

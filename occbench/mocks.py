@@ -96,30 +96,38 @@ def mock_target(like: MockKind, seed: int, *, frac_unknown: float = 0.1) -> np.n
 def make_mock_benchmark(root: str | Path, like: MockKind = "nyuv2", *, n_frames: int = 6,
                         split: str | None = None, seed: int = 0, name: str | None = None,
                         frac_unknown: float = 0.1, packed: bool = False,
-                        expected_frames: int | None = None) -> MockBenchmark:
+                        expected_frames: int | None = None, scenes: int = 3,
+                        distinct_targets: int | None = None) -> MockBenchmark:
     """Write a mock ground-truth root with ``n_frames`` frames in the evaluation split.
 
     Args:
         like: which real dataset (grid, frame ids, protocols) to imitate.
         split: the split name (default: ``test`` for NYUv2, ``val`` for Occ-ScanNet).
         expected_frames: the count the mock protocols expect (default ``n_frames``; larger = partial root).
+        scenes: Occ-ScanNet-style ids are spread over this many scene folders.
+        distinct_targets: when given, targets cycle through this many distinct grids (fast for big mocks).
     """
     root = Path(root)
     name = name or f"mock-{like}"
     split = split or ("test" if like == "nyuv2" else "val")
-    frame_ids = mock_frame_ids(like, n_frames)
+    frame_ids = mock_frame_ids(like, n_frames, scenes=scenes)
+    pool = distinct_targets or n_frames
+    seeds = [seed * 1_000_003 + (i % pool) for i in range(n_frames)]
     (root / "protocols").mkdir(parents=True, exist_ok=True)
     atomic_write_text(root / f"{split}.txt", "".join(f + "\n" for f in frame_ids))
     if packed:
+        made: dict[int, bytes] = {}
         with open(root / "targets.u8", "wb") as fh:
-            for i, _ in enumerate(frame_ids):
-                fh.write(mock_target(like, seed * 1_000_003 + i, frac_unknown=frac_unknown).tobytes())
+            for s in seeds:
+                if s not in made:
+                    made[s] = mock_target(like, s, frac_unknown=frac_unknown).tobytes()
+                fh.write(made[s])
         atomic_write_text(root / "targets.txt", "".join(f + "\n" for f in frame_ids))
     else:
-        for i, fid in enumerate(frame_ids):
+        for s, fid in zip(seeds, frame_ids, strict=True):
             path = root / "targets" / f"{fid}.npy"
             path.parent.mkdir(parents=True, exist_ok=True)
-            np.save(path, mock_target(like, seed * 1_000_003 + i, frac_unknown=frac_unknown))
+            np.save(path, mock_target(like, s, frac_unknown=frac_unknown))
     protocol_paths: list[str] = []
     for base_name in IMITATED_PROTOCOLS[like]:
         raw = dict(load_protocol(base_name).raw)

@@ -34,9 +34,10 @@ COLUMNS: tuple[tuple[str, str], ...] = (("iou", "IoU"), *((c, c) for c in SEMANT
 class ReportEntry:
     """One result file with the label it is shown under.
 
-    ``label`` is the ``method`` of a ``meta.json`` next to the file, else ``extra.method`` of the result,
-    else the file name (its folder's name for ``results.json``). Incomplete results are marked ``(partial)``. ``training_fraction`` comes from the same places
-    (``training_data_fraction`` / ``extra.train_fraction``), default 1.
+    ``label`` is the ``method`` of a ``meta.json`` next to the file, else ``extra.method`` or
+    ``extra.run.baseline`` (written by ``run-baseline``) of the result, else the file name (its folder's name
+    for ``results.json``). Incomplete results are marked ``(partial)``. ``training_fraction`` comes from the same places
+    (``training_data_fraction`` / ``extra.train_fraction`` / ``extra.run.train_fraction``), default 1.
     """
 
     path: Path
@@ -63,9 +64,11 @@ class ReportEntry:
 
 def _describe(path: Path, result: dict[str, Any]) -> tuple[str, float]:
     extra = result.get("extra") or {}
+    run = extra.get("run") if isinstance(extra.get("run"), dict) else {}  # what run-baseline records
     # a generic file name (results.json) says nothing: its folder names the run
-    label: str = extra.get("method") or (path.parent.resolve().name if path.stem == "results" else path.stem)
-    fraction = extra.get("train_fraction", extra.get("training_data_fraction", 1.0))
+    label: str = (extra.get("method") or run.get("baseline")
+                  or (path.parent.resolve().name if path.stem == "results" else path.stem))
+    fraction = extra.get("train_fraction", run.get("train_fraction", extra.get("training_data_fraction", 1.0)))
     meta_path = path.parent / "meta.json"
     if meta_path.is_file():
         try:

@@ -17,8 +17,11 @@ A result is a plain JSON object. Schema version 1 fields:
 ``predictions_digest``        ``sha256:<hex>`` over frame ids and prediction bytes, in frame order
 ``per_frame``                 ``{frame_ids, scene_ids, confusion}``; ``confusion`` is base64 of zlib of
                               int64 little-endian (n_frames, 12, 12), so statistics need no re-scoring
+                              shard results add ``frame_digests``: base64 of the 32-byte per-frame SHA-256
+                              digests, so ``occbench merge`` re-derives the unsharded predictions_digest
 ``checkpoint_selected_on_eval_split``  from the protocol (NYUv2: the val loader is the test set)
 ``ci``, ``breakdowns``        optional (``--ci``, breakdown options)
+``axis_check``                optional: the axis-order check on square grids (``occbench.stats.AxisOrderCheck``)
 ``extra``                     optional free-form, not scored (e.g. the method's run settings)
 ============================  ====================================================================
 

@@ -368,7 +368,6 @@ def compare_results(a: dict[str, Any], b: dict[str, Any], *, n_resamples: int = 
     return out
 
 
-
 # --------------------------------------------------------------------------------------------------------
 # axis-order sanity check
 # --------------------------------------------------------------------------------------------------------
@@ -437,17 +436,17 @@ class AxisOrderCheck:
         given, swapped = self._scores()
         if not (swapped.miou > FAR_RATIO * given.miou and swapped.miou > given.miou + FAR_MARGIN):
             return None
-        others = [p.name for p in protocols_for_dataset(self.protocol.dataset)
-                  if p.gt_axes_transform != self.protocol.gt_axes_transform and p.grid_shape == self.protocol.grid_shape]
+        others = sorted(p.name for p in protocols_for_dataset(self.protocol.dataset)
+                        if p.gt_axes_transform != self.protocol.gt_axes_transform
+                        and tuple(p.grid_shape) == tuple(self.protocol.grid_shape))
         if self.protocol.gt_axes_transform is None:
-            hint = ("the EmbodiedOcc convention swaps GT axes 0 and 1 (protocol occscannet-embodiedocc); "
-                    "transpose the predictions with (1, 0, 2) or score them under that protocol")
+            hint = "they look written in the EmbodiedOcc convention, which swaps GT axes 0 and 1"
         else:
-            hint = (f"protocol {self.protocol.name} follows the EmbodiedOcc convention (GT axes 0 and 1 swapped); "
-                    "predictions in ISO's stored order belong to protocol occscannet, or transpose them "
-                    "with (1, 0, 2)")
+            hint = (f"protocol {self.protocol.name} swaps GT axes 0 and 1 (EmbodiedOcc convention); they look "
+                    "written in ISO's stored order")
+        hint += ": transpose them with (1, 0, 2)"
         if others:
-            hint += f" (same-grid protocols with the other order: {', '.join(sorted(others))})"
+            hint += f" or score them under protocol {' / '.join(others)}"
         return (f"axis order: over the first {self.n_frames} frames the predictions score far better with grid "
                 f"axes 0 and 1 swapped (mIoU {100 * swapped.miou:.2f} vs {100 * given.miou:.2f} as given, "
                 f"IoU {100 * swapped.iou:.2f} vs {100 * given.iou:.2f}); {hint}")
@@ -487,6 +486,16 @@ def format_ci(result: dict[str, Any]) -> str:
     return f"{head}\n\n{table}"
 
 
+def format_axis_check(result: dict[str, Any]) -> str:
+    """One line on ``result["axis_check"]`` (scores x100), with its warning if any; empty when absent."""
+    check = result.get("axis_check") or {}
+    if not check.get("n_frames"):
+        return ""
+    line = (f"axis-order check over {check['n_frames']} frames: mIoU {_pct(check['miou_as_given'])} as given, "
+            f"{_pct(check['miou_axes_swapped'])} with axes 0 and 1 swapped")
+    return f"{line}\nwarning: {check['warning']}" if check.get("warning") else line
+
+
 def format_comparison(comparison: dict[str, Any]) -> str:
     """Markdown table of a :func:`compare_results` output (scores x100, 2 decimals; p-values 4 decimals)."""
     from tabulate import tabulate
@@ -500,7 +509,8 @@ def format_comparison(comparison: dict[str, Any]) -> str:
         rows.append([label, _pct(e["a"]), _pct(e["b"]), f"{100 * e['delta']:+.2f}",
                      f"[{100 * e['ci'][0]:+.2f}, {100 * e['ci'][1]:+.2f}]", f"{e['p_value']:.4f}"])
     head = (f"A = {name_a}\nB = {name_b}\npaired {comparison['method']} over {comparison['n_scenes']} scenes "
-            f"({comparison['n_frames']} frames, {comparison['n_resamples']} resamples, seed {comparison['seed']}); "
+            f"({comparison['n_frames']} frames, {comparison['n_resamples']} resamples, "
+            f"seed {comparison['seed']}); "
             f"delta = A - B, {level:g}% interval")
     table = tabulate(rows, headers=["score", "A", "B", "delta", "interval", "p"], tablefmt="pipe",
                      disable_numparse=True)

@@ -123,25 +123,63 @@ def load_array(source: FrameSource) -> np.ndarray:
     if size == 0:
         raise SubmissionError(f"{where}: empty file")
     if source.kind == "npy":
-        with open(path, "rb") as fh:
-            magic = fh.read(6)
-        if magic != b"\x93NUMPY":  # np.load would take any other file for a pickle
-            raise SubmissionError(f"{where}: not a readable .npy file, corrupt (no NumPy header)")
-        try:
-            arr = np.load(path, allow_pickle=False)
-        except ValueError as exc:
-            if "allow_pickle" in str(exc) or "Object arrays" in str(exc):
-                raise SubmissionError(f"{where}: object array (pickled Python objects are refused); "
-                                      "store an integer array") from None
-            raise SubmissionError(f"{where}: not a readable .npy file, truncated or corrupt ({exc})") from None
-        except (OSError, EOFError) as exc:
-            raise SubmissionError(f"{where}: not a readable .npy file, truncated or corrupt ({exc})") from None
-        if not isinstance(arr, np.ndarray):  # pragma: no cover - np.load of a .npy gives an array
-            raise SubmissionError(f"{where}: not a .npy array")
-        return arr
+        return _load_npy(path, where)
     if source.kind == "npz":
         return _load_npz(path, where)
     return _load_official_pkl(path, where)
+
+
+#: parsed ``.npy`` headers (header bytes -> dtype, shape, Fortran order): a submission's files share one
+_NPY_HEADERS: dict[bytes, tuple[np.dtype, tuple[int, ...], bool]] = {}
+_NPY_MAGIC = b"\x93NUMPY"
+
+
+def _parse_npy_header(header: bytes, where: str) -> tuple[np.dtype, tuple[int, ...], bool]:
+    """dtype, shape and order from a ``.npy`` header dict, with numpy's own (literal, safe) parser."""
+    cached = _NPY_HEADERS.get(header)
+    if cached is not None:
+        return cached
+    import ast
+
+    try:
+        meta = ast.literal_eval(header.decode("latin1"))
+        dtype = np.lib.format.descr_to_dtype(meta["descr"])
+        shape = tuple(int(n) for n in meta["shape"])
+        fortran = bool(meta["fortran_order"])
+    except (ValueError, SyntaxError, KeyError, TypeError) as exc:
+        raise SubmissionError(f"{where}: not a readable .npy file, corrupt header ({exc})") from None
+    if len(_NPY_HEADERS) < 64:
+        _NPY_HEADERS[header] = (dtype, shape, fortran)
+    return dtype, shape, fortran
+
+
+def _load_npy(path: Path, where: str) -> np.ndarray:
+    """Read a ``.npy`` in one read without pickles (as ``np.load(allow_pickle=False)``, with a header cache)."""
+    with open(path, "rb") as fh:
+        data = fh.read()
+    if data[:6] != _NPY_MAGIC:  # np.load would take any other file for a pickle
+        raise SubmissionError(f"{where}: not a readable .npy file, corrupt (no NumPy header)")
+    major = data[6] if len(data) > 6 else 0
+    if major == 1:
+        hlen, start = int.from_bytes(data[8:10], "little"), 10
+    elif major in (2, 3):
+        hlen, start = int.from_bytes(data[8:12], "little"), 12
+    else:
+        raise SubmissionError(f"{where}: not a readable .npy file, truncated or corrupt (format version {major})")
+    header = data[start:start + hlen]
+    if len(header) != hlen:
+        raise SubmissionError(f"{where}: not a readable .npy file, truncated or corrupt (short header)")
+    dtype, shape, fortran = _parse_npy_header(header, where)
+    if dtype.hasobject:
+        raise SubmissionError(f"{where}: object array (pickled Python objects are refused); store an integer array")
+    offset = start + hlen
+    count = int(np.prod(shape, dtype=np.int64))
+    nbytes = count * dtype.itemsize
+    if len(data) - offset < nbytes:
+        raise SubmissionError(f"{where}: not a readable .npy file, truncated or corrupt ({len(data) - offset} of "
+                              f"{nbytes} data bytes)")
+    arr = np.frombuffer(data, dtype=dtype, count=count, offset=offset)
+    return arr.reshape(shape[::-1]).T if fortran else arr.reshape(shape)
 
 
 def _load_npz(path: Path, where: str) -> np.ndarray:

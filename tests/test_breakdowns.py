@@ -239,3 +239,28 @@ def test_format_breakdowns_after_json_round_trip() -> None:
     row = next(line for line in lines if line.startswith("| 1-1.5 m"))
     assert f"{100 * g['miou']:.2f}" in row and f"{100 * g['iou']:.2f}" in row
     assert "Worst scenes of 2" in text
+
+
+def test_merging_shard_breakdowns_equals_the_unsharded_run() -> None:
+    from occbench.breakdowns import merge_breakdowns
+    from occbench.errors import ResultError
+
+    rng = np.random.default_rng(2)
+    frames = [("a/0", *random_frame(rng, WORLD)), ("b/0", *random_frame(rng, WORLD)),
+              ("a/1", *random_frame(rng, WORLD)), ("c/0", *random_frame(rng, WORLD))]
+    for _, _, gt in frames:
+        gt[gt == 2] = 3  # no floor anywhere (small rooms) ...
+    frames[2][2][:, :, 0] = 2  # ... but scene a's second frame has a full floor (large room)
+    frames[0][2][:4, :4, 0] = 2  # and its first a small one: the scene must keep the larger
+    whole, shard0, shard1 = (accumulator("occscannet", depth={"c/0": None}) for _ in range(3))
+    for i, (frame_id, pred, gt) in enumerate(frames):
+        whole.add(frame_id, pred, gt)
+        (shard0 if i in (0, 3) else shard1).add(frame_id, pred, gt)  # scene a spans both shards
+    parts = [json.loads(json.dumps(s.to_dict(), sort_keys=True)) for s in (shard0, shard1)]
+    merged = merge_breakdowns(parts, load_protocol("occscannet"))
+    assert merged == whole.to_dict()
+    assert merged["room_size"]["groups"][">=12 m2"]["n_scenes"] == 1
+    assert merged["room_size"]["groups"]["0-6 m2"]["n_scenes"] == 2
+    parts[1]["distance"]["edges_m"] = [1.0, 2.0]
+    with pytest.raises(ResultError, match="settings"):
+        merge_breakdowns(parts, load_protocol("occscannet"), origins=["s0.json", "s1.json"])

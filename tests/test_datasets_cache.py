@@ -82,7 +82,7 @@ def test_corrupt_cache_is_never_trusted(root: Path, tmp_path: Path) -> None:
     reader = CountingReader(root)
     list(iter_targets(reader, IDS, cache_dir=cache))
     npy = next((cache / "gt").glob("*.npy"))
-    # flip bytes inside frame 3's data: the CRC check catches it, the frame comes from its source
+    # flip bytes inside frame 3's data: the checksum catches it, the frame comes from its source
     raw = bytearray(npy.read_bytes())
     offset = len(raw) - (len(IDS) - 3) * 60 * 60 * 36 + 1000
     raw[offset:offset + 10] = bytes([7] * 10)
@@ -99,7 +99,14 @@ def test_corrupt_cache_is_never_trusted(root: Path, tmp_path: Path) -> None:
     loads = reader.loads
     got = [t.copy() for _, t in iter_targets(reader, IDS, cache_dir=cache)]
     assert reader.loads == loads + len(IDS) and np.array_equal(got[0], random_occ_target(0))
+    npy = next((cache / "gt").glob("*.npy"))
+    npy.write_bytes(npy.read_bytes()[:20])  # not even a whole .npy header
+    got = [t.copy() for _, t in iter_targets(reader, IDS, cache_dir=cache)]
+    assert np.array_equal(got[1], random_occ_target(1))
     index = next((cache / "gt").glob("*.json"))
+    index.write_text(json.dumps({"version": 1, "frame_ids": IDS, "checksums": "x"}))
+    got = [t.copy() for _, t in iter_targets(reader, IDS, cache_dir=cache)]
+    assert np.array_equal(got[2], random_occ_target(2))
     index.write_text("{not json")
     got = [t.copy() for _, t in iter_targets(reader, IDS, cache_dir=cache)]
     assert np.array_equal(got[5], random_occ_target(5))
@@ -133,3 +140,21 @@ def test_unwritable_cache_still_streams(root: Path, tmp_path: Path) -> None:
     blocker.write_text("x")  # a file where the cache folder should be
     got = [fid for fid, _ in iter_targets(OccScanNetReader(root), IDS, cache_dir=blocker)]
     assert got == IDS
+
+
+def test_checksum_sees_flips_and_moves() -> None:
+    from occbench.datasets.cache import _checksum
+
+    target = random_occ_target(0)
+    base = _checksum(target)
+    flipped = target.copy()
+    flipped[10, 20, 30] ^= 1
+    moved = target.copy().reshape(-1)
+    moved[:4], moved[4:8] = target.reshape(-1)[4:8], target.reshape(-1)[:4]
+    assert not np.array_equal(moved, target.reshape(-1))
+    assert _checksum(flipped) != base and _checksum(moved.reshape(target.shape)) != base
+    same_lane = target.copy().reshape(-1)  # words 0 and 4 share a Fletcher lane: the second sum sees the move
+    same_lane[:4], same_lane[16:20] = target.reshape(-1)[16:20], target.reshape(-1)[:4]
+    assert not np.array_equal(same_lane, target.reshape(-1))
+    assert _checksum(same_lane.reshape(target.shape)) != base
+    assert _checksum(target.copy()) == base

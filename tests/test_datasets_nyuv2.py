@@ -180,3 +180,12 @@ def test_real_frame_through_reader(tmp_path: Path) -> None:
     data = safe_load(tmp_path / "base" / "NYUtest" / "NYU0001_0000.pkl")
     assert np.array_equal(data["target_1_4"], frame.target)
     assert np.array_equal(data["cam_pose"], frame.cam_pose)
+
+
+def test_empty_frames_nyu(tmp_path: Path) -> None:
+    root = tmp_path / "nyu"
+    only_empty = np.where(random_raw_labels(5) == 0, 0, 255).astype(np.uint8)
+    write_nyu_raw_frame(root, "NYUtest", "NYU0001_0000", random_raw_labels(5), color=False)
+    write_nyu_raw_frame(root, "NYUtest", "NYU0002_0000", only_empty, color=False)
+    reader = NYUv2Reader(root)
+    assert reader.empty_frames(reader.frame_ids(TEST), cache_dir=tmp_path / "cache") == ["NYU0002_0000"]

@@ -292,3 +292,10 @@ def test_load_meta_names_the_file(tmp_path: Path) -> None:
     (tmp_path / "e" / "meta.json").write_text("{not json")
     with pytest.raises(SubmissionError, match=r"e/meta.json: not readable JSON"):
         load_meta(tmp_path / "e")
+
+
+def test_a_reduced_data_row_alone_still_appears(tmp_path: Path) -> None:
+    subs = tmp_path / "s"
+    _write_entry(subs, "tenth", _meta(method="MonoScene", training_data_fraction=0.1), result=_result())
+    text = build_leaderboard(subs)
+    assert "| MonoScene | reproduced here (`submissions/tenth`, 3 frames) | 10 % |" in text

@@ -11,6 +11,9 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from hypothesis.extra.numpy import arrays
 
 from occbench import _kernels
 from occbench.metrics import SSCConfusion, confusion_matrix, scores_from_confusion
@@ -354,3 +357,53 @@ def test_numpy_fallback_matches_kernel() -> None:
     for _ in range(20):
         pred, gt = random_frames(rng)[0]
         assert np.array_equal(_kernels.confusion_numpy(pred, gt, 12, 255), confusion_matrix(pred, gt))
+
+
+def test_without_numba_the_bincount_fallback_is_used(monkeypatch: pytest.MonkeyPatch) -> None:
+    rng = np.random.default_rng(12)
+    pred, gt = random_frames(rng)[0]
+    fast = confusion_matrix(pred, gt)
+    monkeypatch.setattr(_kernels, "HAVE_NUMBA", False)
+    assert np.array_equal(confusion_matrix(pred, gt), fast)
+    with pytest.raises(ValueError, match="prediction"):
+        confusion_matrix(np.full(4, 12, np.uint8), np.zeros(4, np.uint8))
+
+
+@st.composite
+def frame_pairs(draw: st.DrawFn) -> list[tuple[np.ndarray, np.ndarray]]:
+    n = draw(st.integers(1, 3))
+    size = draw(st.integers(1, 300))
+    labels = st.sampled_from(list(range(12)) + [255])
+    out = []
+    for _ in range(n):
+        gt = draw(arrays(np.uint8, size, elements=labels))
+        pred = draw(arrays(np.uint8, size, elements=st.integers(0, 11)))
+        out.append((pred, gt))
+    return out
+
+
+@settings(max_examples=150, deadline=None)
+@given(frame_pairs())
+def test_property_matches_reference(frames: list[tuple[np.ndarray, np.ndarray]]) -> None:
+    assert_same(occbench_metrics(frames), reference_ssc_metrics(frames))
+    s = occbench_metrics(frames)
+    for key in ("precision", "recall", "iou", "miou"):
+        assert 0.0 <= float(s[key]) <= 1.0  # type: ignore[arg-type]
+
+
+@pytest.mark.parametrize("name", ["nyuv2", "occscannet", "occscannet-mini"])
+def test_fused_unknown_counts_equal_prepare_gt(name: str) -> None:
+    """cm + unknown row (one pass) == the matrix of protocol.prepare_gt(stored), for both unknown policies."""
+    from occbench.metrics import confusion_matrix_with_unknown
+
+    proto = load_protocol(name)
+    rng = np.random.default_rng(13)
+    for dtype in (np.uint8, np.int64):
+        stored = rng.integers(0, 12, proto.grid_shape).astype(np.uint8)
+        stored[rng.random(stored.shape) < 0.25] = 255
+        pred = rng.integers(0, 12, proto.grid_shape).astype(dtype)
+        cm, unknown = confusion_matrix_with_unknown(pred, stored)
+        assert unknown.sum() == (stored == 255).sum()
+        if proto.unknown_policy == "as_empty":
+            cm[proto.empty_id] += unknown
+        assert np.array_equal(cm, confusion_matrix(pred, proto.prepare_gt(stored)))

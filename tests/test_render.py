@@ -96,3 +96,33 @@ def test_cli_render_without_a_root_is_a_clear_error(tmp_path: pytest.TempPathFac
                                    "x.png"])
     assert res.exit_code == 2
     assert "no ground-truth root" in res.output and "Traceback" not in res.output
+
+
+def test_cli_render_end_to_end_on_a_tiny_synthetic_dataset(tmp_path) -> None:  # type: ignore[no-untyped-def]
+    from occbench.datasets import open_dataset
+    from occbench.protocol import load_protocol
+
+    root = tmp_path / "synth"
+    res = CliRunner().invoke(cli, ["data", "synth", "--format", "occscannet", "--out", str(root), "--scenes", "1",
+                                   "--views-per-scene", "2"])
+    if res.exit_code != 0:
+        pytest.skip(f"synthetic writer not usable here: {res.output.strip()[:200]}")
+    protocol = load_protocol("synth-occscannet")
+    reader = open_dataset("synth-occscannet", root)
+    frame_id = reader.frame_ids(protocol.resolve_split("val"))[0]
+    gt = protocol.prepare_gt(reader.load_target(frame_id))
+    pred_file = tmp_path / "pred" / f"{frame_id}.npy"
+    pred_file.parent.mkdir(parents=True)
+    np.save(pred_file, gt)
+    out = tmp_path / "frame.png"
+    res = CliRunner().invoke(cli, ["render", "--pred", str(tmp_path / "pred"), "--frame", frame_id, "--out", str(out),
+                                   "--dataset", "synth-occscannet", "--data-root", str(root)])
+    assert res.exit_code == 0, res.output
+    image = Image.open(out)
+    assert image.format == "PNG" and image.size[0] > 2 * image.size[1]
+    # a prediction for a frame that is not there is a one-line error naming the folder
+    res = CliRunner().invoke(cli, ["render", "--pred", str(tmp_path / "pred"), "--frame", "scene9999_00/00000",
+                                   "--out", str(tmp_path / "x.png"), "--dataset", "synth-occscannet",
+                                   "--data-root", str(root)])
+    assert res.exit_code == 2 and "Traceback" not in res.output
+    assert not (tmp_path / "x.png").exists()

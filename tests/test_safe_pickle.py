@@ -58,6 +58,8 @@ def _hand_written(sentinel: Path) -> dict[str, bytes]:
         "builtins.open": b"cbuiltins\nopen\n(S'" + str(sentinel).encode() + b"'\nS'w'\ntR.",
         "builtins.eval": b"cbuiltins\neval\n(S'open(" + repr(str(sentinel)).encode() + b", \"w\")'\ntR.",
         "builtins.exec": b"cbuiltins\nexec\n(S'import os'\ntR.",
+        # Python-2 spelling: mapped to builtins.eval as pickle's fix_imports does, then refused
+        "__builtin__.eval": b"c__builtin__\neval\n(S'open(" + repr(str(sentinel)).encode() + b", \"w\")'\ntR.",
         "builtins.getattr": b"cbuiltins\ngetattr\n(cbuiltins\nstr\nS'join'\ntR.",
         "subprocess.call": b"csubprocess\ncall\n((S'touch'\nS'" + str(sentinel).encode() + b"'\nltR.",
         "numpy.save": b"cnumpy\nsave\n(S'" + str(sentinel).encode() + b"'\nI1\ntR.",
@@ -170,8 +172,10 @@ def test_occscannet_reader_refuses_payload(tmp_path: Path) -> None:
     assert not sentinel.exists()
 
 
-def test_eval_refuses_official_output_payload(tmp_path: Path) -> None:
+def test_eval_refuses_official_output_payload(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     from occbench.cli import cli
+
+    monkeypatch.setenv("OCCBENCH_CACHE", str(tmp_path / "cache"))
 
     if "eval" not in cli.commands:
         pytest.skip("occbench eval not available")

@@ -375,3 +375,14 @@ def test_cli_compare_and_breakdown(tmp_path) -> None:
     res = runner.invoke(cli, ["breakdown", str(path_a), "--ci", "--n-resamples", "200"])
     assert res.exit_code == 0, res.output
     assert "percentile bootstrap over 8 scenes" in res.output
+
+
+def test_format_axis_check_line() -> None:
+    from occbench.stats import format_axis_check
+
+    assert format_axis_check({}) == ""
+    assert format_axis_check({"axis_check": {"n_frames": 0}}) == ""
+    text = format_axis_check({"axis_check": {"n_frames": 3, "miou_as_given": 0.05, "miou_axes_swapped": 0.3,
+                                             "iou_as_given": 0.1, "iou_axes_swapped": 0.5, "warning": "swap!"}})
+    assert text == ("axis-order check over 3 frames: mIoU 5.00 as given, 30.00 with axes 0 and 1 swapped\n"
+                    "warning: swap!")

@@ -302,3 +302,20 @@ def test_files_with_the_wrong_content_for_their_suffix(tmp_path: Path) -> None:
 def test_object_array_inside_npz_is_refused(tmp_path: Path) -> None:
     np.savez(tmp_path / "NYU0001_0000.npz", a=np.array([None, 1], dtype=object))
     assert any("object array" in p for p in problems_of(tmp_path))
+
+
+def test_npy_reader_agrees_with_numpy_on_layouts(tmp_path: Path) -> None:
+    """Fortran order, big-endian dtypes, format 2.0 headers read exactly as np.load reads them."""
+    base = pred(NYU, dtype=np.int16)
+    cases = {"NYU0001_0000": np.asfortranarray(base), "NYU0002_0000": base.astype(">i2"),
+             "NYU0003_0000": base.astype(np.uint8)}
+    for fid, arr in cases.items():
+        np.save(tmp_path / f"{fid}.npy", arr)
+    with open(tmp_path / "NYU0004_0000.npy", "wb") as fh:
+        np.lib.format.write_array(fh, base, version=(2, 0))
+    sub = open_submission(tmp_path)
+    for fid in sub.frame_ids():
+        got = sub.load_raw(fid)
+        want = np.load(tmp_path / f"{fid}.npy", allow_pickle=False)
+        assert got.dtype == want.dtype and got.shape == want.shape and np.array_equal(got, want)
+        assert np.array_equal(sub.load(fid, NYU), base.astype(np.uint8))

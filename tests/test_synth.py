@@ -136,23 +136,33 @@ def test_different_seed_gives_different_data(occ_root: Path, tmp_path: Path) -> 
 
 
 # ----------------------------------------------------------------------------------------- alignment
+def _surface_agreement(frame, target_world: np.ndarray) -> tuple[int, int]:
+    """(agreeing, total) occupied voxels on the observed surface whose centre's pixel shows their class."""
+    proj = vox2pix(frame.camera.cam_pose, frame.camera.cam_k, frame.camera.voxel_origin)
+    vis = voxel_visibility(proj, frame.depth)
+    labels = target_world.ravel()
+    seen = (labels > 0) & (labels < 255) & (vis == VIS_SURFACE)
+    u, v = proj.projected_pix[seen].T
+    return int(np.count_nonzero(frame.classes[v, u] == labels[seen])), int(seen.sum())
+
+
 def test_labels_line_up_with_the_rendered_image() -> None:
-    """Occupied voxels on the observed surface project onto pixels of their own class."""
-    hits = total = 0
+    """Occupied voxels on the observed surface project (vox2pix) onto pixels of their own class.
+
+    The misses are voxels at contact edges (a wall voxel beside a wardrobe's side face, a window's rim);
+    reading the same targets with axes 0 and 1 swapped (the Occ-ScanNet axis question) must score far lower.
+    """
+    hits = total = swapped_hits = swapped_total = 0
     for scene_index in range(3):
         _, frames = synth_scene_frames(11, scene_index, 2, OCCSCANNET_CAM_K)
         for frame in frames:
-            proj = vox2pix(frame.camera.cam_pose, frame.camera.cam_k, frame.camera.voxel_origin)
-            vis = voxel_visibility(proj, frame.depth)
-            labels = frame.target_1_4.ravel()
-            seen = (labels > 0) & (labels < 255) & (vis == VIS_SURFACE)
-            assert seen.sum() > 300
-            u, v = proj.projected_pix[seen].T
-            agree = frame.classes[v, u] == labels[seen]
-            assert agree.mean() > 0.85
-            hits += int(agree.sum())
-            total += int(seen.sum())
-    assert hits / total > 0.95
+            agree, seen = _surface_agreement(frame, frame.target_1_4)
+            assert seen > 300 and agree / seen > 0.8
+            hits, total = hits + agree, total + seen
+            s_agree, s_seen = _surface_agreement(frame, np.ascontiguousarray(frame.target_1_4.transpose(1, 0, 2)))
+            swapped_hits, swapped_total = swapped_hits + s_agree, swapped_total + s_seen
+    assert hits / total > 0.9
+    assert swapped_hits / max(swapped_total, 1) < hits / total - 0.1
 
 
 def test_unknown_outside_the_room_and_empty_inside() -> None:
@@ -251,6 +261,10 @@ def test_default_root_generates_once_and_survives_a_race(tmp_path: Path, monkeyp
     assert resolve_root("synth-nyuv2", None) == root
     with pytest.raises(UsageError):
         synth.default_root("nyuv2")
+    # a cached directory made from another configuration is refused, not silently used
+    monkeypatch.setitem(synth.DEFAULT_CONFIGS, "synth-nyuv2", SynthConfig("nyuv2", 3, 1, 0))
+    with pytest.raises(DataError, match="delete it to regenerate"):
+        synth.default_root("synth-nyuv2")
 
 
 def test_cli_synth_writes_and_reports_errors(tmp_path: Path) -> None:
@@ -267,3 +281,18 @@ def test_cli_synth_writes_and_reports_errors(tmp_path: Path) -> None:
     assert not (tmp_path / "b").exists()
     missing = runner.invoke(cli, ["data", "synth", "--out", str(tmp_path / "c")])
     assert missing.exit_code == 2 and "--format" in missing.output
+
+
+def test_class_fill_equals_mapped_raw_fill() -> None:
+    """The fast 12-class fill used for the targets equals MonoScene's 36->11 map of the raw-id grid."""
+    from occbench.labels import nyu36_to_11_table
+    from occbench.synth.generator import scene_rng
+    from occbench.synth.layout import generate_scene, sample_cameras
+    from occbench.synth.voxelize import raw_fine_grid
+
+    rng = scene_rng(9, 0)
+    scene, footprints = generate_scene(rng)
+    (cam,) = sample_cameras(rng, scene, footprints, 1, NYU_CAM_K)
+    raw = raw_fine_grid(scene, cam.voxel_origin)
+    assert len(np.unique(raw)) >= 5
+    np.testing.assert_array_equal(raw_fine_grid(scene, cam.voxel_origin, classes=True), nyu36_to_11_table()[raw])

@@ -42,8 +42,7 @@ GENERIC_PREFIXES = ("model", "data", "train")
 class Preset:
     """One named configuration: model, data and training settings.
 
-    ``eval_batch_size`` is the inference batch; ``max_eval_frames`` (None = all) limits the eval split for
-    quick runs (the result is then marked incomplete).
+    ``eval_batch_size`` is the inference batch.
     """
 
     name: str
@@ -51,7 +50,6 @@ class Preset:
     data: Any
     train: Any
     eval_batch_size: int = 1
-    max_eval_frames: int | None = None
 
 
 def parse_value(text: str, current: Any, where: str) -> Any:
@@ -102,8 +100,8 @@ def apply_overrides(preset: Preset, overrides: Mapping[str, str]) -> Preset:
         prefix, _, name = key.partition(".")
         if not name:
             continue
-        if prefix == "preset" and name in ("eval_batch_size", "max_eval_frames"):
-            top[name] = parse_value(text, getattr(preset, name) or 0, key)
+        if prefix == "preset" and name == "eval_batch_size":
+            top[name] = parse_value(text, preset.eval_batch_size, key)
             continue
         obj = parts.get(prefix)
         if obj is None or name not in {f.name for f in fields(obj)}:
@@ -123,8 +121,7 @@ def settings_dict(preset: Preset) -> dict[str, Any]:
         return {k: (str(v) if isinstance(v, Path) else list(v) if isinstance(v, tuple) else v) for k, v in d.items()}
 
     return {"name": preset.name, "model": plain(preset.model), "data": plain(preset.data),
-            "train": plain(preset.train), "eval_batch_size": preset.eval_batch_size,
-            "max_eval_frames": preset.max_eval_frames}
+            "train": plain(preset.train), "eval_batch_size": preset.eval_batch_size}
 
 
 def open_data(dataset: str, data_root: Path | None) -> tuple[Any, Path, Protocol]:
@@ -216,7 +213,6 @@ class TorchBaseline:
                 out[f"{prefix}.{f.name}"] = ExtraOption(f"{prefix} setting {f.name}",
                                                         str(getattr(getattr(preset, prefix), f.name)))
         out["preset.eval_batch_size"] = ExtraOption("inference batch size", str(preset.eval_batch_size))
-        out["preset.max_eval_frames"] = ExtraOption("score only the first N eval frames", "none")
         return out
 
     def preset(self, name: str, dataset: str) -> Preset:
@@ -293,8 +289,6 @@ def run_torch_baseline(spec: TorchBaseline, options: RunOptions, *, show_progres
     train_s = time.perf_counter() - t_train
 
     eval_ids = reader.frame_ids(eval_split)
-    if preset.max_eval_frames is not None:
-        eval_ids = eval_ids[: preset.max_eval_frames]
     eval_data = replace(preset.data, with_cp=False)  # the relation matrix is only used by the loss
     eval_ds = SSCDataset(reader, eval_ids, eval_data, train=False, cache_dir=cache_dir, seed=options.seed)
     pred_dir = out_dir / "predictions"

@@ -137,16 +137,17 @@ class DecoderBN(nn.Module):
         c_in, c2, c4, c8, c16, c_head = encoder_channels
         nf = num_features
         self.conv2 = nn.Conv2d(c_head, nf, kernel_size=1, stride=1, padding=conv2_padding)
-        self.up16 = UpSampleBN(nf + c16, nf // 2)
-        self.up8 = UpSampleBN(nf // 2 + c8, nf // 4)
-        self.up4 = UpSampleBN(nf // 4 + c4, nf // 8)
-        self.up2 = UpSampleBN(nf // 8 + c2, nf // 16)
-        self.up1 = UpSampleBN(nf // 16 + c_in, nf // 32)
+        # registration order = the official state-dict order (resize_output_* before up*)
         self.resize_output_1_1 = nn.Conv2d(nf // 32, out_features, kernel_size=1)
         self.resize_output_1_2 = nn.Conv2d(nf // 16, out_features, kernel_size=1)
         self.resize_output_1_4 = nn.Conv2d(nf // 8, out_features, kernel_size=1)
         self.resize_output_1_8 = nn.Conv2d(nf // 4, out_features, kernel_size=1)
         self.resize_output_1_16 = nn.Conv2d(nf // 2, out_features, kernel_size=1)
+        self.up16 = UpSampleBN(nf + c16, nf // 2)
+        self.up8 = UpSampleBN(nf // 2 + c8, nf // 4)
+        self.up4 = UpSampleBN(nf // 4 + c4, nf // 8)
+        self.up2 = UpSampleBN(nf // 8 + c2, nf // 16)
+        self.up1 = UpSampleBN(nf // 16 + c_in, nf // 32)
 
     def forward(self, feats: list[torch.Tensor]) -> dict[str, torch.Tensor]:
         x_in, x2, x4, x8, x16, x_head = feats

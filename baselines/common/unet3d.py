@@ -146,17 +146,25 @@ class ASPP(nn.Module):
         return self.relu(self.residual_sum(x) + x)
 
 
-class SegmentationHead(ASPP):
-    """SSC head (LMSCNet style): conv3 (+bias) + ReLU, then :class:`ASPP`, then conv3 to the classes."""
+class SegmentationHead(nn.Module):
+    """SSC head (LMSCNet style): conv3 (+bias) + ReLU, then the :class:`ASPP` residual, then conv3 to the
+    classes. Attributes are registered in the official order (conv0, conv1, bn1, conv2, bn2, conv_classes)."""
 
     def __init__(self, inplanes: int, planes: int, n_classes: int, dilations: Sequence[int] = (1, 2, 3)) -> None:
-        super().__init__(planes, dilations)
+        super().__init__()
         self.conv0 = nn.Conv3d(inplanes, planes, kernel_size=3, padding=1, stride=1)
+        self.conv1 = nn.ModuleList([nn.Conv3d(planes, planes, 3, padding=d, dilation=d, bias=False)
+                                    for d in dilations])
+        self.bn1 = nn.ModuleList([nn.BatchNorm3d(planes) for _ in dilations])
+        self.conv2 = nn.ModuleList([nn.Conv3d(planes, planes, 3, padding=d, dilation=d, bias=False)
+                                    for d in dilations])
+        self.bn2 = nn.ModuleList([nn.BatchNorm3d(planes) for _ in dilations])
+        self.relu = nn.ReLU()
         self.conv_classes = nn.Conv3d(planes, n_classes, kernel_size=3, padding=1, stride=1)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         x = self.relu(self.conv0(x))
-        x = self.relu(self.residual_sum(x) + x)
+        x = self.relu(ASPP.residual_sum(self, x) + x)  # type: ignore[arg-type]
         return self.conv_classes(x)
 
 

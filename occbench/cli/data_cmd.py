@@ -20,7 +20,7 @@ def _root_for(dataset: str, data_root: Path | None) -> Path:
     info = dataset_info(dataset)
     if info.synthetic:
         try:
-            from occbench.synth import default_root  # type: ignore[attr-defined]
+            from occbench.synth import default_root
         except ImportError:
             raise UsageError(f"dataset {dataset}: no --data-root and the synthetic generator is unavailable") from None
         return Path(default_root(dataset))

@@ -64,15 +64,15 @@ def register(cli: click.Group, data: click.Group) -> None:
     @click.option("--level", type=click.FloatRange(0, 1, min_open=True, max_open=True), default=0.95,
                   show_default=True)
     def breakdown_cmd(result: str, compute_ci: bool, n_resamples: int, seed: int, level: float) -> None:
-        """Print the confidence-interval and breakdown tables stored in RESULT (x100, 2 decimals)."""
+        """Print the axis-order check, confidence-interval and breakdown tables of RESULT (x100, 2 decimals)."""
         from occbench.breakdowns import format_breakdowns
-        from occbench.stats import bootstrap_ci, format_ci, result_frames
+        from occbench.stats import bootstrap_ci, format_axis_check, format_ci, result_frames
 
         res = _load_checked(result)
         if compute_ci and not res.get("ci"):
             _, scene_ids, cms = result_frames(res, result)
             res["ci"] = bootstrap_ci(cms, scene_ids, n_resamples=n_resamples, seed=seed, level=level)
-        parts = [p for p in (format_ci(res), format_breakdowns(res)) if p]
+        parts = [p for p in (format_axis_check(res), format_ci(res), format_breakdowns(res)) if p]
         if not parts:
             raise ResultError(f"{result}: holds neither a confidence interval nor breakdowns "
                               "(use --ci, or occbench eval with the breakdown options)")

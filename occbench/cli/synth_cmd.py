@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import sys
 from pathlib import Path
 
 import click
@@ -42,7 +43,7 @@ def register(cli: click.Group, data: click.Group) -> None:
         if out.exists() and (not out.is_dir() or any(out.iterdir())):
             raise UsageError(f"{out}: output exists and is not an empty directory; choose a new --out")
         with click.progressbar(length=config.scenes * config.views_per_scene, label="rendering",
-                               file=click.get_text_stream("stderr")) as bar:
+                               file=sys.stderr) as bar:
             last = [0]
 
             def progress(done: int, total: int) -> None:

@@ -2,14 +2,14 @@
 
 The first pass over a split reads every target through its reader and packs them into
 ``<cache>/gt/<key>.npy`` (uint8, shape (N, *grid), the targets in frame order) with a JSON index
-``<key>.json`` (frame ids, shape, one CRC-32 per frame). Later passes memory-map the ``.npy``; no pickle
+``<key>.json`` (frame ids, shape, one checksum per frame). Later passes memory-map the ``.npy``; no pickle
 is involved. ``<cache>`` is ``cache_dir`` if given, else ``$OCCBENCH_CACHE``, else ``~/.cache/occbench``.
 
 The key is a SHA-256 of the reader class, the resolved root, the frame ids in order and each source file's
 path, size and ``mtime_ns`` (``reader.source_files``), so a changed, touched, added or removed source gives a
 new key. The JSON index is written last, and both files atomically: an interrupted build leaves no index
 and is simply rebuilt. A cache whose index or array does not match (truncated, wrong shape, bad JSON) is
-rebuilt; each yielded frame's CRC-32 is checked, and on a mismatch the frame comes from its source instead,
+rebuilt; each yielded frame's checksum is checked, and on a mismatch the frame comes from its source instead,
 the cache files are deleted and the next pass rebuilds them: a corrupt cache is never trusted.
 """
 
@@ -28,6 +28,13 @@ import numpy as np
 from occbench.datasets.base import DatasetReader
 from occbench.errors import DataError
 from occbench.io_utils import atomic_write_text
+
+try:  # numba is a hard dependency; without it the checksum falls back to zlib's CRC-32
+    from numba import njit
+
+    HAVE_NUMBA = True
+except ImportError:  # pragma: no cover - exercised only where numba is missing
+    HAVE_NUMBA = False
 
 CACHE_FORMAT_VERSION = 1
 
@@ -59,8 +66,46 @@ def cache_key(reader: DatasetReader, frame_ids: Sequence[str]) -> str:
     return h.hexdigest()[:32]
 
 
-def _crc(target: np.ndarray) -> int:
-    return zlib.crc32(memoryview(np.ascontiguousarray(target)).cast("B"))
+if HAVE_NUMBA:
+
+    @njit(cache=True, nogil=True)
+    def _fletcher_words(words: np.ndarray) -> np.uint64:  # pragma: no cover - jit
+        # four independent Fletcher lanes (a_j running sum, b_j sum of running sums) over interleaved
+        # uint32 words, written as scalars so the adds pipeline; folded with distinct odd weights
+        a0 = a1 = a2 = a3 = np.uint64(0)
+        b0 = b1 = b2 = b3 = np.uint64(0)
+        n = words.size // 4
+        for i in range(n):
+            a0 += np.uint64(words[4 * i])
+            b0 += a0
+            a1 += np.uint64(words[4 * i + 1])
+            b1 += a1
+            a2 += np.uint64(words[4 * i + 2])
+            b2 += a2
+            a3 += np.uint64(words[4 * i + 3])
+            b3 += a3
+        for i in range(4 * n, words.size):  # tail words
+            a0 += np.uint64(words[i])
+            b0 += a0
+        a = a0 + a1 * np.uint64(3) + a2 * np.uint64(5) + a3 * np.uint64(7)
+        b = b0 + b1 * np.uint64(11) + b2 * np.uint64(13) + b3 * np.uint64(17)
+        return b * np.uint64(0x9E3779B97F4A7C15) + a
+
+
+def _checksum(target: np.ndarray) -> int:
+    """Per-frame checksum: a 4-lane Fletcher-64 over uint32 words (numba), else zlib's CRC-32.
+
+    Fletcher's running second sum makes it sensitive to bit flips and to moved data alike; it runs about
+    twice as fast as CRC-32 here (docs/benchmarks.md), which matters because every warm pass checks every frame. Which of the two
+    an index holds is recorded in it (``checksum``), so a cache built with the other one is rebuilt.
+    """
+    flat = np.ascontiguousarray(target).reshape(-1)
+    if HAVE_NUMBA and flat.size % 4 == 0:
+        return int(_fletcher_words(flat.view(np.uint32)))
+    return zlib.crc32(memoryview(flat).cast("B"))
+
+
+CHECKSUM_NAME = "fletcher64x4-u32" if HAVE_NUMBA else "crc32"
 
 
 def _open_cached(npy: Path, index: Path, frame_ids: Sequence[str],
@@ -68,16 +113,17 @@ def _open_cached(npy: Path, index: Path, frame_ids: Sequence[str],
     """Memory-map a cache entry if its index and array agree with what is asked; else None."""
     try:
         meta = json.loads(index.read_text())
-        if (meta.get("version") != CACHE_FORMAT_VERSION or meta.get("frame_ids") != list(frame_ids)
+        if (meta.get("version") != CACHE_FORMAT_VERSION or meta.get("checksum") != CHECKSUM_NAME
+                or meta.get("frame_ids") != list(frame_ids)
                 or tuple(meta.get("shape", ())) != (len(frame_ids), *grid)
-                or len(meta.get("crc32", ())) != len(frame_ids)):
+                or len(meta.get("checksums", ())) != len(frame_ids)):
             return None
         packed = np.load(npy, mmap_mode="r", allow_pickle=False)
-    except (OSError, ValueError, TypeError, AttributeError):  # missing, truncated, or garbage files
+    except Exception:  # noqa: BLE001 - whatever is wrong with a cache entry, it is rebuilt, never trusted
         return None
     if packed.dtype != np.uint8 or packed.shape != (len(frame_ids), *grid):
         return None
-    return packed, [int(c) for c in meta["crc32"]]
+    return packed, [int(c) for c in meta["checksums"]]
 
 
 def _remove(*paths: Path) -> None:
@@ -108,10 +154,10 @@ def iter_targets(reader: DatasetReader, frame_ids: Sequence[str], *,
 
     cached = _open_cached(npy, index, frame_ids, grid) if index.is_file() else None
     if cached is not None:
-        packed, crcs = cached
+        packed, checksums = cached
         for i, fid in enumerate(frame_ids):
             target = np.asarray(packed[i])
-            if _crc(target) != crcs[i]:
+            if _checksum(target) != checksums[i]:
                 # corrupt entry: never trust it; serve the rest from the sources, rebuild next time
                 del packed
                 _remove(index, npy)
@@ -145,25 +191,40 @@ def _build(reader: DatasetReader, frame_ids: list[str], grid: tuple[int, ...], f
         for fid in frame_ids:
             yield fid, _checked(reader, fid, grid)
         return
-    crcs: list[int] = []
+    checksums: list[int] = []
     complete = False
     try:
         for i, fid in enumerate(frame_ids):
             target = _checked(reader, fid, grid)
             packed[i] = target
-            crcs.append(_crc(target))
+            checksums.append(_checksum(target))
             yield fid, target
         packed.flush()
         del packed
         os.replace(tmp, npy)
         meta = {"version": CACHE_FORMAT_VERSION, "reader": f"{type(reader).__module__}.{type(reader).__qualname__}",
                 "root": str(reader.root.resolve()), "shape": [len(frame_ids), *grid], "frame_ids": frame_ids,
-                "crc32": crcs}
+                "checksum": CHECKSUM_NAME, "checksums": checksums}
         atomic_write_text(index, json.dumps(meta))  # written last: the index is the commit marker
         complete = True
     finally:
         if not complete:  # error, or the consumer stopped early: leave nothing half-written behind
             _remove(tmp)
+
+
+def empty_frames(reader: DatasetReader, frame_ids: Sequence[str], *,
+                 cache_dir: str | Path | None = None) -> list[str]:
+    """Frames whose stored target has no voxel of a class 1..254 (0 = empty and 255 = unknown do not count),
+    in order; read through :func:`iter_targets`.
+
+    Under ISO's 255 -> 0 such a frame is all empty and makes ``geo_scal_loss`` NaN (ISO#10, protocols.md §4.6).
+    """
+    out = []
+    for fid, target in iter_targets(reader, frame_ids, cache_dir=cache_dir):
+        flat = target.reshape(-1)
+        if not np.any((flat != 0) & (flat != 255)):
+            out.append(fid)
+    return out
 
 
 def clear_cache(cache_dir: str | Path | None = None) -> int:
@@ -178,4 +239,4 @@ def clear_cache(cache_dir: str | Path | None = None) -> int:
     return removed
 
 
-__all__ = ["cache_key", "clear_cache", "default_cache_root", "iter_targets"]
+__all__ = ["cache_key", "clear_cache", "default_cache_root", "empty_frames", "iter_targets"]

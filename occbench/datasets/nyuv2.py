@@ -18,6 +18,7 @@ The split spec is ``{"kind": "directory", "dir": "NYUtest"}``: frame ids are the
 from __future__ import annotations
 
 import pickle
+from collections.abc import Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -186,6 +187,12 @@ class NYUv2Reader(DatasetReader):
         """Stored ``target_1_4`` (60, 36, 60) uint8, 255 kept (raw ``.bin``: mapped and x4-downsampled)."""
         return self.load_targets(frame_id).target_1_4
 
+    def empty_frames(self, frame_ids: Iterable[str], *, cache_dir: str | Path | None = None) -> list[str]:
+        """Frames whose target has no voxel of a class 1..11 (see :func:`occbench.datasets.cache.empty_frames`)."""
+        from occbench.datasets.cache import empty_frames
+
+        return empty_frames(self, list(frame_ids), cache_dir=cache_dir)
+
     def load_target_1_16(self, frame_id: str) -> np.ndarray:
         """Stored ``target_1_16`` (15, 9, 15) uint8."""
         return self.load_targets(frame_id).target_1_16
@@ -212,7 +219,9 @@ class NYUv2Reader(DatasetReader):
 def read_rgb_640x480(path: Path, cam_k: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Read an RGB image as (480, 640, 3) uint8; a different size is resized and ``cam_k`` rescaled.
 
-    Rescaling as ISO's loader: ``fx, cx *= 640 / W``; ``fy, cy *= 480 / H`` (formats.md §3.6).
+    Rescaling as ISO's loader: ``fx, cx *= 640 / W``; ``fy, cy *= 480 / H`` (formats.md §3.6). The resize is
+    PIL's bilinear filter; ISO uses cv2's ``INTER_LINEAR``, so resized pixel values can differ slightly
+    (PIL low-pass filters when shrinking). Native 640x480 images are returned unchanged.
     """
     from PIL import Image
 

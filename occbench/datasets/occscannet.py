@@ -223,16 +223,9 @@ class OccScanNetReader(DatasetReader):
         Such frames make ``geo_scal_loss`` NaN (ISO#10, protocols.md §4.6); training may skip them. Uses the
         ground-truth cache (:func:`occbench.datasets.cache.iter_targets`).
         """
-        from occbench.datasets.cache import iter_targets
+        from occbench.datasets.cache import empty_frames
 
-        return [fid for fid, target in iter_targets(self, list(frame_ids), cache_dir=cache_dir)
-                if not is_occupied(target)]
-
-
-def is_occupied(target: np.ndarray) -> bool:
-    """True when some voxel holds a class 1..254 (empty 0 and unknown 255 do not count)."""
-    flat = target.reshape(-1)
-    return bool(np.any((flat != 0) & (flat != 255)))
+        return empty_frames(self, list(frame_ids), cache_dir=cache_dir)
 
 
-__all__ = ["OccScanNetReader", "REQUIRED_KEYS", "is_occupied", "parse_list_file"]
+__all__ = ["OccScanNetReader", "REQUIRED_KEYS", "parse_list_file"]

@@ -16,6 +16,7 @@ from __future__ import annotations
 import fcntl
 import os
 import shutil
+from dataclasses import asdict
 from pathlib import Path
 
 from occbench.errors import DataError, UsageError
@@ -61,7 +62,7 @@ def default_root(name: str, *, generate: bool = True) -> Path:
     config = DEFAULT_CONFIGS[name]
     root = cache_dir() / "synth" / f"{name}-v{SYNTH_VERSION}-seed{config.seed}"
     if (root / INFO_FILE).is_file():
-        return root
+        return _checked(root, config)
     if not generate:
         raise DataError(f"{root}: default {name} data not generated yet (run `occbench data synth --default {name}`)")
     root.parent.mkdir(parents=True, exist_ok=True)
@@ -74,6 +75,19 @@ def default_root(name: str, *, generate: bool = True) -> Path:
                 generate_dataset(config, root)
         finally:
             fcntl.flock(lock.fileno(), fcntl.LOCK_UN)
+    return _checked(root, config)
+
+
+def _checked(root: Path, config: SynthConfig) -> Path:
+    """``root`` if its ``synth.json`` records ``config`` and this generator version, else a DataError."""
+    try:
+        info = read_info(root)
+    except (OSError, ValueError) as exc:
+        raise DataError(f"{root / INFO_FILE}: unreadable ({exc}); delete {root} to regenerate") from None
+    recorded = info.get("config")
+    if info.get("version") != SYNTH_VERSION or recorded != asdict(config):
+        raise DataError(f"{root}: holds generator v{info.get('version')} config {recorded}, expected "
+                        f"v{SYNTH_VERSION} {asdict(config)}; delete it to regenerate")
     return root
 
 

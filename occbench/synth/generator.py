@@ -41,7 +41,7 @@ from occbench.synth.raycast import render
 from occbench.synth.voxelize import raw_fine_grid, targets_from_fine
 
 #: bump when the generator's output changes (it is part of the default data's cache directory name)
-SYNTH_VERSION: int = 1
+SYNTH_VERSION: int = 3
 FORMATS: tuple[str, ...] = ("occscannet", "nyuv2")
 #: ScanNet-like pinhole intrinsics for the 640x480 synthetic Occ-ScanNet images (ScanNet depth camera)
 OCCSCANNET_CAM_K: np.ndarray = np.array([[577.870605, 0.0, 319.5], [0.0, 577.870605, 239.5], [0.0, 0.0, 1.0]])
@@ -96,7 +96,7 @@ class SynthFrame:
     depth: np.ndarray  # (480, 640) float32, metres (camera z)
     classes: np.ndarray  # (480, 640) uint8, SSC class of the surface seen at each pixel
     camera: Camera
-    raw_fine: np.ndarray  # (240, 240, 144) uint8 raw NYU ids, world order
+    raw_fine: np.ndarray | None  # (240, 240, 144) uint8 raw NYU ids, world order (only when asked for)
     target_1_4: np.ndarray  # (60, 60, 36) uint8, world order
     target_1_16: np.ndarray  # (15, 15, 9) uint8, world order
 
@@ -123,19 +123,23 @@ def scene_rng(seed: int, scene_index: int) -> np.random.Generator:
     return np.random.default_rng([seed, scene_index])
 
 
-def synth_scene_frames(seed: int, scene_index: int, n_views: int, cam_k: np.ndarray
+def synth_scene_frames(seed: int, scene_index: int, n_views: int, cam_k: np.ndarray, *, keep_raw: bool = False
                        ) -> tuple[Scene, list[SynthFrame]]:
-    """Generate one room and render/label ``n_views`` accepted views of it."""
+    """Generate one room and render/label ``n_views`` accepted views of it.
+
+    ``keep_raw`` also returns each view's 0.02 m raw-id grid (needed for the NYU ``.bin``).
+    """
     rng = scene_rng(seed, scene_index)
     scene, footprints = generate_scene(rng)
     frames: list[SynthFrame] = []
     for _ in range(n_views):
         for attempt in range(CAMERA_RETRIES):
             (cam,) = sample_cameras(rng, scene, footprints, 1, cam_k)
-            raw = raw_fine_grid(scene, cam.voxel_origin)
-            t4, t16 = targets_from_fine(raw)
+            fine = raw_fine_grid(scene, cam.voxel_origin, classes=True)
+            t4, t16 = targets_from_fine(fine, mapped=True)
             if _acceptable(t4) or attempt == CAMERA_RETRIES - 1:
                 break
+        raw = raw_fine_grid(scene, cam.voxel_origin) if keep_raw else None
         rgb, depth, classes = render(scene, cam.cam_pose, cam_k, salt=seed * 100003 + scene_index)
         frames.append(SynthFrame(rgb, depth, classes, cam, raw, t4, t16))
     return scene, frames
@@ -254,10 +258,11 @@ def write_nyuv2(root: Path, config: SynthConfig, progress: Callable[[int, int], 
     total = config.scenes * config.views_per_scene
     number = 0
     for s in range(config.scenes):
-        _, frames = synth_scene_frames(config.seed, s, config.views_per_scene, NYU_CAM_K)
+        _, frames = synth_scene_frames(config.seed, s, config.views_per_scene, NYU_CAM_K, keep_raw=True)
         split = "train" if is_train[s] else "test"
         sub = "NYUtrain" if is_train[s] else "NYUtest"
         for frame in frames:
+            assert frame.raw_fine is not None
             number += 1
             name = f"NYU{number:04d}_0000"
             raw_stored = np.ascontiguousarray(frame.raw_fine.transpose(0, 2, 1))  # (X, Z, Y) = (240, 144, 240)

@@ -111,7 +111,8 @@ class _Placer:
         self.lx, self.ly, self.h = size
         self.footprints: list[tuple[float, float, float, float]] = []
         self.boxes: list[Box] = []
-        self.surfaces: list[tuple[float, float, float, float, float]] = []  # (x0, x1, y0, y1, z) tops
+        #: supporting tops (x0, x1, y0, y1, z, free height above) for small objects
+        self.surfaces: list[tuple[float, float, float, float, float, float]] = []
         #: (wall side, start, end, sill height) of each window: nothing taller than the sill goes there
         self.window_spans: list[tuple[int, float, float, float]] = []
 
@@ -142,8 +143,12 @@ class _Placer:
         return True
 
     def place(self, parts: list[Part], rot: int, ax: float, ay: float, *, margin: float = 0.08,
-              tops: list[tuple[float, float, float, float, float]] | None = None) -> bool:
-        """Place ``parts`` if their footprint is free; register their boxes and supporting ``tops``."""
+              tops: list[tuple[float, float, float, float, float]] | None = None,
+              clearance: float = 0.35) -> bool:
+        """Place ``parts`` if their footprint is free; register their boxes and supporting ``tops``.
+
+        ``clearance`` is the free height above each top (objects placed there are no taller).
+        """
         world = self._transform(parts, rot, ax, ay)
         lo = np.min([w[0] for w in world], axis=0)
         hi = np.max([w[1] for w in world], axis=0)
@@ -155,12 +160,12 @@ class _Placer:
             self.boxes.append(Box(blo, bhi, raw, _colour(self.rng, raw)))
         for u0, u1, v0, v1, z in tops or []:
             (tlo, thi, _), = self._transform([(u0, u1, v0, v1, z, z, 0)], rot, ax, ay)
-            self.surfaces.append((float(tlo[0]), float(thi[0]), float(tlo[1]), float(thi[1]), z))
+            self.surfaces.append((float(tlo[0]), float(thi[0]), float(tlo[1]), float(thi[1]), z, clearance))
         return True
 
     def against_wall(self, parts: list[Part], width: float, depth: float, *, tries: int = 30,
                      tops: list[tuple[float, float, float, float, float]] | None = None,
-                     wall: int | None = None) -> bool:
+                     wall: int | None = None, clearance: float = 0.35) -> bool:
         """Place a composite of footprint ``width`` x ``depth`` with its ``v = 0`` side against a wall."""
         for _ in range(tries):
             side = int(self.rng.integers(4)) if wall is None else wall
@@ -173,13 +178,13 @@ class _Placer:
                    for s, a0, a1, sill in self.window_spans):
                 continue
             if side == 0:
-                ok = self.place(parts, 0, a, 0.0, tops=tops)
+                ok = self.place(parts, 0, a, 0.0, tops=tops, clearance=clearance)
             elif side == 1:
-                ok = self.place(parts, 1, self.lx, a, tops=tops)
+                ok = self.place(parts, 1, self.lx, a, tops=tops, clearance=clearance)
             elif side == 2:
-                ok = self.place(parts, 2, a + width, self.ly, tops=tops)
+                ok = self.place(parts, 2, a + width, self.ly, tops=tops, clearance=clearance)
             else:
-                ok = self.place(parts, 3, 0.0, a + width, tops=tops)
+                ok = self.place(parts, 3, 0.0, a + width, tops=tops, clearance=clearance)
             if ok:
                 return True
         return False
@@ -230,10 +235,13 @@ def chair_parts(rng: np.random.Generator, facing: int) -> list[Part]:
     return parts
 
 
-def small_objects(rng: np.random.Generator, surface: tuple[float, float, float, float, float], n: int,
+def small_objects(rng: np.random.Generator, surface: tuple[float, float, float, float, float, float], n: int,
                   max_size: float = 0.3) -> list[Box]:
-    """Up to ``n`` small boxes (cups, books, boxes, lamps) resting on a horizontal ``surface``."""
-    x0, x1, y0, y1, z = surface
+    """Up to ``n`` small boxes (cups, books, boxes, lamps) resting on a horizontal ``surface``.
+
+    ``surface`` is ``(x0, x1, y0, y1, z, clearance)``; no object is taller than the clearance.
+    """
+    x0, x1, y0, y1, z, clearance = surface
     out: list[Box] = []
     rects: list[tuple[float, float, float, float]] = []
     for _ in range(n * 4):
@@ -241,7 +249,7 @@ def small_objects(rng: np.random.Generator, surface: tuple[float, float, float, 
             break
         sx = float(rng.uniform(0.08, max_size))
         sy = float(rng.uniform(0.08, max_size))
-        sz = float(rng.uniform(0.06, 0.35))
+        sz = float(rng.uniform(0.06, 0.35)) * min(1.0, clearance / 0.35)
         if x1 - x0 < sx + 0.04 or y1 - y0 < sy + 0.04:
             continue
         px = float(rng.uniform(x0 + 0.02, x1 - sx - 0.02))
@@ -289,7 +297,7 @@ def _shelf(p: _Placer) -> None:
         parts.append((0.0, w, 0.0, d, z, z + 0.03, RAW_SHELVES))
         if i < n:
             tops.append((0.04, w - 0.04, 0.03, d - 0.02, z + 0.03))
-    p.against_wall(parts, w, d, tops=tops)
+    p.against_wall(parts, w, d, tops=tops, clearance=(h - 0.03) / n - 0.03 - 0.03)
 
 
 def _sofa_corner(p: _Placer) -> None:
@@ -487,7 +495,10 @@ def _free_distance(lx: float, ly: float, x: float, y: float, yaw: float) -> floa
 
 def sample_cameras(rng: np.random.Generator, scene: Scene, footprints: list[tuple[float, float, float, float]],
                    n_views: int, cam_k: np.ndarray) -> list[Camera]:
-    """``n_views`` cameras at human height (1.2-1.7 m), pitched down 5-30 degrees, varied yaw, small roll.
+    """``n_views`` cameras at human height (1.2-1.7 m), pitch 5 degrees up to 30 down, varied yaw, small roll.
+
+    Each camera aims at a piece of furniture (or a random point) 1.8-5 m away, with at least 1.8 m of free
+    floor ahead before the wall.
 
     The 4.8 x 4.8 x 2.88 m label volume (world-axis aligned, as the grids of both datasets) is placed in
     front of the camera: its centre lies along the horizontal viewing direction so that the camera sits
@@ -515,7 +526,7 @@ def sample_cameras(rng: np.random.Generator, scene: Scene, footprints: list[tupl
                 continue
             break
         height = float(rng.uniform(1.2, 1.7))
-        pitch = math.radians(float(rng.uniform(5.0, 30.0)))
+        pitch = math.radians(float(rng.uniform(-5.0, 30.0)))
         roll = math.radians(float(rng.uniform(-3.0, 3.0)))
         pose = look_at_pose(np.array([x, y, height]), yaw, pitch, roll)
         fx, fy = math.cos(yaw), math.sin(yaw)

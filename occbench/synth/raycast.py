@@ -40,12 +40,16 @@ def _hash01(ix: int, iy: int, iz: int, salt: int) -> float:  # pragma: no cover 
 @njit(cache=True, nogil=True)
 def _box_rects(lo: np.ndarray, hi: np.ndarray, w2c: np.ndarray, fx: float, fy: float, cx: float, cy: float,
                width: int, height: int) -> np.ndarray:  # pragma: no cover - jit
-    """Pixel rectangle (u0, u1, v0, v1), inclusive-exclusive, covering each box's projection."""
+    """Pixel rectangle (u0, u1, v0, v1), inclusive-exclusive, covering each box's projection.
+
+    A box entirely behind the camera gets an empty rectangle; one straddling the camera plane the whole image.
+    """
     n = lo.shape[0]
     rects = np.zeros((n, 4), dtype=np.int64)
     for b in range(n):
         umin, umax, vmin, vmax = 1e18, -1e18, 1e18, -1e18
         behind = False
+        n_behind = 0
         for c in range(8):
             px = lo[b, 0] if (c & 1) == 0 else hi[b, 0]
             py = lo[b, 1] if (c & 2) == 0 else hi[b, 1]
@@ -55,12 +59,15 @@ def _box_rects(lo: np.ndarray, hi: np.ndarray, w2c: np.ndarray, fx: float, fy: f
             z = w2c[2, 0] * px + w2c[2, 1] * py + w2c[2, 2] * pz + w2c[2, 3]
             if z < 1e-3:
                 behind = True
-                break
+                n_behind += 1
+                continue
             u = fx * x / z + cx
             v = fy * y / z + cy
             umin, umax = min(umin, u), max(umax, u)
             vmin, vmax = min(vmin, v), max(vmax, v)
-        if behind:
+        if n_behind == 8:  # entirely behind the camera: no ray can hit it
+            rects[b, 0], rects[b, 1], rects[b, 2], rects[b, 3] = 0, 0, 0, 0
+        elif behind:  # straddles the camera plane: test every pixel
             rects[b, 0], rects[b, 1], rects[b, 2], rects[b, 3] = 0, width, 0, height
         else:
             rects[b, 0] = max(0, int(np.floor(umin)) - 1)

@@ -42,8 +42,12 @@ def _fill(grid: np.ndarray, origin: np.ndarray, lo: np.ndarray, hi: np.ndarray, 
         grid[x0:x1, y0:y1, z0:z1] = value
 
 
-def raw_fine_grid(scene: Scene, voxel_origin: np.ndarray) -> np.ndarray:
-    """(240, 240, 144) uint8 raw NYU ids in world order (X, Y, Z) at 0.02 m; 255 outside the room."""
+def raw_fine_grid(scene: Scene, voxel_origin: np.ndarray, *, classes: bool = False) -> np.ndarray:
+    """(240, 240, 144) uint8 raw NYU ids in world order (X, Y, Z) at 0.02 m; 255 outside the room.
+
+    With ``classes=True`` every box is filled with its 12-class id instead, which equals
+    ``nyu36_to_11_table()[raw grid]`` voxel for voxel but skips an 8.3 M-element table lookup.
+    """
     origin = np.asarray(voxel_origin, dtype=np.float64)
     grid = np.full(FINE_GRID_WORLD, 255, dtype=np.uint8)
     lx, ly, h = scene.size
@@ -55,11 +59,15 @@ def raw_fine_grid(scene: Scene, voxel_origin: np.ndarray) -> np.ndarray:
     eps = 1e-6
     _fill(grid, origin, np.array([eps, eps, eps]), np.array([lx - eps, ly - eps, h - eps]), 0)
     for box in scene.boxes:
-        _fill(grid, origin, box.lo, box.hi, box.raw_id)
+        _fill(grid, origin, box.lo, box.hi, int(_LUT[box.raw_id]) if classes else box.raw_id)
     return grid
 
 
-def targets_from_fine(raw_world: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """``(target_1_4 (60, 60, 36), target_1_16 (15, 15, 9))`` uint8 in world order from a raw fine grid."""
-    mapped = _LUT[raw_world]
-    return downsample_labels(mapped, 4), downsample_labels(mapped, 16)
+def targets_from_fine(raw_world: np.ndarray, *, mapped: bool = False) -> tuple[np.ndarray, np.ndarray]:
+    """``(target_1_4 (60, 60, 36), target_1_16 (15, 15, 9))`` uint8 in world order from a fine grid.
+
+    ``raw_world`` holds raw NYU ids (mapped 36 -> 11 first, as MonoScene) unless ``mapped`` says it already
+    holds the 12-class ids (:func:`raw_fine_grid` with ``classes=True``).
+    """
+    labels = raw_world if mapped else _LUT[raw_world]
+    return downsample_labels(labels, 4), downsample_labels(labels, 16)

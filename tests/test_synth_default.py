@@ -1,0 +1,34 @@
+"""The default synthetic datasets (generated into the cache on first use): counts, class coverage, check."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from occbench.datasets import open_dataset
+from occbench.datasets.check import check_dataset
+from occbench.protocol import load_protocol
+from occbench.synth import default_root
+
+pytestmark = pytest.mark.slow
+
+
+@pytest.mark.parametrize("name", ["synth-occscannet", "synth-nyuv2"])
+def test_default_dataset_matches_its_protocol_and_covers_every_class(name: str) -> None:
+    root = default_root(name)
+    proto = load_protocol(name)
+    reader = open_dataset(name, root)
+    seen = np.zeros(256, dtype=np.int64)
+    scenes: dict[str, set[str]] = {}
+    for split_name, split in proto.splits.items():
+        ids = reader.frame_ids(split)
+        assert len(ids) == split.expected_frames
+        for fid in ids:
+            seen += np.bincount(reader.load_target(fid).ravel(), minlength=256)
+            scenes.setdefault(split_name, set()).add(reader.scene_of(fid))
+    assert all(seen[c] > 0 for c in range(1, 12)), f"classes missing: {[c for c in range(1, 12) if seen[c] == 0]}"
+    assert seen[255] > 0 and seen[0] > 0
+    if name == "synth-occscannet":  # views of the same rooms in both splits, as ISO's 7/3 per-scene split
+        assert scenes["train"] == scenes["val"] and len(scenes["train"]) == 30
+    report = check_dataset(name, root, name, media=True)
+    assert report.ok, report.lines()
