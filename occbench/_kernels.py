@@ -8,8 +8,8 @@ Fast path (uint8 ``pred`` and ``gt``, 12 classes, an ignore id whose codes do no
 as 255): the arrays are read as uint64 words of 8 voxels, and each byte lane gets the code
 ``(gt * 12 + pred) mod 256`` with carry-free SWAR arithmetic (``g*12 = (g << 3) + (g << 2)`` per byte).
 Valid codes are 0..143; an ignored voxel (gt = 255) lands in the sentinel bins 244..255
-(255*12 + p = 244 + p mod 256), which are dropped. The eight lanes count into eight interleaved uint32
-sub-histograms: a single histogram suffers a store-to-load dependency whenever neighbouring voxels share a
+(255*12 + p = 244 + p mod 256), which are dropped. Two words (16 lanes) per step count into 16 interleaved
+uint32 sub-histograms: a single histogram suffers a store-to-load dependency whenever neighbouring voxels share a
 code (long runs of "empty -> empty"). Sub-histograms are flushed to int64 before a uint32 can overflow.
 
 The same pass ORs range flags, so a prediction outside ``[0, n_classes)`` or a GT value that is neither a
@@ -32,7 +32,7 @@ try:  # numba is a hard dependency, but keep the evaluator usable without it (sl
 except ImportError:  # pragma: no cover - exercised only where numba is missing
     HAVE_NUMBA = False
 
-#: words (8 voxels each) between flushes of the uint32 sub-histograms into int64
+#: steps (2 words = 16 voxels; at most one count per sub-histogram bin each) between flushes into int64
 _FLUSH_WORDS = 1 << 30
 
 
@@ -43,53 +43,51 @@ if HAVE_NUMBA:
                         out: np.ndarray) -> int:
         """Byte-code histogram of uint8 voxels packed 8 per uint64 word, for ``n_classes == 12``.
 
-        Per byte lane (SWAR, no carry crosses a byte): ``code = g*8 + g*4 + p`` mod 256; the eight lanes
-        count into eight uint32 sub-histograms, flushed into ``out`` (256,) int64. Returns a flag: bit 1
-        = a prediction >= n_classes, bit 2 = a GT value >= n_classes other than ``ignore_id``.
+        ``pred_words`` and ``gt_words`` hold an even number of words. Per byte lane (SWAR, no carry crosses a
+        byte): ``code = g*8 + g*4 + p`` mod 256. Two words are handled per step, their 16 lanes counting into
+        16 uint32 sub-histograms, flushed into ``out`` (256,) int64. Returns a flag: bit 1 = a prediction
+        >= n_classes, bit 2 = a GT value >= n_classes other than ``ignore_id``. Range flags:
+        ``(x & 0x7F) + (128 - n)`` has its high bit set iff ``x & 0x7F >= n``, OR ``x`` catches ``x >= 128``;
+        they are OR-ed over all words and masked with the high bits once at the end.
         """
         low7 = np.uint64(0x7F7F7F7F7F7F7F7F)
         high = np.uint64(0x8080808080808080)
         ones = np.uint64(0x0101010101010101)
         mask_shl2 = np.uint64(0xFCFCFCFCFCFCFCFC)
         mask_shl3 = np.uint64(0xF8F8F8F8F8F8F8F8)
-        # (x & 0x7F) + (128 - n) has its high bit set iff x & 0x7F >= n; OR x catches x >= 128
         limit = np.uint64(128 - n_classes) * ones
         ignore_word = np.uint64(ignore_id) * ones
         byte = np.uint64(255)
-        hist = np.zeros((8, 256), dtype=np.uint32)
+        hist = np.zeros((16, 256), dtype=np.uint32)
         bad_pred = np.uint64(0)
         bad_gt = np.uint64(0)
-        n_words = pred_words.shape[0]
-        since_flush = 0
-        for i in range(n_words):
-            p = pred_words[i]
-            g = gt_words[i]
-            g8 = (g << np.uint64(3)) & mask_shl3
-            g4 = (g << np.uint64(2)) & mask_shl2
-            g12 = ((g8 & low7) + (g4 & low7)) ^ ((g8 ^ g4) & high)
-            c = ((g12 & low7) + (p & low7)) ^ ((g12 ^ p) & high)
-            bad_pred |= (((p & low7) + limit) | p) & high
-            x = g ^ ignore_word  # zero byte where g == ignore_id
-            bad_gt |= (((g & low7) + limit) | g) & (((x & low7) + low7) | x) & high
-            hist[0, c & byte] += 1
-            hist[1, (c >> np.uint64(8)) & byte] += 1
-            hist[2, (c >> np.uint64(16)) & byte] += 1
-            hist[3, (c >> np.uint64(24)) & byte] += 1
-            hist[4, (c >> np.uint64(32)) & byte] += 1
-            hist[5, (c >> np.uint64(40)) & byte] += 1
-            hist[6, (c >> np.uint64(48)) & byte] += 1
-            hist[7, c >> np.uint64(56)] += 1
-            since_flush += 1
-            if since_flush == _FLUSH_WORDS:  # a uint32 bin gets at most one count per word
-                for b in range(256):
-                    for lane in range(8):
-                        out[b] += np.int64(hist[lane, b])
-                        hist[lane, b] = 0
-                since_flush = 0
-        for b in range(256):
-            for lane in range(8):
-                out[b] += np.int64(hist[lane, b])
-        return (1 if bad_pred != 0 else 0) | (2 if bad_gt != 0 else 0)
+        n_steps = pred_words.shape[0] // 2
+        for chunk in range(0, n_steps, _FLUSH_WORDS):  # a uint32 bin gets at most one count per step
+            for step in range(chunk, min(chunk + _FLUSH_WORDS, n_steps)):
+                for k in range(2):  # constant trip count: unrolled, lanes 8k..8k+7 are constants
+                    p = pred_words[2 * step + k]
+                    g = gt_words[2 * step + k]
+                    g8 = (g << np.uint64(3)) & mask_shl3
+                    g4 = (g << np.uint64(2)) & mask_shl2
+                    g12 = ((g8 & low7) + (g4 & low7)) ^ ((g8 ^ g4) & high)
+                    c = ((g12 & low7) + (p & low7)) ^ ((g12 ^ p) & high)
+                    bad_pred |= ((p & low7) + limit) | p
+                    x = g ^ ignore_word  # zero byte where g == ignore_id
+                    bad_gt |= (((g & low7) + limit) | g) & (((x & low7) + low7) | x)
+                    lane = 8 * k
+                    hist[lane, c & byte] += 1
+                    hist[lane + 1, (c >> np.uint64(8)) & byte] += 1
+                    hist[lane + 2, (c >> np.uint64(16)) & byte] += 1
+                    hist[lane + 3, (c >> np.uint64(24)) & byte] += 1
+                    hist[lane + 4, (c >> np.uint64(32)) & byte] += 1
+                    hist[lane + 5, (c >> np.uint64(40)) & byte] += 1
+                    hist[lane + 6, (c >> np.uint64(48)) & byte] += 1
+                    hist[lane + 7, c >> np.uint64(56)] += 1
+            for b in range(256):
+                for lane in range(16):
+                    out[b] += np.int64(hist[lane, b])
+                    hist[lane, b] = 0
+        return (1 if (bad_pred & high) != 0 else 0) | (2 if (bad_gt & high) != 0 else 0)
 
     @njit(cache=True, nogil=True)
     def _confusion_general(pred: np.ndarray, gt: np.ndarray, n_classes: int, ignore_id: int,
@@ -180,12 +178,16 @@ def confusion_split(pred: np.ndarray, gt: np.ndarray, n_classes: int,
     g = np.ascontiguousarray(gt).reshape(-1)
     if p.dtype == np.uint8 and g.dtype == np.uint8 and _fast_path_ok(n_classes, ignore_id):
         hist = np.zeros(256, dtype=np.int64)
-        n_main = p.shape[0] - p.shape[0] % 8
+        n_main = p.shape[0] - p.shape[0] % 16  # whole pairs of 8-voxel words; the rest < 16 voxels below
         flag = _confusion_u8x8(p[:n_main].view(np.uint64), g[:n_main].view(np.uint64), n_classes, ignore_id,
                                hist)
-        cm = hist[: n_classes * n_classes].reshape(n_classes, n_classes).copy()
-        unknown = hist[_unknown_codes(n_classes, ignore_id)]
-        if n_main < p.shape[0]:  # the last < 8 voxels
+        cm = hist[: n_classes * n_classes].reshape(n_classes, n_classes)  # a view of a fresh array
+        codes = _unknown_codes_tuple(n_classes, ignore_id)
+        if codes[-1] - codes[0] == n_classes - 1:  # contiguous sentinel bins (244..255 for ignore 255)
+            unknown = hist[codes[0]: codes[-1] + 1]
+        else:
+            unknown = hist[np.array(codes, dtype=np.intp)]
+        if n_main < p.shape[0]:
             flag |= _confusion_general(p[n_main:], g[n_main:], n_classes, ignore_id, cm, unknown)
         _raise_flag(flag, n_classes, ignore_id)
         return cm, unknown
@@ -202,12 +204,8 @@ def confusion_split(pred: np.ndarray, gt: np.ndarray, n_classes: int,
 
 @functools.cache
 def _unknown_codes_tuple(n_classes: int, ignore_id: int) -> tuple[int, ...]:
-    return tuple((ignore_id * n_classes + p) % 256 for p in range(n_classes))
-
-
-def _unknown_codes(n_classes: int, ignore_id: int) -> np.ndarray:
     """Byte codes of (gt = ignore_id, pred = p) for p in 0..n_classes-1 (the fast path's sentinel bins)."""
-    return np.array(_unknown_codes_tuple(n_classes, ignore_id), dtype=np.intp)
+    return tuple((ignore_id * n_classes + p) % 256 for p in range(n_classes))
 
 
 def _unknown_numpy(pred: np.ndarray, gt: np.ndarray, n_classes: int, ignore_id: int) -> np.ndarray:

@@ -20,7 +20,6 @@ from __future__ import annotations
 
 import base64
 import concurrent.futures as cf
-import re
 from collections import deque
 from collections.abc import Callable, Iterable, Iterator, Sequence
 from dataclasses import dataclass, field
@@ -39,6 +38,7 @@ from occbench.results import verify_result
 from occbench.submission import (
     Submission,
     check_coverage,
+    close_hdf5_handles,
     check_prediction,
     frame_digest,
     normalise_prediction,
@@ -52,8 +52,6 @@ R = TypeVar("R")
 
 #: AxisOrderCheck sees at most this many frames (it projects / compares whole grids)
 AXIS_CHECK_FRAMES = 64
-_NYU_ID = re.compile(r"^NYU\d{4}_\d{4}$")
-_SCENE_ID = re.compile(r"^scene\d{4}_\d{2}/\d{5}$")
 
 
 # ------------------------------------------------------------------------------------ dataset inference
@@ -305,7 +303,20 @@ def evaluate(
         return _Loaded(fid, p, d, probs, target)
 
     total = len(present)
-    for done, item in enumerate(ordered_map(load, present, workers), start=1):
+    try:
+        _score_all(ordered_map(load, present, workers), targets, runs, problems, root, progress, total)
+    finally:
+        close_hdf5_handles()
+    if problems:
+        raise SubmissionError(problems)
+    return [_build_result(run, dataset, shard) for run in runs]
+
+
+def _score_all(loaded: Iterator[_Loaded], targets: Iterator[tuple[str, np.ndarray]] | None,
+               runs: list[_ProtocolRun], problems: list[str], root: Path, progress: ProgressFn | None,
+               total: int) -> None:
+    """Consume the loaded frames in order: score valid ones, collect problems, report progress."""
+    for done, item in enumerate(loaded, start=1):
         target = item.target
         if targets is not None:
             tid, target = next(targets)
@@ -321,9 +332,6 @@ def evaluate(
         # run the iterator to its end: the cache publishes its entry after the last frame
         for tid, _ in targets:
             raise DataError(f"{root}: ground-truth cache returned an unrequested frame {tid}")
-    if problems:
-        raise SubmissionError(problems)
-    return [_build_result(run, dataset, shard) for run in runs]
 
 
 def _check_manifest_split(sub: Submission, proto: Protocol, split: str) -> None:
@@ -632,10 +640,13 @@ def validate(
     def check(fid: str) -> list[str]:
         return _load_prediction(sub, fid, grid)[2]
 
-    for done, probs in enumerate(ordered_map(check, frames, workers), start=1):
-        problems.extend(probs)
-        if progress is not None:
-            progress(done, len(frames))
+    try:
+        for done, probs in enumerate(ordered_map(check, frames, workers), start=1):
+            problems.extend(probs)
+            if progress is not None:
+                progress(done, len(frames))
+    finally:
+        close_hdf5_handles()
     if problems:
         raise SubmissionError(problems)
     return {"dataset": dataset, "grid_shape": list(grid), "n_frames": len(frames), "coverage": coverage}

@@ -15,7 +15,8 @@ Rules (published-results.md §5-§6, protocols.md §4):
   off by at most half a unit of its last digit). A row outside the bound is flagged in the table;
 * a reproduced row must come from a result whose numbers follow from its confusion matrix
   (:func:`occbench.results.verify_result`), whose protocol semantics hash equals the current protocol
-  file's, and which is complete (all expected frames, no shard); otherwise it is a problem, not a row.
+  file's, which is complete (all expected frames, no shard) and, on a synthetic dataset, was scored on the
+  current generator version's default data; otherwise it is a problem, not a row.
 """
 
 from __future__ import annotations
@@ -134,7 +135,35 @@ def check_result(result: dict[str, Any], meta: SubmissionMeta, origin: str) -> l
                         f"{result.get('n_frames_expected')} expected frames); only complete results are ranked")
     if result.get("shard"):
         problems.append(f"{origin}: a partial (shard) result; merge the shards with `occbench merge` first")
+    problems.extend(_synthetic_data_drift(result, origin))
     return problems
+
+
+def _synthetic_data_drift(result: dict[str, Any], origin: str) -> list[str]:
+    """A problem when a result was scored on an older version of the default synthetic data.
+
+    The protocol fingerprint covers the scoring semantics and the frame ids, not the ground-truth content,
+    and a new synthetic generator version keeps the frame ids. ``run-baseline`` records the data root it
+    used (``extra.data_root``, ``<name>-v<version>-seed<seed>`` for the default data); it must be the
+    directory name the current generator uses. Results without that record are not checked here.
+    """
+    import re
+
+    from occbench.synth import DEFAULT_CONFIGS, SYNTH_VERSION
+
+    dataset = result.get("dataset")
+    extra = result.get("extra") or {}
+    root = extra.get("data_root") if isinstance(extra, dict) else None
+    if dataset not in DEFAULT_CONFIGS or not isinstance(root, str):
+        return []
+    used = Path(root).name
+    if not re.fullmatch(rf"{re.escape(str(dataset))}-v\d+-seed\d+", used):
+        return []
+    expected = f"{dataset}-v{SYNTH_VERSION}-seed{DEFAULT_CONFIGS[str(dataset)].seed}"
+    if used != expected:
+        return [f"{origin}: scored on the default synthetic data {used}, the current generator makes {expected}; "
+                f"re-run it (scripts/reproduce_submissions.sh)"]
+    return []
 
 
 def _reproduced_row(meta: SubmissionMeta, problems: list[str]) -> Row | None:

@@ -13,7 +13,8 @@ A submission is one of (formats.md §5, design-notes.md §8.3):
   a payload.
 
 An optional manifest ``submission.json`` at the top describes it (``dataset``, ``protocol``, ``split``,
-``method`` and free-form fields).
+``method`` and free-form fields); an HDF5 file may carry it as a JSON string attribute ``submission.json``
+of its root group.
 
 A prediction is an integer array in the protocol's grid (``protocol.grid_shape``) with class ids 0..11
 (any integer dtype; 255 "unknown" is a ground-truth value, never a prediction). :func:`check_prediction`
@@ -27,6 +28,7 @@ import hashlib
 import json
 import os
 import re
+import threading
 from collections.abc import Iterator, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -116,14 +118,14 @@ def load_array(source: FrameSource) -> np.ndarray:
     if source.kind == "hdf5":
         return _load_hdf5_dataset(source)
     path = source.path
+    if source.kind == "npy":  # one read, no stat: the hot path of a 20,000-frame evaluation
+        return _load_npy(path, where)
     try:
         size = path.stat().st_size
     except OSError as exc:
         raise SubmissionError(f"{where}: cannot read ({exc.strerror})") from None
     if size == 0:
         raise SubmissionError(f"{where}: empty file")
-    if source.kind == "npy":
-        return _load_npy(path, where)
     if source.kind == "npz":
         return _load_npz(path, where)
     return _load_official_pkl(path, where)
@@ -155,8 +157,13 @@ def _parse_npy_header(header: bytes, where: str) -> tuple[np.dtype, tuple[int, .
 
 def _load_npy(path: Path, where: str) -> np.ndarray:
     """Read a ``.npy`` in one read without pickles (as ``np.load(allow_pickle=False)``, with a header cache)."""
-    with open(path, "rb") as fh:
-        data = fh.read()
+    try:
+        with open(path, "rb") as fh:
+            data = fh.read()
+    except OSError as exc:
+        raise SubmissionError(f"{where}: cannot read ({exc.strerror})") from None
+    if not data:
+        raise SubmissionError(f"{where}: empty file")
     if data[:6] != _NPY_MAGIC:  # np.load would take any other file for a pickle
         raise SubmissionError(f"{where}: not a readable .npy file, corrupt (no NumPy header)")
     major = data[6] if len(data) > 6 else 0
@@ -226,12 +233,24 @@ def _load_official_pkl(path: Path, where: str) -> np.ndarray:
     return arr
 
 
+#: open HDF5 submissions, one read-only handle per file (re-opening per frame costs ~1 ms), and its lock
+_H5_HANDLES: dict[Path, Any] = {}
+_H5_LOCK = threading.Lock()
+
+
 def _load_hdf5_dataset(source: FrameSource) -> np.ndarray:
     import h5py
 
     where = source.describe()
     try:
-        with h5py.File(source.path, "r") as fh:
+        with _H5_LOCK:  # h5py serialises anyway; the lock also guards the handle table
+            fh = _H5_HANDLES.get(source.path)
+            if fh is None or not fh.id.valid:
+                if len(_H5_HANDLES) >= 4:
+                    for old in _H5_HANDLES.values():
+                        old.close()
+                    _H5_HANDLES.clear()
+                fh = _H5_HANDLES[source.path] = h5py.File(source.path, "r")
             dset = fh[source.dataset]
             if dset.dtype.kind == "O" or dset.dtype.kind in "SUV":
                 raise SubmissionError(f"{where}: dataset of dtype {dset.dtype} (objects/strings); "
@@ -241,6 +260,14 @@ def _load_hdf5_dataset(source: FrameSource) -> np.ndarray:
         raise
     except (OSError, KeyError, ValueError, TypeError) as exc:
         raise SubmissionError(f"{where}: cannot read the HDF5 dataset, truncated or corrupt ({exc})") from None
+
+
+def close_hdf5_handles() -> None:
+    """Close the HDF5 submission files kept open by :func:`load_array` (the evaluator calls it at the end)."""
+    with _H5_LOCK:
+        for fh in _H5_HANDLES.values():
+            fh.close()
+        _H5_HANDLES.clear()
 
 
 # ---------------------------------------------------------------------------------------------- scanning
@@ -265,43 +292,7 @@ def open_submission(path: str | Path) -> Submission:
     manifest_path = root / MANIFEST_FILE
     if manifest_path.is_file():
         sub.manifest = _read_manifest(manifest_path, sub.problems)
-    data_files: list[tuple[Path, str]] = []  # (path, relative posix name)
-    resolved_root = root.resolve()
-    for dirpath, dirnames, filenames in os.walk(root, followlinks=False):
-        here = Path(dirpath)
-        keep_dirs: list[str] = []
-        for name in sorted(dirnames):
-            full = here / name
-            if name.startswith("."):
-                continue
-            if full.is_symlink():
-                target = full.resolve()
-                if not _inside(target, resolved_root):
-                    sub.problems.append(f"{full}: symlink pointing outside the submission (-> {target})")
-                else:
-                    sub.problems.append(f"{full}: symlinked directory; store the files themselves")
-            elif Path(name).suffix.lower() in ARRAY_SUFFIXES + HDF5_SUFFIXES:
-                sub.problems.append(f"{full}: is a directory where a prediction file was expected")
-            else:
-                keep_dirs.append(name)
-        dirnames[:] = keep_dirs
-        for name in sorted(filenames):
-            full = here / name
-            rel = full.relative_to(root).as_posix()
-            if name.startswith(".") or rel == MANIFEST_FILE:
-                continue
-            if full.is_symlink():
-                target = full.resolve()
-                if not _inside(target, resolved_root):
-                    sub.problems.append(f"{full}: symlink pointing outside the submission (-> {target})")
-                    continue
-                if not target.is_file():
-                    sub.problems.append(f"{full}: symlink to something that is not a file")
-                    continue
-            elif not full.is_file():
-                sub.problems.append(f"{full}: not a regular file")
-                continue
-            data_files.append((full, rel))
+    data_files = _scan_directory(root, sub.problems)
     h5_files = [(p, r) for p, r in data_files if p.suffix.lower() in HDF5_SUFFIXES]
     if h5_files:
         others = [r for p, r in data_files if p.suffix.lower() not in HDF5_SUFFIXES]
@@ -314,17 +305,60 @@ def open_submission(path: str | Path) -> Submission:
         _scan_hdf5(h5_files[0][0], sub)
         return sub
     for full, rel in data_files:
-        suffix = full.suffix.lower()
+        stem, suffix = os.path.splitext(rel)
+        suffix = suffix.lower()
         if suffix not in ARRAY_SUFFIXES:
             sub.problems.append(f"{full}: unexpected file; a submission holds <frame_id>.npy / .npz / .pkl files "
                                 f"(or one .h5) and an optional {MANIFEST_FILE}")
             continue
-        frame_id = rel[: -len(full.suffix)]
+        frame_id = stem
         if suffix == ".pkl" and frame_id.startswith(OFFICIAL_PKL_FOLDER + "/"):
             frame_id = frame_id[len(OFFICIAL_PKL_FOLDER) + 1:]
         kind: SourceKind = suffix[1:]  # type: ignore[assignment]
         _add_source(sub, FrameSource(frame_id=frame_id, kind=kind, path=full))
     return sub
+
+
+def _scan_directory(root: Path, problems: list[str]) -> list[tuple[Path, str]]:
+    """Every data file under ``root`` as ``(path, relative posix name)``, sorted; layout problems appended.
+
+    ``os.scandir`` entries carry the file type, so a 20,000-file submission costs no per-file ``stat``
+    (only symlinks are resolved, and checked to stay inside the submission).
+    """
+    resolved_root = root.resolve()
+    found: list[tuple[Path, str]] = []
+    suffixes = ARRAY_SUFFIXES + HDF5_SUFFIXES
+    pending: list[tuple[str, str]] = [(str(root), "")]  # (directory path, relative prefix)
+    while pending:
+        directory, prefix = pending.pop()
+        with os.scandir(directory) as it:
+            entries = sorted(it, key=lambda e: e.name)
+        for entry in entries:
+            name = entry.name
+            rel = prefix + name
+            if name.startswith(".") or rel == MANIFEST_FILE:
+                continue
+            if entry.is_symlink():
+                target = Path(entry.path).resolve()
+                if not _inside(target, resolved_root):
+                    problems.append(f"{entry.path}: symlink pointing outside the submission (-> {target})")
+                elif target.is_dir():
+                    problems.append(f"{entry.path}: symlinked directory; store the files themselves")
+                elif not target.is_file():
+                    problems.append(f"{entry.path}: symlink to something that is not a file")
+                else:
+                    found.append((Path(entry.path), rel))
+            elif entry.is_dir(follow_symlinks=False):
+                if os.path.splitext(name)[1].lower() in suffixes:
+                    problems.append(f"{entry.path}: is a directory where a prediction file was expected")
+                else:
+                    pending.append((entry.path, rel + "/"))
+            elif entry.is_file(follow_symlinks=False):
+                found.append((Path(entry.path), rel))
+            else:
+                problems.append(f"{entry.path}: not a regular file")
+    found.sort(key=lambda item: item[1])
+    return found
 
 
 def _inside(target: Path, root: Path) -> bool:
@@ -449,7 +483,7 @@ def _shape_problem(shape: tuple[int, ...], grid: tuple[int, ...]) -> str:
 
 
 def _range_problems(arr: np.ndarray, where: str, n_classes: int) -> list[str]:
-    lo = int(arr.min())
+    lo = 0 if arr.dtype.kind == "u" else int(arr.min())  # one reduction for unsigned dtypes
     hi = int(arr.max())
     if lo >= 0 and hi < n_classes:
         return []

@@ -73,7 +73,7 @@ for entry in "${ENTRIES[@]}"; do
       --out "$RUNS/$slug"
   mkdir -p "$SUBMISSIONS/$slug"
   # copy then rename: never a half-written result in submissions/
-  cp "$RUNS/$slug/results.json" "$SUBMISSIONS/$slug/results.json.tmp"
+  install -m 0644 "$RUNS/$slug/results.json" "$SUBMISSIONS/$slug/results.json.tmp"
   mv "$SUBMISSIONS/$slug/results.json.tmp" "$SUBMISSIONS/$slug/results.json"
   write_meta "$slug" "$method" "$modality" "$depth" "$fraction" "$floor" "$extra"
 done

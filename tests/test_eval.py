@@ -257,3 +257,34 @@ def test_fast_path_after_the_axis_check_frames(tmp_path: Path) -> None:
             assert result["confusion_matrix"] == expected_cm(bench, pred_dir, path).tolist()
             assert result["axis_check"]["n_frames"] == 64
         assert results[0]["voxels_masked"] == 0 and results[1]["voxels_masked"] > 0
+
+
+def test_hdf5_and_official_pickle_submissions_score_like_npy(scannet: tuple[MockBenchmark, Path],
+                                                              tmp_path: Path) -> None:
+    import pickle
+
+    import h5py
+
+    bench, pred_dir = scannet
+    base = evaluate(pred_dir, split="val", dataset=bench.name, data_root=bench.root)[0]
+    preds = mock_predictions(bench)
+    with h5py.File(tmp_path / "p.h5", "w") as fh:
+        for fid, arr in preds.items():
+            fh[fid] = arr.astype(np.int32)
+    pkl_dir = tmp_path / "pkl"
+    for fid, arr in preds.items():
+        path = pkl_dir / f"{fid}.pkl"
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_bytes(pickle.dumps({"y_pred": arr.astype(np.uint16), "target": arr.astype(np.uint16)}))
+    for sub in (tmp_path / "p.h5", pkl_dir):
+        other = evaluate(sub, split="val", dataset=bench.name, data_root=bench.root, workers=2)[0]
+        assert dumps_result(other) == dumps_result(base)
+
+
+def test_breakdowns_hook_is_called_when_available(nyu: tuple[MockBenchmark, Path]) -> None:
+    pytest.importorskip("occbench.breakdowns")
+    bench, pred_dir = nyu
+    [result] = evaluate(pred_dir, split="test", data_root=bench.root, breakdowns=True)
+    assert isinstance(result["breakdowns"], dict) and result["breakdowns"]
+    [plain] = evaluate(pred_dir, split="test", data_root=bench.root)
+    assert "breakdowns" not in plain and plain["confusion_matrix"] == result["confusion_matrix"]

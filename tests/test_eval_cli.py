@@ -304,3 +304,29 @@ def test_python_dash_m_occbench_works() -> None:
     proc = subprocess.run([sys.executable, "-m", "occbench", "eval", "--pred", "/nonexistent/pred", "--split",
                            "val"], capture_output=True, text=True, timeout=120, check=False)
     assert proc.returncode == 2 and proc.stderr.strip() == "error: /nonexistent/pred: submission not found"
+
+
+def test_synthetic_dataset_without_root_uses_the_generated_default(tmp_path: Path,
+                                                                   monkeypatch: pytest.MonkeyPatch) -> None:
+    import dataclasses
+
+    import occbench.synth
+
+    bench = make_mock_benchmark(tmp_path / "gt", "occscannet", n_frames=3)
+    info = dataclasses.replace(bench.info(), synthetic=True)
+    calls: list[str] = []
+
+    def fake_default_root(name: str) -> Path:
+        calls.append(name)
+        return bench.root
+
+    monkeypatch.setattr(occbench.synth, "default_root", fake_default_root)
+    monkeypatch.delenv(info.root_env, raising=False)
+    with mock_dataset_registered(bench):
+        from occbench.datasets import DATASETS
+
+        DATASETS.register(bench.name, info, replace=True)
+        pred_dir = write_submission(tmp_path / "pred", mock_predictions(bench), {"dataset": bench.name})
+        r = run("eval", "--pred", pred_dir, "--split", "val")
+    assert r.exit_code == 0, r.output
+    assert calls == [bench.name]

@@ -120,3 +120,42 @@ def test_bad_config_is_refused():
 
     with pytest.raises(UsageError, match="variant"):
         ISO(_tiny_config(variant="lidar"))
+
+
+def test_presets_mirror_monoscene_and_the_paper():
+    from dataclasses import fields, replace
+
+    from occbench_baselines import iso, monoscene
+
+    for dataset, epochs, milestones in (("nyuv2", 30, (20,)), ("occscannet", 60, (40,))):
+        paper = iso.paper_preset(dataset)
+        assert paper.train == monoscene.paper_preset(dataset).train
+        assert (paper.train.epochs, paper.train.milestones, paper.train.lr, paper.train.weight_decay) == \
+            (epochs, milestones, 1e-4, 1e-4)
+        m = paper.model
+        assert (m.encoder, m.feature, m.depth_source, m.fusion, m.multi_scale, m.depthnet_mid,
+                m.depthnet_lr_factor, m.encoder_eval_mode, m.conv2_padding) == \
+            ("tf_efficientnet_b7", 200, "depth-anything", "official", False, 256, 0.05, True, 0)
+        assert paper.data.image_size == (640, 480) and paper.data.with_depth and paper.data.with_raw_image
+    cpu, mono_cpu = iso.cpu_preset("synth-occscannet"), monoscene.cpu_preset("synth-occscannet")
+    assert cpu.train == mono_cpu.train  # same budget, schedule, batch, seed handling
+    assert replace(cpu.data, with_raw_image=False, with_depth=False) == mono_cpu.data
+    for f in fields(mono_cpu.model):  # same base network
+        if f.name != "conv2_padding":
+            assert getattr(cpu.model, f.name) == getattr(mono_cpu.model, f.name), f.name
+    assert cpu.model.depth_source == "simulated"
+
+
+def test_ablation_switches_map_to_config():
+    from occbench.errors import UsageError
+    from occbench_baselines.iso import apply_ablation, cpu_preset
+
+    base = cpu_preset("synth-occscannet").model
+    cfg = apply_ablation(base, {"depth_source": "gt", "fusion": "paper", "depth_learned": "false",
+                                "variant": "voxel-depth", "multi_scale": "true",
+                                "depth_model_dir": "/models/da"})
+    assert (cfg.depth_source, cfg.fusion, cfg.depth_learned, cfg.variant, cfg.multi_scale) == \
+        ("gt", "paper", False, "voxel-depth", True)
+    assert str(cfg.depth_model_dir) == "/models/da"
+    with pytest.raises(UsageError, match="unknown ISO option"):
+        apply_ablation(base, {"depth": "gt"})

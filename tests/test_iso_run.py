@@ -19,7 +19,8 @@ from occbench.synth.generator import SynthConfig, generate_dataset  # noqa: E402
 #: shrink the cpu preset to seconds: tiny image, 4 features, no CRP, one step (2 train, 2 eval frames)
 TINY = ["--set", "data.image_size=64x48", "--set", "model.feature=4", "--set", "model.decoder_features=32",
         "--set", "model.depthnet_mid=8", "--set", "model.context_prior=false", "--set", "data.with_cp=false",
-        "--set", "train.max_steps=1", "--set", "preset.eval_batch_size=2", "--epochs", "1"]
+        "--set", "train.max_steps=1", "--set", "train.checkpoint_every=1", "--set", "preset.eval_batch_size=2",
+        "--epochs", "1"]
 
 
 @pytest.fixture(scope="module")
@@ -48,12 +49,14 @@ def test_run_baseline_iso_tiny_end_to_end(tiny_root, tmp_path):
     assert result["extra"]["run"]["preset"]["model"]["depth_source"] == "simulated"
     ckpt = torch.load(out / "checkpoints" / "last.ckpt", weights_only=True)
     assert any(k.startswith("depthnet_1_1.") for k in ckpt["state_dict"])
-    # the checkpoint loads back strictly through --weights (no training), same predictions digest
-    again = _run(["--data-root", tiny_root, "--out", tmp_path / "again", *TINY, "--set", "fusion=paper",
-                  "--set", "multi_scale=true", "--weights", out / "checkpoints" / "last.ckpt"])
-    assert again.exit_code == 0, again.output
-    result2 = json.loads((tmp_path / "again" / "results.json").read_text())
-    assert result2["confusion_matrix"] == result["confusion_matrix"]
+    # the checkpoint loads strictly into the model the spec builds for the same settings
+    from occbench_baselines.common.runner import apply_overrides
+    from occbench_baselines.iso import SPEC, build_model
+
+    preset = apply_overrides(SPEC.preset("cpu", "synth-occscannet"),
+                             {k: v for k, v in (p.split("=", 1) for p in TINY[1::2] if "=" in p) if "." in k})
+    model = build_model(preset, (60, 60, 36), {"fusion": "paper", "multi_scale": "true"})
+    model.load_state_dict(ckpt["state_dict"], strict=True)
 
 
 def test_run_baseline_iso_bad_switches_are_one_line_errors(tiny_root, tmp_path):

@@ -299,3 +299,19 @@ def test_a_reduced_data_row_alone_still_appears(tmp_path: Path) -> None:
     _write_entry(subs, "tenth", _meta(method="MonoScene", training_data_fraction=0.1), result=_result())
     text = build_leaderboard(subs)
     assert "| MonoScene | reproduced here (`submissions/tenth`, 3 frames) | 10 % |" in text
+
+
+def test_check_fails_when_synthetic_data_changed_version(tmp_path: Path) -> None:
+    from occbench.synth import DEFAULT_CONFIGS, SYNTH_VERSION
+
+    frames = ["scene0000_00/00000", "scene0001_00/00000"]
+    current = f"/cache/synth/synth-occscannet-v{SYNTH_VERSION}-seed{DEFAULT_CONFIGS['synth-occscannet'].seed}"
+    subs = tmp_path / "s"
+    meta = _meta(protocol="synth-occscannet", dataset="synth-occscannet")
+    for slug, root in (("now", current), ("old", f"/cache/synth/synth-occscannet-v{SYNTH_VERSION + 7}-seed0")):
+        result = make_historic.build_result("synth-occscannet", "synth-occscannet", "val", frames,
+                                            make_historic.frame_confusions(2, 5), extra={"data_root": root})
+        _write_entry(subs, slug, meta, result=result)
+    problems = collect_entries(subs).problems
+    assert len(problems) == 1
+    assert "old/results.json: scored on the default synthetic data" in problems[0]

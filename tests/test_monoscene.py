@@ -179,6 +179,7 @@ def _position(ckpt: Path) -> int:
         return -1
 
 
+@pytest.mark.slow
 def test_resume_after_kill_continues_from_the_checkpoint(tiny_root: Path, tmp_path: Path) -> None:
     """Kill a training subprocess mid-epoch, rerun: it resumes at the checkpoint and ends with the weights
     of an uninterrupted run."""

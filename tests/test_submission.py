@@ -319,3 +319,16 @@ def test_npy_reader_agrees_with_numpy_on_layouts(tmp_path: Path) -> None:
         want = np.load(tmp_path / f"{fid}.npy", allow_pickle=False)
         assert got.dtype == want.dtype and got.shape == want.shape and np.array_equal(got, want)
         assert np.array_equal(sub.load(fid, NYU), base.astype(np.uint8))
+
+
+def test_hdf5_manifest_attribute_and_nested_groups(tmp_path: Path) -> None:
+    import json
+
+    with h5py.File(tmp_path / "p.h5", "w") as fh:
+        fh.attrs[MANIFEST_FILE] = json.dumps({"dataset": "occscannet", "method": "m"})
+        fh["scene0000_00/00000"] = pred(SCANNET)
+        fh.create_group("scene0001_00/deeper")
+    sub = open_submission(tmp_path / "p.h5")
+    assert sub.manifest == {"dataset": "occscannet", "method": "m"}
+    assert sub.frame_ids() == ["scene0000_00/00000"]
+    assert any("nested group" in p for p in sub.problems)

@@ -135,9 +135,10 @@ class SSCDataset(torch.utils.data.Dataset):
             depth = frame.depth if frame.depth is not None else np.zeros(frame.image.shape[:2], np.float32)
             if depth.shape != (h, w):
                 depth = np.asarray(Image.fromarray(depth.astype(np.float32)).resize((w, h), Image.NEAREST))
-        img = torch.from_numpy(np.ascontiguousarray(image)).permute(2, 0, 1).float() / 255.0
+        image = np.array(image, dtype=np.uint8, copy=True)  # readers may hand out read-only arrays
+        img = torch.from_numpy(image).permute(2, 0, 1).float() / 255.0
         pix = torch.from_numpy(tensors.projected_pix.copy())
-        raw = torch.from_numpy(np.ascontiguousarray(image))
+        raw = torch.from_numpy(image)
         if self.train:
             gen = torch.Generator().manual_seed(hash_seed(self.seed, self.epoch, index))
             img = color_jitter(img, cfg.color_jitter, gen)

@@ -164,7 +164,8 @@ class SegmentationHead(nn.Module):
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         x = self.relu(self.conv0(x))
-        x = self.relu(ASPP.residual_sum(self, x) + x)  # type: ignore[arg-type]
+        if len(self.conv1):  # no dilations (a light cpu preset): no ASPP residual
+            x = self.relu(ASPP.residual_sum(self, x) + x)  # type: ignore[arg-type]
         return self.conv_classes(x)
 
 
@@ -231,19 +232,20 @@ class UNet3D(nn.Module):
         n_classes: 12.
         context_prior: whether the CRP runs (its ``P_logits`` feed the relation loss).
         n_relations: 4.
-        head_dilations: dilations of the SSC head's ASPP (official 1, 2, 3; the cpu preset uses fewer).
+        head_dilations: dilations of the SSC head's ASPP (official 1, 2, 3; empty = no ASPP).
         crp_dilations: dilations of the CRP's ASPP.
+        process_dilations: dilations of the ``Process`` blocks before each downsampling (official 1, 2, 3).
     """
 
     def __init__(self, feature: int, grid_shape: Sequence[int], n_classes: int = 12, context_prior: bool = True,
                  n_relations: int = 4, bn_momentum: float = 0.1, head_dilations: Sequence[int] = (1, 2, 3),
-                 crp_dilations: Sequence[int] = (1, 2, 3)) -> None:
+                 crp_dilations: Sequence[int] = (1, 2, 3), process_dilations: Sequence[int] = (1, 2, 3)) -> None:
         super().__init__()
         f = feature
+        pd = tuple(process_dilations)
         size_1_16 = tuple((s + 3) // 4 for s in grid_shape)  # ceil(grid/4): 15x9x15, 15x15x9
-        self.process_1_4 = nn.Sequential(Process(f, bn_momentum=bn_momentum), Downsample(f, bn_momentum=bn_momentum))
-        self.process_1_8 = nn.Sequential(Process(2 * f, bn_momentum=bn_momentum),
-                                         Downsample(2 * f, bn_momentum=bn_momentum))
+        self.process_1_4 = nn.Sequential(Process(f, pd, bn_momentum), Downsample(f, bn_momentum=bn_momentum))
+        self.process_1_8 = nn.Sequential(Process(2 * f, pd, bn_momentum), Downsample(2 * f, bn_momentum=bn_momentum))
         self.up_1_16_1_8 = Upsample(4 * f, 2 * f, bn_momentum)
         self.up_1_8_1_4 = Upsample(2 * f, f, bn_momentum)
         self.ssc_head_1_4 = SegmentationHead(f, f, n_classes, head_dilations)

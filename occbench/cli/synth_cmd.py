@@ -28,9 +28,10 @@ def register(cli: click.Group, data: click.Group) -> None:
                   default_name: str | None) -> None:
         """Generate a synthetic indoor dataset (RGB, depth, labels) in the exact official file formats."""
         from occbench.synth import DEFAULT_CONFIGS, SynthConfig, default_root, generate_dataset
+        from occbench.synth.generator import check_output_dir
 
         if default_name is not None:
-            if fmt or out or scenes or views_per_scene:
+            if any(v is not None for v in (fmt, out, scenes, views_per_scene)):
                 raise UsageError("--default takes no --format/--out/--scenes/--views-per-scene")
             click.echo(str(default_root(default_name)))
             return
@@ -39,9 +40,8 @@ def register(cli: click.Group, data: click.Group) -> None:
         base = DEFAULT_CONFIGS["synth-occscannet" if fmt == "occscannet" else "synth-nyuv2"]
         config = SynthConfig(fmt, scenes if scenes is not None else base.scenes,
                              views_per_scene if views_per_scene is not None else base.views_per_scene, seed)
-        config.validate()
-        if out.exists() and (not out.is_dir() or any(out.iterdir())):
-            raise UsageError(f"{out}: output exists and is not an empty directory; choose a new --out")
+        config.validate()  # before the progress bar starts: errors come alone
+        check_output_dir(out)
         with click.progressbar(length=config.scenes * config.views_per_scene, label="rendering",
                                file=sys.stderr) as bar:
             last = [0]

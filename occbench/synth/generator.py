@@ -35,7 +35,7 @@ from PIL import Image
 
 from occbench.datasets.formats import encode_depth_png_values, encode_sscnet_bin
 from occbench.errors import UsageError
-from occbench.io_utils import atomic_write_bytes, atomic_write_text
+from occbench.io_utils import atomic_write_text
 from occbench.synth.layout import Camera, Scene, generate_scene, sample_cameras
 from occbench.synth.raycast import render
 from occbench.synth.voxelize import raw_fine_grid, targets_from_fine
@@ -278,7 +278,8 @@ def write_nyuv2(root: Path, config: SynthConfig, progress: Callable[[int, int], 
 
 
 # ---------------------------------------------------------------------------------------------- driver
-def _prepare_out(out: Path) -> None:
+def check_output_dir(out: Path) -> None:
+    """Raise :class:`UsageError` unless ``out`` is absent or an empty directory."""
     if out.exists() and (not out.is_dir() or any(out.iterdir())):
         raise UsageError(f"{out}: output exists and is not an empty directory; choose a new --out")
 
@@ -294,7 +295,7 @@ def generate_dataset(config: SynthConfig, out: str | Path,
     """
     config.validate()
     out = Path(out)
-    _prepare_out(out)
+    check_output_dir(out)
     out.parent.mkdir(parents=True, exist_ok=True)
     tmp = out.parent / f".{out.name}.tmp-{os.getpid()}"
     if tmp.exists():
@@ -322,5 +323,5 @@ def read_info(root: str | Path) -> dict:
 
 
 __all__ = ["AUTHOR_PREFIX", "FORMATS", "NYU_CAM_K", "OCCSCANNET_CAM_K", "SYNTH_VERSION", "SynthConfig",
-           "SynthFrame", "SynthSummary", "atomic_write_bytes", "generate_dataset", "read_info",
+           "SynthFrame", "SynthSummary", "check_output_dir", "generate_dataset", "read_info",
            "synth_scene_frames"]
