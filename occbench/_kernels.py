@@ -10,7 +10,7 @@ as 255): the arrays are read as uint64 words of 8 voxels, and each byte lane get
 Valid codes are 0..143; an ignored voxel (gt = 255) lands in the sentinel bins 244..255
 (255*12 + p = 244 + p mod 256), which are dropped. Two words (16 lanes) per step count into 16 interleaved
 uint32 sub-histograms: a single histogram suffers a store-to-load dependency whenever neighbouring voxels share a
-code (long runs of "empty -> empty"). Sub-histograms are flushed to int64 before a uint32 can overflow.
+code (long runs of "empty -> empty"). Inputs are split into calls short enough that no uint32 can overflow.
 
 The same pass ORs range flags, so a prediction outside ``[0, n_classes)`` or a GT value that is neither a
 class nor ``ignore_id`` raises ``ValueError`` instead of being counted under another class.
@@ -32,8 +32,9 @@ try:  # numba is a hard dependency, but keep the evaluator usable without it (sl
 except ImportError:  # pragma: no cover - exercised only where numba is missing
     HAVE_NUMBA = False
 
-#: steps (2 words = 16 voxels; at most one count per sub-histogram bin each) between flushes into int64
-_FLUSH_WORDS = 1 << 30
+#: words (8 voxels) per call of the fast kernel: 2**31 words = 2**30 steps of 2 words, each adding at most one
+#: count to a uint32 sub-histogram bin, so none can overflow; longer inputs are split by the wrapper
+_MAX_WORDS_PER_CALL = 1 << 31
 
 
 if HAVE_NUMBA:
@@ -43,9 +44,10 @@ if HAVE_NUMBA:
                         out: np.ndarray) -> int:
         """Byte-code histogram of uint8 voxels packed 8 per uint64 word, for ``n_classes == 12``.
 
-        ``pred_words`` and ``gt_words`` hold an even number of words. Per byte lane (SWAR, no carry crosses a
+        ``pred_words`` and ``gt_words`` hold an even number of words, at most ``_MAX_WORDS_PER_CALL`` (so no
+        uint32 bin can overflow: one count per bin and step at most). Per byte lane (SWAR, no carry crosses a
         byte): ``code = g*8 + g*4 + p`` mod 256. Two words are handled per step, their 16 lanes counting into
-        16 uint32 sub-histograms, flushed into ``out`` (256,) int64. Returns a flag: bit 1 = a prediction
+        16 uint32 sub-histograms, added to ``out`` (256,) int64 at the end. Returns a flag: bit 1 = a prediction
         >= n_classes, bit 2 = a GT value >= n_classes other than ``ignore_id``. Range flags:
         ``(x & 0x7F) + (128 - n)`` has its high bit set iff ``x & 0x7F >= n``, OR ``x`` catches ``x >= 128``;
         they are OR-ed over all words and masked with the high bits once at the end.
@@ -61,32 +63,34 @@ if HAVE_NUMBA:
         hist = np.zeros((16, 256), dtype=np.uint32)
         bad_pred = np.uint64(0)
         bad_gt = np.uint64(0)
-        n_steps = pred_words.shape[0] // 2
-        for chunk in range(0, n_steps, _FLUSH_WORDS):  # a uint32 bin gets at most one count per step
-            for step in range(chunk, min(chunk + _FLUSH_WORDS, n_steps)):
-                for k in range(2):  # constant trip count: unrolled, lanes 8k..8k+7 are constants
-                    p = pred_words[2 * step + k]
-                    g = gt_words[2 * step + k]
-                    g8 = (g << np.uint64(3)) & mask_shl3
-                    g4 = (g << np.uint64(2)) & mask_shl2
-                    g12 = ((g8 & low7) + (g4 & low7)) ^ ((g8 ^ g4) & high)
-                    c = ((g12 & low7) + (p & low7)) ^ ((g12 ^ p) & high)
-                    bad_pred |= ((p & low7) + limit) | p
-                    x = g ^ ignore_word  # zero byte where g == ignore_id
-                    bad_gt |= (((g & low7) + limit) | g) & (((x & low7) + low7) | x)
-                    lane = 8 * k
-                    hist[lane, c & byte] += 1
-                    hist[lane + 1, (c >> np.uint64(8)) & byte] += 1
-                    hist[lane + 2, (c >> np.uint64(16)) & byte] += 1
-                    hist[lane + 3, (c >> np.uint64(24)) & byte] += 1
-                    hist[lane + 4, (c >> np.uint64(32)) & byte] += 1
-                    hist[lane + 5, (c >> np.uint64(40)) & byte] += 1
-                    hist[lane + 6, (c >> np.uint64(48)) & byte] += 1
-                    hist[lane + 7, c >> np.uint64(56)] += 1
-            for b in range(256):
-                for lane in range(16):
-                    out[b] += np.int64(hist[lane, b])
-                    hist[lane, b] = 0
+        n_words = pred_words.shape[0]
+        i = 0
+        while i + 2 <= n_words:
+            for k in range(2):  # constant trip count: unrolled, lanes 8k..8k+7 are constants
+                p = pred_words[i + k]
+                g = gt_words[i + k]
+                g8 = (g << np.uint64(3)) & mask_shl3
+                g4 = (g << np.uint64(2)) & mask_shl2
+                g12 = ((g8 & low7) + (g4 & low7)) ^ ((g8 ^ g4) & high)
+                c = ((g12 & low7) + (p & low7)) ^ ((g12 ^ p) & high)
+                bad_pred |= ((p & low7) + limit) | p
+                x = g ^ ignore_word  # zero byte where g == ignore_id
+                bad_gt |= (((g & low7) + limit) | g) & (((x & low7) + low7) | x)
+                lane = 8 * k
+                hist[lane, c & byte] += 1
+                hist[lane + 1, (c >> np.uint64(8)) & byte] += 1
+                hist[lane + 2, (c >> np.uint64(16)) & byte] += 1
+                hist[lane + 3, (c >> np.uint64(24)) & byte] += 1
+                hist[lane + 4, (c >> np.uint64(32)) & byte] += 1
+                hist[lane + 5, (c >> np.uint64(40)) & byte] += 1
+                hist[lane + 6, (c >> np.uint64(48)) & byte] += 1
+                hist[lane + 7, c >> np.uint64(56)] += 1
+            i += 2
+        for b in range(256):
+            total = np.int64(0)
+            for lane in range(16):
+                total += np.int64(hist[lane, b])
+            out[b] += total
         return (1 if (bad_pred & high) != 0 else 0) | (2 if (bad_gt & high) != 0 else 0)
 
     @njit(cache=True, nogil=True)
@@ -179,8 +183,12 @@ def confusion_split(pred: np.ndarray, gt: np.ndarray, n_classes: int,
     if p.dtype == np.uint8 and g.dtype == np.uint8 and _fast_path_ok(n_classes, ignore_id):
         hist = np.zeros(256, dtype=np.int64)
         n_main = p.shape[0] - p.shape[0] % 16  # whole pairs of 8-voxel words; the rest < 16 voxels below
-        flag = _confusion_u8x8(p[:n_main].view(np.uint64), g[:n_main].view(np.uint64), n_classes, ignore_id,
-                               hist)
+        pw = p[:n_main].view(np.uint64)
+        gw = g[:n_main].view(np.uint64)
+        flag = 0
+        for start in range(0, pw.shape[0], _MAX_WORDS_PER_CALL):  # one call for any real grid
+            stop = start + _MAX_WORDS_PER_CALL
+            flag |= _confusion_u8x8(pw[start:stop], gw[start:stop], n_classes, ignore_id, hist)
         cm = hist[: n_classes * n_classes].reshape(n_classes, n_classes)  # a view of a fresh array
         codes = _unknown_codes_tuple(n_classes, ignore_id)
         if codes[-1] - codes[0] == n_classes - 1:  # contiguous sentinel bins (244..255 for ignore 255)

@@ -52,7 +52,7 @@ DERIVED_FIELDS = ("iou", "precision", "recall", "miou")
 def encode_frame_confusions(cms: np.ndarray) -> str:
     """(n, C, C) int64 -> base64(zlib(int64 little-endian bytes)), deterministic."""
     arr = np.ascontiguousarray(cms, dtype="<i8")
-    return base64.b64encode(zlib.compress(arr.tobytes(), 6)).decode("ascii")
+    return base64.b64encode(zlib.compress(arr.tobytes(), 1)).decode("ascii")
 
 
 def decode_frame_confusions(blob: str, n_frames: int, n_classes: int = 12) -> np.ndarray:

@@ -409,18 +409,17 @@ def test_fused_unknown_counts_equal_prepare_gt(name: str) -> None:
         assert np.array_equal(cm, confusion_matrix(pred, proto.prepare_gt(stored)))
 
 
-def test_fast_kernel_flushes_its_uint32_counts(monkeypatch: pytest.MonkeyPatch) -> None:
-    """The uint32 sub-histograms are flushed every _FLUSH_WORDS steps; run the kernel's Python source with a
-    tiny flush interval so the chunking is exercised (the compiled kernel flushes every 2**30 steps)."""
-    if not _kernels.HAVE_NUMBA:
-        pytest.skip("numba not installed")
-    monkeypatch.setattr(_kernels, "_FLUSH_WORDS", 3)
+def test_fast_kernel_splits_long_inputs(monkeypatch: pytest.MonkeyPatch) -> None:
+    """Inputs longer than _MAX_WORDS_PER_CALL words go through several kernel calls (so that no uint32 bin
+    overflows; real grids need one call): with a tiny limit, the split sums to the same matrix."""
     rng = np.random.default_rng(14)
-    gt = rng.integers(0, 12, 16 * 10, dtype=np.uint8)
+    gt = rng.integers(0, 12, 16 * 10 + 5, dtype=np.uint8)
     gt[::5] = 255
     pred = rng.integers(0, 12, gt.size, dtype=np.uint8)
-    hist = np.zeros(256, dtype=np.int64)
-    flag = _kernels._confusion_u8x8.py_func(pred.view(np.uint64), gt.view(np.uint64), 12, 255, hist)
-    assert flag == 0
-    assert np.array_equal(hist[:144].reshape(12, 12), _kernels.confusion_numpy(pred, gt, 12, 255))
-    assert hist[244:].sum() == (gt == 255).sum()
+    whole = confusion_matrix(pred, gt)
+    monkeypatch.setattr(_kernels, "_MAX_WORDS_PER_CALL", 4)
+    assert np.array_equal(confusion_matrix(pred, gt), whole)
+    assert np.array_equal(whole, _kernels.confusion_numpy(pred, gt, 12, 255))
+    pred[-20] = 12  # a bad value in a later call is still caught
+    with pytest.raises(ValueError, match="prediction"):
+        confusion_matrix(pred, gt)

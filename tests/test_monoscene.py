@@ -25,8 +25,8 @@ if not MANIFEST.is_file():
     MANIFEST = Path(__file__).resolve().parents[2] / "shared" / "reference" / "checkpoints" / MANIFEST.name
 needs_manifest = pytest.mark.skipif(not MANIFEST.is_file(), reason="checkpoint manifest not available")
 
-TINY = MonoSceneConfig(encoder="efficientnet_b0", decoder_features=64, feature=8, head_dilations=(1,),
-                       crp_dilations=(1,))
+TINY = MonoSceneConfig(encoder="efficientnet_b0", decoder_features=64, feature=8, head_dilations=(),
+                       crp_dilations=(1,), process_dilations=(1,))
 TINY_SET = ["--set", "data.image_size=64x48", "--set", "model.feature=8", "--set", "model.decoder_features=64",
             "--set", "train.batch_size=1"]
 OCCBENCH = [sys.executable, "-m", "occbench"]
@@ -141,13 +141,16 @@ def test_run_baseline_monoscene_end_to_end(tiny_root: Path, tmp_path: Path) -> N
 
     out = tmp_path / "run"
     proc = _run(["run-baseline", "monoscene", "--data-root", str(tiny_root), "--epochs", "1", "--out", str(out),
-                 *TINY_SET], tmp_path)
+                 *TINY_SET, "--set", "train.validate_every=1"], tmp_path)
     assert proc.returncode == 0, proc.stderr[-2000:]
     assert "mIoU" in proc.stdout and "furniture" in proc.stdout
     result = load_result(out / "results.json")
     assert verify_result(result) == []
     assert result["n_frames"] == 2 and result["extra"]["training"]["steps"] == 4
     assert (out / "checkpoints" / "last.ckpt").is_file()
+    # in-training validation (occbench.metrics on all-reduced counts) agrees with the final evaluation
+    (val,) = result["extra"]["training"]["validation"]
+    assert val["miou"] == pytest.approx(result["miou"], abs=1e-12)
     # the predictions are a valid submission that `occbench eval` scores to the same numbers
     proc = _run(["eval", "--pred", str(out / "predictions"), "--dataset", "synth-occscannet", "--data-root", str(tiny_root),
                  "--split", "val", "--partial", "--out", str(tmp_path / "eval.json")], tmp_path)

@@ -261,6 +261,12 @@ def run_torch_baseline(spec: TorchBaseline, options: RunOptions, *, show_progres
     grid = tuple(reader.stored_grid)
     model = spec.build_model(preset, grid, extra).to(device)  # type: ignore[arg-type]
 
+    def to_eval_grid(pred: np.ndarray) -> np.ndarray:
+        """A stored-grid prediction in the protocol's evaluation grid (its ``gt_axes_transform``)."""
+        if protocol.gt_axes_transform is not None:
+            pred = np.transpose(pred, protocol.gt_axes_transform)
+        return np.ascontiguousarray(pred)
+
     settings = {"baseline": spec.name, "preset": settings_dict(preset), "dataset": options.dataset,
                 "train_fraction": options.train_fraction, "seed": options.seed, "extra": extra,
                 "weights": str(options.weights) if options.weights else None}
@@ -278,12 +284,27 @@ def run_torch_baseline(spec: TorchBaseline, options: RunOptions, *, show_progres
             raise DataError(f"{root}: no non-empty training frame in split {train_split.name!r}")
         train_ds = SSCDataset(reader, chosen, preset.data, train=True, cache_dir=cache_dir, seed=options.seed)
         meta = {"config_hash": T.config_hash({**settings, "frames": chosen}), "settings": _jsonable(settings)}
+        validator = None
+        if preset.train.validate_every:
+            val_ds = SSCDataset(reader, reader.frame_ids(eval_split), replace(preset.data, with_cp=False),
+                                train=False, cache_dir=cache_dir, seed=options.seed)
+
+            def validator(m: Any) -> float:
+                return T.validation_miou(m, val_ds, protocol.prepare_gt, to_eval_grid, device=device,
+                                         batch_size=preset.eval_batch_size, dist_info=dist_info,
+                                         miou_classes=protocol.miou_classes,
+                                         epsilon=protocol.class_iou_epsilon)
         rep = T.train(model, train_ds, preset.train, out_dir, device=device, seed=options.seed,
-                      dist_info=dist_info, meta=meta, show_progress=show_progress)
+                      dist_info=dist_info, meta=meta, show_progress=show_progress, validator=validator)
+        best = out_dir / "checkpoints" / "best.ckpt"
+        if rep.validation and best.is_file():
+            # as the official ModelCheckpoint(monitor="val/mIoU"): predict with the best validated epoch
+            T.load_weights(model, best)
+            report["predicted_with"] = {"checkpoint": "best.ckpt", **T.load_checkpoint(best)["position"]}
         report.update({"epochs": rep.epochs, "steps": rep.steps, "resumed_from_step": rep.resumed_from_step,
                        "final_losses": rep.final_losses, "n_train_frames": rep.n_train_frames,
                        "n_train_frames_available": len(all_train), "empty_frames_skipped": len(empty),
-                       "empty_frame_ids": empty[:20]})
+                       "empty_frame_ids": empty[:20], "validation": rep.validation})
     else:
         report["note"] = "epochs = 0 and no --weights: an untrained model was evaluated"
     train_s = time.perf_counter() - t_train
@@ -299,9 +320,7 @@ def run_torch_baseline(spec: TorchBaseline, options: RunOptions, *, show_progres
                               grid_shape=tuple(protocol.grid_shape))  # type: ignore[arg-type]
 
     def sink(frame_id: str, pred: np.ndarray) -> None:
-        if protocol.gt_axes_transform is not None:
-            pred = np.transpose(pred, protocol.gt_axes_transform)
-        writer.add(frame_id, np.ascontiguousarray(pred))
+        writer.add(frame_id, to_eval_grid(pred))
 
     T.predict(model, eval_ds, device=device, batch_size=preset.eval_batch_size, dist_info=dist_info,
               show_progress=show_progress, sink=sink)

@@ -53,7 +53,8 @@ class TrainConfig:
     """Optimisation settings (paper: AdamW 1e-4 / 1e-4, x0.1 at epoch 20 of 30, batch 4).
 
     ``batch_size`` is the total over all ranks; ``checkpoint_every`` 0 = only at epoch ends;
-    ``max_steps`` stops early (tests); ``grad_clip`` None = no clipping.
+    ``max_steps`` stops early (tests); ``grad_clip`` None = no clipping; ``validate_every`` N > 0 scores the
+    validation set every N epochs and keeps ``best.ckpt`` by mIoU (the official ``ModelCheckpoint``), 0 = never.
     """
 
     epochs: int = 30
@@ -66,6 +67,7 @@ class TrainConfig:
     max_steps: int | None = None
     grad_clip: float | None = None
     num_workers: int = 0
+    validate_every: int = 0
 
 
 @dataclass
@@ -205,14 +207,17 @@ class TrainReport:
     resumed_from_step: int
     final_losses: dict[str, float]
     n_train_frames: int
+    validation: list[dict[str, float]]
 
 
 def train(model: nn.Module, dataset: SSCDataset, config: TrainConfig, out_dir: Path, *, device: torch.device,
-          seed: int, dist_info: DistInfo, meta: dict[str, Any], show_progress: bool = True) -> TrainReport:
+          seed: int, dist_info: DistInfo, meta: dict[str, Any], show_progress: bool = True,
+          validator: Callable[[nn.Module], float] | None = None) -> TrainReport:
     """Train ``model`` on ``dataset`` (see the module docstring); resumes from ``out_dir/checkpoints/last.ckpt``.
 
     ``meta`` (the run settings) is stored in every checkpoint; a checkpoint whose ``meta["config_hash"]``
-    differs from this run's is refused rather than silently resumed.
+    differs from this run's is refused rather than silently resumed. ``validator(model) -> mIoU`` (same value
+    on every rank) runs every ``validate_every`` epochs.
     """
     ckpt_path = out_dir / "checkpoints" / "last.ckpt"
     base = unwrap(model)
@@ -238,6 +243,8 @@ def train(model: nn.Module, dataset: SSCDataset, config: TrainConfig, out_dir: P
         model = nn.parallel.DistributedDataParallel(
             model, device_ids=[device.index] if device.type == "cuda" else None, find_unused_parameters=True)
     last_losses: dict[str, float] = {}
+    history: list[dict[str, float]] = []
+    best = -1.0
     step = position["step"]
     done = False
     for epoch in range(position["epoch"], config.epochs):
@@ -276,12 +283,19 @@ def train(model: nn.Module, dataset: SSCDataset, config: TrainConfig, out_dir: P
         if dist_info.is_main:
             save_checkpoint(ckpt_path, base, optimizer, scheduler, {"epoch": epoch + 1, "batch": 0, "step": step},
                             meta)
+        if validator is not None and config.validate_every and (epoch + 1) % config.validate_every == 0:
+            miou = validator(model)
+            history.append({"epoch": epoch + 1, "miou": miou})
+            if dist_info.is_main and miou > best:
+                best = miou
+                save_checkpoint(ckpt_path.with_name("best.ckpt"), base, None, None,
+                                {"epoch": epoch + 1, "batch": 0, "step": step}, {**meta, "val_miou": miou})
     if dist_info.world > 1:
         import torch.distributed as dist
 
         dist.barrier()
     return TrainReport(epochs=config.epochs, steps=step, resumed_from_step=resumed_from,
-                       final_losses=last_losses, n_train_frames=len(dataset))
+                       final_losses=last_losses, n_train_frames=len(dataset), validation=history)
 
 
 @torch.no_grad()
@@ -309,6 +323,28 @@ def predict(model: nn.Module, dataset: SSCDataset, *, device: torch.device, batc
     return out
 
 
+def validation_miou(model: nn.Module, dataset: SSCDataset, prepare_gt: Callable[[np.ndarray], np.ndarray],
+                    to_eval_grid: Callable[[np.ndarray], np.ndarray], *, device: torch.device, batch_size: int,
+                    dist_info: DistInfo, **score_kwargs: Any) -> float:
+    """mIoU of ``dataset`` with occbench's metric: per-rank int64 confusion, all-reduced, then scored.
+
+    ``prepare_gt`` is the protocol's stored -> evaluation transform, ``to_eval_grid`` maps a stored-grid
+    prediction into it (both as :class:`occbench.protocol.Protocol` defines them).
+    """
+    from occbench.metrics import confusion_matrix, scores_from_confusion
+
+    cm = np.zeros((12, 12), dtype=np.int64)
+
+    def add(frame_id: str, pred: np.ndarray) -> None:
+        nonlocal cm
+        gt = prepare_gt(np.asarray(dataset.reader.load_target(frame_id)))
+        cm += confusion_matrix(to_eval_grid(pred), gt)
+
+    predict(model, dataset, device=device, batch_size=batch_size, dist_info=dist_info, show_progress=False, sink=add)
+    unwrap(model).train()
+    return scores_from_confusion(all_reduce_sum(cm, dist_info, device), **score_kwargs).miou
+
+
 def all_reduce_sum(array: np.ndarray, dist_info: DistInfo, device: torch.device) -> np.ndarray:
     """Sum an int64 array over ranks (identity when not distributed). Used for confusion matrices."""
     if dist_info.world <= 1:
@@ -330,4 +366,4 @@ def config_hash(settings: dict[str, Any]) -> str:
 
 __all__ = ["DistInfo", "SSCModel", "TrainConfig", "TrainReport", "all_reduce_sum", "asdict", "config_hash",
            "epoch_order", "init_distributed", "load_checkpoint", "load_weights", "predict", "rank_batches",
-           "resolve_device", "save_checkpoint", "train", "unwrap"]
+           "resolve_device", "save_checkpoint", "train", "unwrap", "validation_miou"]

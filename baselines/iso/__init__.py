@@ -49,8 +49,11 @@ def _from_monoscene(mono_model: Any, **iso_fields: Any) -> Any:
     """An ISOConfig with every MonoSceneConfig field copied, then ISO's own fields."""
     from occbench_baselines.iso.model import ISOConfig
 
-    shared = {f.name: getattr(mono_model, f.name) for f in fields(mono_model)
-              if f.name in {g.name for g in fields(ISOConfig)}}
+    iso_names = {g.name for g in fields(ISOConfig)}
+    missing = [f.name for f in fields(mono_model) if f.name not in iso_names]
+    if missing:  # a new MonoScene field must reach ISO too, or the two would silently differ
+        raise RuntimeError(f"ISOConfig lacks MonoSceneConfig fields {missing}; add them to ISOConfig")
+    shared = {f.name: getattr(mono_model, f.name) for f in fields(mono_model)}
     shared.pop("conv2_padding", None)  # ISO's decoder conv2 has padding 0 (models.md §1.2)
     return ISOConfig(**shared, **iso_fields)
 

@@ -52,7 +52,7 @@ class ISOConfig:
         decoder_features: 2D decoder width nf (None = the encoder head's width, 2560 for B7).
         feature: channels of the 2D outputs and of x3d (paper: 200).
         project_scales: FLoSP scales (1, 2, 4, 8).
-        context_prior, n_relations, head_dilations, crp_dilations: as :class:`UNet3D`.
+        context_prior, n_relations, head_dilations, crp_dilations, process_dilations: as :class:`UNet3D`.
         conv2_padding: the 2D decoder's first 1x1 conv padding; ISO uses 0 (MonoScene 1), models.md §1.2.
         frustum_loss: include the frustum proportion loss in training.
         variant: see :data:`VARIANTS` (Table 3: baseline / +bev-depth / +voxel-depth).
@@ -77,6 +77,7 @@ class ISOConfig:
     n_relations: int = 4
     head_dilations: tuple[int, ...] = (1, 2, 3)
     crp_dilations: tuple[int, ...] = (1, 2, 3)
+    process_dilations: tuple[int, ...] = (1, 2, 3)
     conv2_padding: int = 0
     frustum_loss: bool = True
     n_classes: int = 12
@@ -132,7 +133,8 @@ class ISO(nn.Module):
         # registration order = the official state-dict order: net_3d_decoder, net_rgb, depthnet_1_1, net_depth
         self.net_3d_decoder = UNet3D(config.feature, self.grid_shape, config.n_classes, config.context_prior,
                                      config.n_relations, head_dilations=config.head_dilations,
-                                     crp_dilations=config.crp_dilations)
+                                     crp_dilations=config.crp_dilations,
+                                     process_dilations=config.process_dilations)
         self.net_rgb = UNet2D(EncoderConfig(config.encoder, config.encoder_weights), config.feature,
                               config.decoder_features, conv2_padding=config.conv2_padding)
         self.uses_depth = config.variant != "baseline"

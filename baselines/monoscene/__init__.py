@@ -7,8 +7,10 @@ Presets:
   features, CRP with 4 relations, AdamW lr 1e-4 / wd 1e-4, x0.1 at epoch 20 of 30 (NYUv2) or 40 of 60
   (Occ-ScanNet), colour jitter 0.4 + flip, batch 4;
 * ``cpu`` (default): a small randomly initialised model that trains on the synthetic default in minutes on
-  two cores: EfficientNet-B0 trunk, decoder width 256, 160x120 input (intrinsics scaled), 16 3D features,
-  single-dilation SSC head and CRP ASPP, batch 2, AdamW lr 1e-3 (a higher rate for a short schedule).
+  two cores: EfficientNet-B0 trunk, decoder width 128, 160x120 input (intrinsics scaled), 16 3D features,
+  one bottleneck per ``Process`` block, SSC head without its ASPP, CRP (4 relations) with a single-dilation
+  ASPP, one epoch at batch 2, AdamW lr 1e-3 (a higher rate for a short schedule). The 3D network at the
+  full 60x60x36 grid is most of the cost on a CPU.
 """
 
 from __future__ import annotations
@@ -35,7 +37,7 @@ def paper_preset(dataset: str) -> Preset:
         model=MonoSceneConfig(),
         data=DataConfig(image_size=(640, 480)),
         train=TrainConfig(epochs=60 if long else 30, batch_size=4, lr=1e-4, weight_decay=1e-4,
-                          milestones=(40,) if long else (20,), gamma=0.1),
+                          milestones=(40,) if long else (20,), gamma=0.1, validate_every=1),
         eval_batch_size=1,
     )
 
@@ -46,10 +48,10 @@ def cpu_preset(dataset: str) -> Preset:
 
     return Preset(
         name="cpu",
-        model=MonoSceneConfig(encoder="efficientnet_b0", decoder_features=256, feature=16,
-                              head_dilations=(1,), crp_dilations=(1,)),
+        model=MonoSceneConfig(encoder="efficientnet_b0", decoder_features=128, feature=16, head_dilations=(),
+                              crp_dilations=(1,), process_dilations=(1,)),
         data=DataConfig(image_size=(160, 120)),
-        train=TrainConfig(epochs=2, batch_size=2, lr=1e-3, weight_decay=1e-4, milestones=(1000,), gamma=0.1),
+        train=TrainConfig(epochs=1, batch_size=2, lr=1e-3, weight_decay=1e-4, milestones=(1000,), gamma=0.1),
         eval_batch_size=2,
     )
 

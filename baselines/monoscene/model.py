@@ -33,7 +33,8 @@ class MonoSceneConfig:
         feature: 2D output / 3D input channels (200).
         project_scales: FLoSP scales (1, 2, 4, 8).
         context_prior: run the CRP; ``n_relations`` 4.
-        head_dilations, crp_dilations: ASPP dilations of the SSC head and the CRP (1, 2, 3).
+        head_dilations, crp_dilations: ASPP dilations of the SSC head (empty = no ASPP) and the CRP (1, 2, 3).
+        process_dilations: dilations of the 3D UNet's ``Process`` blocks (1, 2, 3).
         conv2_padding: the decoder's first 1x1 conv padding (1 in MonoScene).
         frustum_loss: include the frustum proportion loss in training.
     """
@@ -47,6 +48,7 @@ class MonoSceneConfig:
     n_relations: int = 4
     head_dilations: tuple[int, ...] = (1, 2, 3)
     crp_dilations: tuple[int, ...] = (1, 2, 3)
+    process_dilations: tuple[int, ...] = (1, 2, 3)
     conv2_padding: int = 1
     frustum_loss: bool = True
     n_classes: int = 12
@@ -63,7 +65,8 @@ class MonoScene(nn.Module):
         # same top-level order as the official state dict: net_3d_decoder, then net_rgb
         self.net_3d_decoder = UNet3D(config.feature, self.grid_shape, config.n_classes, config.context_prior,
                                      config.n_relations, head_dilations=config.head_dilations,
-                                     crp_dilations=config.crp_dilations)
+                                     crp_dilations=config.crp_dilations,
+                                     process_dilations=config.process_dilations)
         self.net_rgb = UNet2D(EncoderConfig(config.encoder, config.encoder_weights), config.feature,
                               config.decoder_features, config.conv2_padding)
 
