@@ -126,6 +126,10 @@ def _open_cached(npy: Path, index: Path, frame_ids: Sequence[str],
     return packed, [int(c) for c in meta["checksums"]]
 
 
+#: frames read per chunk on warm passes (256 Occ-ScanNet frames = 33 MB)
+_READ_CHUNK_FRAMES = 256
+
+
 def _remove(*paths: Path) -> None:
     for p in paths:
         try:
@@ -155,16 +159,31 @@ def iter_targets(reader: DatasetReader, frame_ids: Sequence[str], *,
     cached = _open_cached(npy, index, frame_ids, grid) if index.is_file() else None
     if cached is not None:
         packed, checksums = cached
-        for i, fid in enumerate(frame_ids):
-            target = np.asarray(packed[i])
-            if _checksum(target) != checksums[i]:
-                # corrupt entry: never trust it; serve the rest from the sources, rebuild next time
-                del packed
-                _remove(index, npy)
-                for fid2 in frame_ids[i:]:
-                    yield fid2, _checked(reader, fid2, grid)
-                return
-            yield fid, target
+        # Read the packed file in chunks with plain reads instead of serving memory-mapped pages: mapped
+        # pages count in the process's resident memory, which would then grow with the split size.
+        data_offset = int(packed.offset)
+        del packed
+        frame_size = int(np.prod(grid))
+        with open(npy, "rb") as fh:
+            for start in range(0, len(frame_ids), _READ_CHUNK_FRAMES):
+                count = min(_READ_CHUNK_FRAMES, len(frame_ids) - start)
+                fh.seek(data_offset + start * frame_size)
+                chunk = np.fromfile(fh, dtype=np.uint8, count=count * frame_size)
+                if chunk.size != count * frame_size:
+                    chunk = None
+                else:
+                    chunk = chunk.reshape(count, *grid)
+                    chunk.flags.writeable = False
+                for j in range(count):
+                    i = start + j
+                    target = chunk[j] if chunk is not None else None
+                    if target is None or _checksum(target) != checksums[i]:
+                        # corrupt entry: never trust it; serve the rest from the sources, rebuild next time
+                        _remove(index, npy)
+                        for fid2 in frame_ids[i:]:
+                            yield fid2, _checked(reader, fid2, grid)
+                        return
+                    yield frame_ids[i], target
         return
 
     yield from _build(reader, frame_ids, grid, folder, npy, index, key)
