@@ -69,7 +69,6 @@ def test_paper_model_reproduces_the_official_state_dict_layout() -> None:
 
 
 @needs_manifest
-@pytest.mark.slow
 def test_official_style_checkpoint_loads_strictly(tmp_path: Path) -> None:
     """A Lightning-style ``{"state_dict": ...}`` with every manifest key loads with weights_only=True."""
     from occbench_baselines.common.trainer import load_weights
@@ -104,7 +103,7 @@ def _train_steps(n_steps: int, seed: int) -> tuple[list[float], dict]:
         opt.zero_grad()
         terms["total"].backward()
         opt.step()
-        losses.append(float(terms["total"]))
+        losses.append(float(terms["total"].detach()))
     return losses, model.state_dict()
 
 

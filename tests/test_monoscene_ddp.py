@@ -13,7 +13,6 @@ import pytest
 torch = pytest.importorskip("torch")
 
 
-@pytest.mark.slow
 def test_torchrun_two_processes_cpu(tmp_path: Path) -> None:
     from occbench.results import load_result, verify_result
     from occbench.synth import SynthConfig, generate_dataset

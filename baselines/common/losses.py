@@ -37,30 +37,34 @@ def ce_ssc_loss(ssc_logit: torch.Tensor, target: torch.Tensor,
 def sem_scal_loss(ssc_logit: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
     """Semantic scene-class affinity: mean over classes c present in the masked GT of
     ``BCE(P_c) + BCE(R_c) + BCE(S_c)`` with ``P_c = sum(p_c [t=c]) / sum(p_c)``,
-    ``R_c = sum(p_c [t=c]) / sum([t=c])``, ``S_c = sum((1-p_c)(1-[t=c])) / sum(1-[t=c])``.
+    ``R_c = sum(p_c [t=c]) / sum([t=c])``, ``S_c = sum((1-p_c)(1-[t=c])) / sum(1-[t=c])``; each term only
+    when its denominator is > 0 (as the official loop). Computed for all classes at once.
     """
-    prob = F.softmax(ssc_logit, dim=1)
-    mask = target != IGNORE
-    t = target[mask]
-    loss = ssc_logit.sum() * 0.0
-    count = 0
-    for c in range(prob.shape[1]):
-        p = prob[:, c][mask]
-        is_c = (t == c).to(p.dtype)
-        n_c = is_c.sum()
-        if n_c <= 0:
-            continue
-        count += 1
-        inter = (p * is_c).sum()
-        term = p.new_zeros(())
-        if p.sum() > 0:
-            term = term + _bce_one(inter / p.sum())
-        term = term + _bce_one(inter / n_c)
-        not_c = 1 - is_c
-        if not_c.sum() > 0:
-            term = term + _bce_one(((1 - p) * not_c).sum() / not_c.sum())
-        loss = loss + term
-    return loss / count if count else loss
+    n_classes = ssc_logit.shape[1]
+    prob = F.softmax(ssc_logit, dim=1).transpose(0, 1).reshape(n_classes, -1)  # (C, B*N)
+    mask = (target != IGNORE).reshape(-1)
+    p = prob[:, mask]  # (C, M)
+    t = target.reshape(-1)[mask].long()
+    is_c = F.one_hot(t, n_classes).T.to(p.dtype)  # (C, M)
+    inter = (p * is_c).sum(1)
+    p_sum = p.sum(1)
+    n_c = is_c.sum(1)
+    n_not = is_c.shape[1] - n_c
+    spec_num = ((1 - p) * (1 - is_c)).sum(1)
+    present = n_c > 0
+    if not bool(present.any()):
+        return ssc_logit.sum() * 0.0
+
+    def bce_where(ratio: torch.Tensor, ok: torch.Tensor) -> torch.Tensor:
+        # -log(x) clamped at 100 as F.binary_cross_entropy; the ratio is replaced by 1 where not defined
+        safe = torch.where(ok, ratio, torch.ones_like(ratio))
+        return torch.where(ok, -torch.log(safe).clamp(max=100.0), torch.zeros_like(ratio))
+
+    one = torch.ones_like(p_sum)
+    loss = (bce_where(inter / torch.where(p_sum > 0, p_sum, one), present & (p_sum > 0))
+            + bce_where(inter / torch.where(present, n_c, one), present)
+            + bce_where(spec_num / torch.where(n_not > 0, n_not, one), present & (n_not > 0)))
+    return loss.sum() / present.sum()
 
 
 def geo_scal_loss(ssc_logit: torch.Tensor, target: torch.Tensor, empty_id: int = 0) -> torch.Tensor:

@@ -23,7 +23,7 @@ import math
 import os
 import sys
 from collections.abc import Callable, Sequence
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Protocol
 
@@ -364,6 +364,6 @@ def config_hash(settings: dict[str, Any]) -> str:
     return hashlib.sha256(json.dumps(settings, sort_keys=True, default=str).encode()).hexdigest()[:16]
 
 
-__all__ = ["DistInfo", "SSCModel", "TrainConfig", "TrainReport", "all_reduce_sum", "asdict", "config_hash",
+__all__ = ["DistInfo", "SSCModel", "TrainConfig", "TrainReport", "all_reduce_sum", "config_hash",
            "epoch_order", "init_distributed", "load_checkpoint", "load_weights", "predict", "rank_batches",
            "resolve_device", "save_checkpoint", "train", "unwrap", "validation_miou"]

@@ -6,8 +6,9 @@ prior, DepthNet over 64 LID bins with a depth BCE loss, and D-FLoSP (:mod:`.mode
 Presets (each built from MonoScene's preset of the same name, so the two baselines share budget and base
 network):
 
-* ``cpu`` (default): MonoScene's cpu preset (EfficientNet-B0, 160x120, 16 features, 2 epochs, batch 2,
-  AdamW 1e-3) + the simulated metric prior (:class:`.depth_prior.SimulatedPrior`), DepthNet(17, 32, 16, 64),
+* ``cpu`` (default): MonoScene's cpu preset, every field copied (EfficientNet-B0, 160x120, 16 features,
+  batch 2, AdamW 1e-3, its epochs) + the simulated metric prior (:class:`.depth_prior.SimulatedPrior`),
+  DepthNet(17, 32, 16, 64),
   official fusion, DepthNet at the base lr (x 1.0, not the paper's x 0.05: see docs/iso.md); the encoder
   trains in train mode;
 * ``paper``: 640x480, EfficientNet-B7, 200 features, Depth-Anything prior (``--set depth_model_dir=DIR``, a

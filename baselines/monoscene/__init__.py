@@ -7,15 +7,15 @@ Presets:
   features, CRP with 4 relations, AdamW lr 1e-4 / wd 1e-4, x0.1 at epoch 20 of 30 (NYUv2) or 40 of 60
   (Occ-ScanNet), colour jitter 0.4 + flip, batch 4;
 * ``cpu`` (default): a small randomly initialised model that trains on the synthetic default in minutes on
-  two cores: EfficientNet-B0 trunk, decoder width 128, 160x120 input (intrinsics scaled), 16 3D features,
-  one bottleneck per ``Process`` block, SSC head without its ASPP, CRP (4 relations) with a single-dilation
-  ASPP, one epoch at batch 2, AdamW lr 1e-3 (a higher rate for a short schedule). The 3D network at the
-  full 60x60x36 grid is most of the cost on a CPU.
+  two cores: timm ``tinynet_e`` trunk (an EfficientNet, same tap points), decoder width 128, 160x120 input
+  (intrinsics scaled), 16 3D features, no bottleneck in the ``Process`` blocks (only the downsampling
+  ones), SSC head without its ASPP, CRP (4 relations) with a single-dilation ASPP, one epoch at batch 2,
+  AdamW lr 1e-3 (a higher rate for a short schedule). Measured CPU time per step (batch 2): 3D network
+  ~3.7 s, 2D network ~2.1 s, losses ~1 s; the full-resolution 3D part dominates on a CPU.
 """
 
 from __future__ import annotations
 
-from dataclasses import replace
 from typing import Any
 
 from occbench_baselines.common.data import DataConfig
@@ -48,8 +48,8 @@ def cpu_preset(dataset: str) -> Preset:
 
     return Preset(
         name="cpu",
-        model=MonoSceneConfig(encoder="efficientnet_b0", decoder_features=128, feature=16, head_dilations=(),
-                              crp_dilations=(1,), process_dilations=(1,)),
+        model=MonoSceneConfig(encoder="tinynet_e", decoder_features=128, feature=16, head_dilations=(),
+                              crp_dilations=(1,), process_dilations=()),
         data=DataConfig(image_size=(160, 120)),
         train=TrainConfig(epochs=1, batch_size=2, lr=1e-3, weight_decay=1e-4, milestones=(1000,), gamma=0.1),
         eval_batch_size=2,
@@ -70,4 +70,4 @@ SPEC = TorchBaseline(
     build_model=build_model,
 )
 
-__all__ = ["SPEC", "build_model", "cpu_preset", "paper_preset", "replace"]
+__all__ = ["SPEC", "build_model", "cpu_preset", "paper_preset"]
