@@ -244,7 +244,8 @@ def test_simulated_prior_is_close_but_not_exact_and_seeded_per_frame():
     assert (a > 0).all()  # holes filled: a dense prior
     stats = prior_depth_stats(a, depth)
     assert 0.01 < stats["abs_rel"] < 0.3  # informative but wrong (documented magnitude ~0.1)
-    none = SimulatedPrior(seed=0, scale_std=0, noise_std=0, edge_sigma=0)(raw, {"depth_gt": depth, "frame_id": ["f0", "f1"]})
+    exact = SimulatedPrior(seed=0, scale_std=0, noise_std=0, edge_sigma=0)
+    none = exact(raw, {"depth_gt": depth, "frame_id": ["f0", "f1"]})
     valid = depth > 0
     torch.testing.assert_close(none[valid], depth[valid])
 

@@ -112,7 +112,8 @@ def test_parameter_groups_and_encoder_eval_mode():
     assert model.net_rgb.encoder.original_model.conv_stem.weight.requires_grad  # still optimised
     frozen = ISO(_tiny_config(depth_learned=False, encoder_eval_mode=False)).train()
     assert frozen.net_rgb.encoder.training
-    assert not any(p is getattr(frozen.net_depth, "log_scale", None) for p in frozen.parameter_groups(1e-4)[0]["params"])
+    frozen_groups = frozen.parameter_groups(1e-4)
+    assert not any(p is getattr(frozen.net_depth, "log_scale", None) for p in frozen_groups[0]["params"])
 
 
 def test_bad_config_is_refused():

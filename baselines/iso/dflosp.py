@@ -118,8 +118,9 @@ def lss_lift(features: torch.Tensor, depth_probs: torch.Tensor, cam_k: torch.Ten
     """The "+bev-depth" ablation: LSS / BEVDepth-style lifting (outer product + voxel sum pooling).
 
     For each cell (i, j) of the (h, w) feature map and bin k, the frustum point at the bin centre d_k,
-    ``p_cam = d_k K^-1 [(j + 0.5) W/w - 0.5, (i + 0.5) H/h - 0.5, 1]`` (the cell centre in scale-1 pixels), goes to the world with ``cam_pose`` (cam -> world)
-    and to voxel ``floor((p_world - origin) / voxel_size)``; the voxel receives ``sum P_s[k,i,j] F_s[:, i, j]``.
+    ``p_cam = d_k K^-1 [(j + 0.5) W/w - 0.5, (i + 0.5) H/h - 0.5, 1]`` (the cell centre in scale-1 pixels),
+    goes to the world with ``cam_pose`` (cam -> world) and to voxel ``floor((p_world - origin) / voxel_size)``;
+    each voxel receives ``sum_{k,i,j} P_s[k, i, j] F_s[:, i, j]`` over the points that land in it.
 
     Args:
         features: (B, C, h, w) 2D features (scale s ~ H/h); depth_probs (B, N, H, W) at scale 1, average-
