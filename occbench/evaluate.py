@@ -95,7 +95,8 @@ def infer_dataset(sub: Submission, dataset: str | None = None) -> str:
         if tuple(proto.grid_shape) == grid:
             candidates.append(name)
     if len(candidates) > 1:
-        configured = [c for c in candidates if resolve_root(c, None) is not None]
+        # a root counts only if it is configured or already there: guessing must never generate data
+        configured = [c for c in candidates if resolve_root(c, None, generate=False) is not None]
         if len(configured) == 1:
             return configured[0]
     if len(candidates) != 1:

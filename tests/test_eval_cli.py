@@ -316,7 +316,7 @@ def test_synthetic_dataset_without_root_uses_the_generated_default(tmp_path: Pat
     info = dataclasses.replace(bench.info(), synthetic=True)
     calls: list[str] = []
 
-    def fake_default_root(name: str) -> Path:
+    def fake_default_root(name: str, *, generate: bool = True) -> Path:
         calls.append(name)
         return bench.root
 
@@ -330,3 +330,19 @@ def test_synthetic_dataset_without_root_uses_the_generated_default(tmp_path: Pat
         r = run("eval", "--pred", pred_dir, "--split", "val")
     assert r.exit_code == 0, r.output
     assert calls == [bench.name]
+
+
+def test_guessing_the_dataset_never_generates_synthetic_data(tmp_path: Path,
+                                                             monkeypatch: pytest.MonkeyPatch) -> None:
+    """Occ-ScanNet-style ids fit occscannet and synth-occscannet: with neither configured the guess must
+    fail with a clear error, and must not generate the synthetic default as a side effect."""
+    cache = tmp_path / "cache"
+    monkeypatch.setenv("OCCBENCH_CACHE", str(cache))
+    for env in ("OCCBENCH_OCCSCANNET_ROOT", "OCCBENCH_SYNTH_OCCSCANNET_ROOT"):
+        monkeypatch.delenv(env, raising=False)
+    preds = {"scene0000_00/00000": np.zeros((60, 60, 36), dtype=np.uint8)}
+    pred_dir = write_submission(tmp_path / "pred", preds, {})
+    r = run("eval", "--pred", pred_dir, "--split", "val")
+    assert r.exit_code == 2
+    assert "cannot tell the dataset" in r.output
+    assert not (cache / "synth").exists()

@@ -7,24 +7,13 @@ from pathlib import Path
 
 import click
 
-from occbench.errors import UsageError
 
 
 def _root_for(dataset: str, data_root: Path | None) -> Path:
     """``--data-root``, else the dataset's environment variable, else the synthetic default root."""
-    from occbench.datasets import dataset_info, resolve_root
+    from occbench.cli.eval_cmd import resolve_data_root
 
-    root = resolve_root(dataset, data_root)
-    if root is not None:
-        return root
-    info = dataset_info(dataset)
-    if info.synthetic:
-        try:
-            from occbench.synth import default_root
-        except ImportError:
-            raise UsageError(f"dataset {dataset}: no --data-root and the synthetic generator is unavailable") from None
-        return Path(default_root(dataset))
-    raise UsageError(f"dataset {dataset}: give --data-root or set {info.root_env}")
+    return resolve_data_root(dataset, None if data_root is None else str(data_root))
 
 
 def register(cli: click.Group, data: click.Group) -> None:

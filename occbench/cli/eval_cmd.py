@@ -39,20 +39,14 @@ def parse_shard(text: str | None) -> tuple[int, int] | None:
 
 
 def resolve_data_root(dataset: str, data_root: str | None) -> Path:
-    """``--data-root``, else the dataset's environment variable, else a synthetic dataset's default root."""
+    """``--data-root``, else the dataset's environment variable, else a synthetic dataset's default root
+    (generated on first use; :func:`occbench.datasets.resolve_root`)."""
     from occbench.datasets import dataset_info, resolve_root
 
     root = resolve_root(dataset, data_root)
     if root is not None:
         return root
     info = dataset_info(dataset)
-    if info.synthetic:
-        try:
-            from occbench.synth import default_root
-        except ImportError:
-            default_root = None
-        if default_root is not None:
-            return Path(default_root(dataset))
     raise DataError(f"no ground-truth root for dataset {dataset!r}: pass --data-root or set {info.root_env}")
 
 

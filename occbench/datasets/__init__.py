@@ -65,10 +65,10 @@ def list_datasets() -> list[str]:
     return DATASETS.names()
 
 
-def resolve_root(name: str, data_root: str | Path | None) -> Path | None:
+def resolve_root(name: str, data_root: str | Path | None, *, generate: bool = True) -> Path | None:
     """The ground-truth root: ``data_root`` if given, else the dataset's environment variable, else (for a
-    synthetic dataset) its default data generated on first use (:func:`occbench.synth.default_root`),
-    else None."""
+    synthetic dataset) its default data (:func:`occbench.synth.default_root`), generated on first use
+    unless ``generate`` is False (then None while it does not exist yet), else None."""
     if data_root is not None:
         return Path(data_root)
     info = dataset_info(name)
@@ -76,9 +76,15 @@ def resolve_root(name: str, data_root: str | Path | None) -> Path | None:
     if env:
         return Path(env)
     if info.synthetic:
+        from occbench.errors import DataError
         from occbench.synth import default_root  # lazy: the generator is only needed for synthetic data
 
-        return default_root(name)
+        try:
+            return default_root(name, generate=generate)
+        except DataError:
+            if generate:
+                raise
+            return None
     return None
 
 
