@@ -15,12 +15,11 @@ from occbench.baseline_api import RunOptions, available_baselines, load_baseline
 from occbench.errors import UsageError
 
 
-def format_result_table(result: dict[str, Any]) -> str:
-    """The per-class IoU table and the headline scores of a result, as text (percentages)."""
-    from tabulate import tabulate
+def format_result_table(result: dict[str, Any], label: str = "result") -> str:
+    """The per-class table like the ISO paper's (the same one ``occbench eval`` prints) and the headline."""
+    from occbench.cli.eval_cmd import render
 
-    rows = [[name, f"{100 * value:.2f}"] for name, value in result["per_class_iou"].items()]
-    table = tabulate(rows, headers=["class", "IoU %"], tablefmt="github")
+    table = render([result], "table", label)
     head = (f"IoU {100 * result['iou']:.2f}  mIoU {100 * result['miou']:.2f}  "
             f"precision {100 * result['precision']:.2f}  recall {100 * result['recall']:.2f}  "
             f"({result.get('n_frames')} frames, {result['protocol']['name']}"
@@ -75,5 +74,5 @@ def register(cli: click.Group, data: click.Group) -> None:
         result = spec.run(options)
         if not result:  # a non-main rank of a distributed run
             return
-        click.echo(format_result_table(result))
+        click.echo(format_result_table(result, spec.name))
         click.echo(f"wrote {options.output_dir(spec.name) / 'results.json'}")
