@@ -573,6 +573,17 @@ def merge_results(results: Sequence[dict[str, Any]], origins: Sequence[str] | No
         "per_frame": {"frame_ids": frame_ids, "scene_ids": scene_ids, "confusion": encode_frame_confusions(cms)},
         "checkpoint_selected_on_eval_split": first["checkpoint_selected_on_eval_split"],
     }
+    with_breakdowns = [("breakdowns" in r) for r, _ in shards]
+    if all(with_breakdowns):
+        from occbench.breakdowns import merge_breakdowns
+        from occbench.protocol import load_protocol
+
+        merged["breakdowns"] = merge_breakdowns([r["breakdowns"] for r, _ in shards],
+                                                load_protocol(first["protocol"]["name"]),
+                                                [o for _, o in shards])
+    elif any(with_breakdowns):
+        raise ResultError("some shards carry breakdowns and some do not; run every shard with --breakdowns "
+                          "or none")
     return merged
 
 

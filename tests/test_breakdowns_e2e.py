@@ -88,3 +88,23 @@ def test_eval_breakdowns_ci_compare_on_synthetic_data(synth_root, tmp_path) -> N
     cmp = json.loads((tmp_path / "cmp.json").read_text())
     assert cmp["miou"]["delta"] == pytest.approx(good["miou"] - noisy["miou"])
     assert cmp["miou"]["delta"] > 0 and cmp["miou"]["ci"][0] > 0
+
+
+def test_sharded_eval_with_breakdowns_merges_to_the_unsharded_result(synth_root, tmp_path) -> None:
+    from occbench.cli import cli
+
+    write_predictions(synth_root, tmp_path / "pred", noise=0.1, transpose=False)
+    common = ["eval", "--pred", str(tmp_path / "pred"), "--split", "val", "--dataset", "occscannet",
+              "--data-root", str(synth_root), "--protocol", "occscannet", "--partial", "--breakdowns"]
+    runner = CliRunner()
+    assert runner.invoke(cli, [*common, "--out", str(tmp_path / "whole.json")]).exit_code == 0
+    for i in range(2):
+        res = runner.invoke(cli, [*common, "--shard", f"{i}/2", "--out", str(tmp_path / f"s{i}.json")])
+        assert res.exit_code == 0, res.output
+    res = runner.invoke(cli, ["merge", str(tmp_path / "s0.json"), str(tmp_path / "s1.json"),
+                              "--out", str(tmp_path / "merged.json")])
+    assert res.exit_code == 0, res.output
+    whole = json.loads((tmp_path / "whole.json").read_text())
+    merged = json.loads((tmp_path / "merged.json").read_text())
+    assert merged["breakdowns"] == whole["breakdowns"]
+    assert merged["confusion_matrix"] == whole["confusion_matrix"]
