@@ -23,7 +23,7 @@ branch runs. Bad logits and depth probabilities are set to 0 (ISO's NaN/Inf guar
 from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -36,16 +36,17 @@ from occbench_baselines.iso.bins import LIDBins
 from occbench_baselines.iso.depth_prior import DEPTH_SOURCES, batch_depth, build_depth_prior
 from occbench_baselines.iso.dflosp import FUSIONS, fuse, lss_lift
 from occbench_baselines.iso.depthnet import DepthNet
+from occbench_baselines.monoscene.model import MonoSceneConfig
 
 VARIANTS = ("voxel-depth", "bev-depth", "baseline")
 
 
 @dataclass(frozen=True)
-class ISOConfig:
+class ISOConfig(MonoSceneConfig):
     """Everything that shapes the ISO network (defaults: the paper preset on NYUv2).
 
-    The first block mirrors :class:`occbench_baselines.monoscene.model.MonoSceneConfig` field for field, so
-    that the ISO cpu preset is MonoScene's with the depth branch added.
+    It extends :class:`occbench_baselines.monoscene.model.MonoSceneConfig` (every MonoScene field, so the ISO
+    cpu preset is MonoScene's with the depth branch added); only ``conv2_padding`` changes its default.
 
     Attributes:
         encoder: timm EfficientNet name (paper: tf_efficientnet_b7); ``encoder_weights`` a local file or None.
@@ -68,20 +69,7 @@ class ISOConfig:
         prior_seed: seed of the simulated prior's per-frame corruption (a property of the data, not the run).
     """
 
-    encoder: str = "tf_efficientnet_b7"
-    encoder_weights: Path | None = None
-    decoder_features: int | None = None
-    feature: int = 200
-    project_scales: tuple[int, ...] = (1, 2, 4, 8)
-    context_prior: bool = True
-    n_relations: int = 4
-    head_dilations: tuple[int, ...] = (1, 2, 3)
-    crp_dilations: tuple[int, ...] = (1, 2, 3)
-    process_dilations: tuple[int, ...] = (1, 2, 3)
-    conv2_padding: int = 0
-    frustum_loss: bool = True
-    n_classes: int = 12
-    class_weights: tuple[float, ...] = field(default=(0.05,) + (1.0,) * 11)
+    conv2_padding: int = 0  # ISO: 0, MonoScene: 1 (models.md §1.2)
     variant: str = "voxel-depth"
     fusion: str = "official"
     multi_scale: bool = False
