@@ -33,4 +33,6 @@ def test_torchrun_two_processes_cpu(tmp_path: Path) -> None:
     assert result["extra"]["world_size"] == 2
     assert result["n_frames"] == 2  # both eval frames, each predicted by exactly one rank
     assert result["extra"]["training"]["steps"] == 2  # 4 frames / (2 ranks x 1 per rank)
-    assert proc.stdout.count("mIoU") == 1  # only rank 0 reports
+    # only rank 0 reports: one score table and one headline line ("IoU x  mIoU y ...")
+    assert proc.stdout.count("wrote ") == 1
+    assert sum(line.startswith("IoU ") for line in proc.stdout.splitlines()) == 1
