@@ -168,7 +168,7 @@ class SSCDataset(torch.utils.data.Dataset):
         if cfg.with_raw_image:
             item["raw_img"] = raw
         if depth is not None:
-            item["depth"] = torch.from_numpy(np.ascontiguousarray(depth, dtype=np.float32))
+            item["depth"] = torch.from_numpy(np.array(depth, dtype=np.float32))  # a copy: cached depth maps are read-only
         return item
 
 
