@@ -2,7 +2,7 @@
 # Reproduce the baseline entries of submissions/ on the embedded synthetic benchmark, then re-render
 # LEADERBOARD.md. One command, from the repository root:
 #
-#     scripts/reproduce_submissions.sh            # all entries: prior, MonoScene and ISO at 10 % and 100 %
+#     scripts/reproduce_submissions.sh            # all entries: prior, MonoScene and ISO at 10 %, 50 % and 100 %
 #     scripts/reproduce_submissions.sh prior      # only the entries whose slug contains "prior"
 #
 # Each entry runs `occbench run-baseline NAME [--train-fraction F] --out RUNS/<slug>` (the baseline trains,
@@ -36,8 +36,10 @@ ENTRIES=(
   "synth-prior|prior|1.0|prior (non-learned)|none (no image; non-learned prior)|null|[]|true"
   "synth-monoscene|monoscene|1.0|MonoScene (re-implemented)|rgb|null|[]|false"
   "synth-monoscene-10pct|monoscene|0.1|MonoScene (re-implemented)|rgb|null|[]|false"
+  "synth-monoscene-50pct|monoscene|0.5|MonoScene (re-implemented)|rgb|null|[]|false"
   "synth-iso|iso|1.0|ISO (re-implemented)|rgb+simulated-depth|null|$SIM|false"
   "synth-iso-10pct|iso|0.1|ISO (re-implemented)|rgb+simulated-depth|null|$SIM|false"
+  "synth-iso-50pct|iso|0.5|ISO (re-implemented)|rgb+simulated-depth|null|$SIM|false"
 )
 
 write_meta() {  # slug method modality depth fraction floor extra
