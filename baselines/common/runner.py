@@ -278,7 +278,8 @@ def run_torch_baseline(spec: TorchBaseline, options: RunOptions, *, show_progres
     elif preset.train.epochs > 0:
         all_train = reader.frame_ids(train_split)
         empty = find_empty_frames(reader, all_train, cache_dir)
-        usable = [f for f in all_train if f not in set(empty)]
+        empty_set = set(empty)
+        usable = [f for f in all_train if f not in empty_set]
         chosen = select_fraction(usable, options.train_fraction, options.seed, reader.scene_of)
         if not chosen:
             raise DataError(f"{root}: no non-empty training frame in split {train_split.name!r}")

@@ -123,24 +123,37 @@ class Downsample(nn.Module):
         return self.main(x)
 
 
+def _dilated_branches(planes: int, dilations: Sequence[int]) -> tuple[nn.ModuleList, ...]:
+    """conv1, bn1, conv2, bn2 lists of the [conv3(d) -> BN -> ReLU -> conv3(d) -> BN] branches, one per d
+    (the attribute layout of the official ASPP and SSC head)."""
+    def convs() -> nn.ModuleList:
+        return nn.ModuleList([nn.Conv3d(planes, planes, 3, padding=d, dilation=d, bias=False) for d in dilations])
+
+    def bns() -> nn.ModuleList:
+        return nn.ModuleList([nn.BatchNorm3d(planes) for _ in dilations])
+
+    return convs(), bns(), convs(), bns()
+
+
+def _branch_sum(module: nn.Module, x: torch.Tensor) -> torch.Tensor:
+    """Sum over the branches of ``module`` (built by :func:`_dilated_branches`) applied to ``x``."""
+    y = module.bn2[0](module.conv2[0](module.relu(module.bn1[0](module.conv1[0](x)))))
+    for i in range(1, len(module.conv1)):
+        y = y + module.bn2[i](module.conv2[i](module.relu(module.bn1[i](module.conv1[i](x)))))
+    return y
+
+
 class ASPP(nn.Module):
     """Sum over dilations d of [conv3(d) -> BN -> ReLU -> conv3(d) -> BN], plus the input, then ReLU."""
 
     def __init__(self, planes: int, dilations: Sequence[int] = (1, 2, 3)) -> None:
         super().__init__()
-        self.conv1 = nn.ModuleList([nn.Conv3d(planes, planes, 3, padding=d, dilation=d, bias=False)
-                                    for d in dilations])
-        self.bn1 = nn.ModuleList([nn.BatchNorm3d(planes) for _ in dilations])
-        self.conv2 = nn.ModuleList([nn.Conv3d(planes, planes, 3, padding=d, dilation=d, bias=False)
-                                    for d in dilations])
-        self.bn2 = nn.ModuleList([nn.BatchNorm3d(planes) for _ in dilations])
+        self.conv1, self.bn1, self.conv2, self.bn2 = _dilated_branches(planes, dilations)
         self.relu = nn.ReLU()
 
     def residual_sum(self, x: torch.Tensor) -> torch.Tensor:
-        y = self.bn2[0](self.conv2[0](self.relu(self.bn1[0](self.conv1[0](x)))))
-        for i in range(1, len(self.conv1)):
-            y = y + self.bn2[i](self.conv2[i](self.relu(self.bn1[i](self.conv1[i](x)))))
-        return y
+        """The summed branches, without the identity."""
+        return _branch_sum(self, x)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         return self.relu(self.residual_sum(x) + x)
@@ -153,19 +166,14 @@ class SegmentationHead(nn.Module):
     def __init__(self, inplanes: int, planes: int, n_classes: int, dilations: Sequence[int] = (1, 2, 3)) -> None:
         super().__init__()
         self.conv0 = nn.Conv3d(inplanes, planes, kernel_size=3, padding=1, stride=1)
-        self.conv1 = nn.ModuleList([nn.Conv3d(planes, planes, 3, padding=d, dilation=d, bias=False)
-                                    for d in dilations])
-        self.bn1 = nn.ModuleList([nn.BatchNorm3d(planes) for _ in dilations])
-        self.conv2 = nn.ModuleList([nn.Conv3d(planes, planes, 3, padding=d, dilation=d, bias=False)
-                                    for d in dilations])
-        self.bn2 = nn.ModuleList([nn.BatchNorm3d(planes) for _ in dilations])
+        self.conv1, self.bn1, self.conv2, self.bn2 = _dilated_branches(planes, dilations)
         self.relu = nn.ReLU()
         self.conv_classes = nn.Conv3d(planes, n_classes, kernel_size=3, padding=1, stride=1)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         x = self.relu(self.conv0(x))
         if len(self.conv1):  # no dilations (a light cpu preset): no ASPP residual
-            x = self.relu(ASPP.residual_sum(self, x) + x)  # type: ignore[arg-type]
+            x = self.relu(_branch_sum(self, x) + x)
         return self.conv_classes(x)
 
 

@@ -7,13 +7,8 @@ from pathlib import Path
 
 import click
 
+from occbench.cli.eval_cmd import resolve_data_root
 
-
-def _root_for(dataset: str, data_root: Path | None) -> Path:
-    """``--data-root``, else the dataset's environment variable, else the synthetic default root."""
-    from occbench.cli.eval_cmd import resolve_data_root
-
-    return resolve_data_root(dataset, None if data_root is None else str(data_root))
 
 
 def register(cli: click.Group, data: click.Group) -> None:
@@ -48,7 +43,7 @@ def register(cli: click.Group, data: click.Group) -> None:
         """Check frame counts, target shapes, dtypes and labels, images and depth; exit 2 on problems."""
         from occbench.datasets.check import check_dataset
 
-        report = check_dataset(dataset, _root_for(dataset, data_root), protocol, media=not targets_only)
+        report = check_dataset(dataset, resolve_data_root(dataset, data_root), protocol, media=not targets_only)
         for line in report.lines():
             click.echo(line)
         report.raise_if_problems()
@@ -60,5 +55,5 @@ def register(cli: click.Group, data: click.Group) -> None:
         """Show the reader, stored grid and the frames found per protocol split."""
         from occbench.datasets.check import dataset_summary
 
-        for line in dataset_summary(dataset, _root_for(dataset, data_root)):
+        for line in dataset_summary(dataset, resolve_data_root(dataset, data_root)):
             click.echo(line)

@@ -38,7 +38,7 @@ def parse_shard(text: str | None) -> tuple[int, int] | None:
     return index, count
 
 
-def resolve_data_root(dataset: str, data_root: str | None) -> Path:
+def resolve_data_root(dataset: str, data_root: str | Path | None) -> Path:
     """``--data-root``, else the dataset's environment variable, else a synthetic dataset's default root
     (generated on first use; :func:`occbench.datasets.resolve_root`)."""
     from occbench.datasets import dataset_info, resolve_root
