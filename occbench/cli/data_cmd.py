@@ -3,12 +3,21 @@ synth_cmd)."""
 
 from __future__ import annotations
 
+import sys
 from pathlib import Path
+from typing import Any
 
 import click
 
 from occbench.cli.eval_cmd import resolve_data_root
 
+
+
+def _frame_bar(desc: str) -> Any:
+    """A frame-counting progress bar on stderr (shown only on a terminal)."""
+    from tqdm import tqdm
+
+    return tqdm(desc=desc, unit="frame", file=sys.stderr, disable=None, leave=False)
 
 
 def register(cli: click.Group, data: click.Group) -> None:
@@ -28,7 +37,8 @@ def register(cli: click.Group, data: click.Group) -> None:
         """MonoScene's preprocess.py: x4 / x16 block-downsampled targets with the 36->11 class map."""
         from occbench.datasets.nyuv2 import prepare_nyuv2
 
-        summary = prepare_nyuv2(raw, out, overwrite=overwrite)
+        with _frame_bar("preparing") as bar:
+            summary = prepare_nyuv2(raw, out, overwrite=overwrite, on_frame=bar.update)
         for sub in summary.written:
             click.echo(f"{sub}: {summary.written[sub]} written, {summary.skipped[sub]} already present (skipped)"
                        f" -> {out / 'base' / sub}")
@@ -43,7 +53,9 @@ def register(cli: click.Group, data: click.Group) -> None:
         """Check frame counts, target shapes, dtypes and labels, images and depth; exit 2 on problems."""
         from occbench.datasets.check import check_dataset
 
-        report = check_dataset(dataset, resolve_data_root(dataset, data_root), protocol, media=not targets_only)
+        root = resolve_data_root(dataset, data_root)
+        with _frame_bar("checking") as bar:
+            report = check_dataset(dataset, root, protocol, media=not targets_only, on_frame=bar.update)
         for line in report.lines():
             click.echo(line)
         report.raise_if_problems()

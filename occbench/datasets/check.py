@@ -9,6 +9,7 @@ are valid for the metric, see protocols.md §4.6, so they are not problems).
 from __future__ import annotations
 
 from collections import Counter
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -86,8 +87,8 @@ def _missing(path: Path | None) -> bool:
 
 
 def check_split(reader: DatasetReader, protocol: Protocol, split: SplitSpec, problems: list[str], *,
-                media: bool = True) -> SplitCheck:
-    """Check one split, appending problems to ``problems``."""
+                media: bool = True, on_frame: Callable[[], None] | None = None) -> SplitCheck:
+    """Check one split, appending problems to ``problems``; ``on_frame`` is called after each frame."""
     result = SplitCheck(split.name, expected=split.expected_frames)
     try:
         ids = reader.frame_ids(split)
@@ -107,6 +108,8 @@ def check_split(reader: DatasetReader, protocol: Protocol, split: SplitSpec, pro
     hist = np.zeros(256, dtype=np.int64)
     grid = tuple(reader.stored_grid)
     for fid in ids:
+        if on_frame is not None:
+            on_frame()
         try:
             target = reader.load_target(fid)
             t16 = _target_1_16(reader, fid)
@@ -153,11 +156,12 @@ def check_split(reader: DatasetReader, protocol: Protocol, split: SplitSpec, pro
 
 
 def check_dataset(dataset: str, root: str | Path, protocol: str | None = None, *,
-                  media: bool = True) -> DataCheckReport:
+                  media: bool = True, on_frame: Callable[[], None] | None = None) -> DataCheckReport:
     """Check every split of ``protocol`` (default: the dataset's default protocol) on ``root``.
 
     Args:
         media: also require each frame's image and depth file (not needed to score, needed by baselines).
+        on_frame: called once per checked frame (the CLI's progress bar).
 
     Returns:
         The report; call :meth:`DataCheckReport.raise_if_problems` to turn problems into a DataError.
@@ -174,7 +178,7 @@ def check_dataset(dataset: str, root: str | Path, protocol: str | None = None, *
         return report
     reader = open_dataset(dataset, root)
     for split in proto.splits.values():
-        report.splits.append(check_split(reader, proto, split, report.problems, media=media))
+        report.splits.append(check_split(reader, proto, split, report.problems, media=media, on_frame=on_frame))
     return report
 
 

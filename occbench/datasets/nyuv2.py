@@ -18,7 +18,7 @@ The split spec is ``{"kind": "directory", "dir": "NYUtest"}``: frame ids are the
 from __future__ import annotations
 
 import pickle
-from collections.abc import Iterable
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -285,11 +285,13 @@ def monoscene_pickle(name: str, targets: NYUFrameTargets) -> bytes:
 
 
 def prepare_nyuv2(raw_root: str | Path, out_root: str | Path, *, overwrite: bool = False,
-                  splits: tuple[str, ...] = SPLIT_DIRS) -> PrepareSummary:
+                  splits: tuple[str, ...] = SPLIT_DIRS,
+                  on_frame: Callable[[], None] | None = None) -> PrepareSummary:
     """Write ``<out_root>/base/NYU{train,test}/<name>.pkl`` from the raw ``.bin`` files, as MonoScene's
     ``preprocess.py`` (same keys, dtypes and values), each file atomically.
 
-    Existing pickles are skipped, as the original does, unless ``overwrite``.
+    Existing pickles are skipped, as the original does, unless ``overwrite``. ``on_frame`` is called once per
+    ``.bin`` (the CLI's progress bar).
 
     Raises:
         DataError: the raw root or all its split folders are missing, or a ``.bin`` is malformed (all
@@ -306,6 +308,8 @@ def prepare_nyuv2(raw_root: str | Path, out_root: str | Path, *, overwrite: bool
     for sub in present:
         summary.written[sub] = summary.skipped[sub] = 0
         for bin_path in sorted((raw / sub).glob("*.bin")):
+            if on_frame is not None:
+                on_frame()
             target = out / "base" / sub / f"{bin_path.stem}.pkl"
             if target.exists() and not overwrite:
                 summary.skipped[sub] += 1
