@@ -48,3 +48,27 @@ class ResultError(OccbenchError):
 
 class UsageError(OccbenchError):
     """Options that do not fit together (unknown split, unknown dataset, ...)."""
+
+
+def printable(text: object) -> str:
+    """``text`` with every non-printable character escaped (``\\n`` -> ``\\x0a``, ``\\u2028`` -> ``\\u2028``).
+
+    Messages and tables quote names that come from files (file names, frame ids, dataset names, a
+    submission's ``method``); a newline or a terminal escape in them must never start a line of its own or
+    reach the terminal. Printable text (space included) is returned unchanged; a character that
+    :meth:`str.isprintable` rejects (Unicode categories C* and Z* except the space: controls, line and
+    paragraph separators, format characters such as the bidi overrides) is written as ``\\xNN``,
+    ``\\uNNNN`` or ``\\UNNNNNNNN``. Backslashes are kept as they are, so ordinary messages never change.
+    """
+    s = str(text)
+    if s.isprintable():
+        return s
+    out = []
+    for ch in s:
+        if ch.isprintable():
+            out.append(ch)
+        else:
+            code = ord(ch)
+            out.append(f"\\x{code:02x}" if code < 0x100 else f"\\u{code:04x}" if code < 0x10000
+                       else f"\\U{code:08x}")
+    return "".join(out)

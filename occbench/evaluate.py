@@ -2,9 +2,11 @@
 
 One pass over the predictions scores them under one or several protocols of a dataset
 (``protocols="all"``): each frame's prediction is read and validated once (in a bounded thread pool, so
-memory stays flat however large the split), its stored target is read once (through the ground-truth cache
-when :mod:`occbench.datasets.cache` is available), and every protocol that lists the frame adds the frame's
-12x12 confusion matrix (:func:`occbench.metrics.confusion_matrix`) of ``protocol.prepare_gt(target)``.
+memory stays flat however large the split), its stored target is read once (through the ground-truth cache,
+:func:`occbench.datasets.cache.iter_targets_with_digests`, which also gives the target's SHA-256 digest:
+the result's ``gt_digest`` records which ground truth was scored), and every protocol that lists the frame
+adds the frame's 12x12 confusion matrix (:func:`occbench.metrics.confusion_matrix`) of
+``protocol.prepare_gt(target)``.
 Split-level scores are then derived from the summed matrix, as MonoScene's ``SSCMetrics`` does
 (protocols.md §2.6): counts are summed over frames, ratios taken once.
 
@@ -13,13 +15,16 @@ one :class:`SubmissionError`; no result is returned for an invalid submission.
 
 Sharding: ``shard=(i, n)`` scores frames ``i::n`` of each protocol's frame list; :func:`merge_results`
 re-assembles the shards into the result an unsharded run gives, byte for byte (per-frame digests travel in
-shard results as ``per_frame.frame_digests`` for that purpose).
+shard results as ``per_frame.frame_digests`` and ``per_frame.gt_frame_digests`` for that purpose).
+
+The dataset, when not given, is guessed from the frame ids (:func:`guess_dataset`); a guess says why, and a
+guessed dataset holding none of the submission's frames is one "pass --dataset" error.
 """
 
 from __future__ import annotations
 
-import base64
 import concurrent.futures as cf
+import os
 from collections import deque
 from collections.abc import Callable, Iterable, Iterator, Sequence
 from dataclasses import dataclass, field
@@ -33,9 +38,18 @@ from occbench.datasets import DatasetReader, dataset_info, list_datasets, open_d
 from occbench.errors import DataError, OccbenchError, ResultError, SubmissionError, UsageError
 from occbench.metrics import confusion_matrix, confusion_matrix_with_unknown
 from occbench.protocol import Protocol, frame_list_hash, load_protocol
-from occbench.results import SCHEMA_VERSION, decode_frame_confusions, encode_frame_confusions, scores_dict
-from occbench.results import verify_result
+from occbench.results import (
+    SCHEMA_VERSION,
+    decode_digests,
+    decode_frame_confusions,
+    encode_digests,
+    encode_frame_confusions,
+    gt_digest,
+    scores_dict,
+    verify_result,
+)
 from occbench.submission import (
+    MANIFEST_FILE,
     Submission,
     check_coverage,
     close_hdf5_handles,
@@ -57,12 +71,53 @@ AXIS_CHECK_FRAMES = 64
 # ------------------------------------------------------------------------------------ dataset inference
 
 
+@dataclass(frozen=True)
+class DatasetChoice:
+    """The dataset a submission is scored against and, when it was guessed, why (:func:`guess_dataset`)."""
+
+    name: str
+    #: None when the dataset was given (``--dataset`` or ``submission.json``); else the reason of the guess
+    guessed_because: str | None = None
+
+    def note(self) -> str | None:
+        """The line the CLI prints first when the dataset was guessed, else None."""
+        if self.guessed_because is None:
+            return None
+        return f"dataset {self.name} (guessed: {self.guessed_because}; pass --dataset to choose another)"
+
+
 def infer_dataset(sub: Submission, dataset: str | None = None) -> str:
-    """The dataset a submission is for: ``dataset`` if given, else the manifest's, else from its frames.
+    """The dataset a submission is for (:func:`guess_dataset`), by name."""
+    return guess_dataset(sub, dataset).name
+
+
+def _root_variable_set(name: str) -> bool:
+    return bool(os.environ.get(dataset_info(name).root_env))
+
+
+def _default_data_exists(name: str) -> bool:
+    """True for a synthetic dataset whose generated default data is already there (never generates)."""
+    info = dataset_info(name)
+    if not info.synthetic:
+        return False
+    try:
+        from occbench.synth import default_root
+
+        default_root(name, generate=False)
+    except OccbenchError:
+        return False
+    return True
+
+
+def guess_dataset(sub: Submission, dataset: str | None = None) -> DatasetChoice:
+    """The dataset a submission is for: ``dataset`` if given, else the manifest's, else a guess from its frames.
 
     Frame ids ``NYU0003_0000`` fit datasets with the NYUv2 grid (60, 36, 60); ``scene0000_00/00000`` fit the
-    Occ-ScanNet grid (60, 60, 36). When several registered datasets fit, the one whose ground-truth root is
-    configured wins; otherwise the choice is ambiguous.
+    Occ-ScanNet grid (60, 60, 36). When several registered datasets fit, the guess goes by what is there,
+    in this order: (1) the datasets whose root variable (``OCCBENCH_OCCSCANNET_ROOT`` ...) is set; (2) the
+    synthetic datasets whose generated default data exists. The first of these tiers that is not empty
+    must hold exactly one dataset: a real dataset whose variable is set therefore always wins over the
+    synthetic default, and two set variables are ambiguous. Guessing never generates data.
 
     Raises:
         UsageError: unknown dataset, manifest conflict, or no / several fitting datasets.
@@ -73,10 +128,10 @@ def infer_dataset(sub: Submission, dataset: str | None = None) -> str:
         if isinstance(manifest_ds, str) and manifest_ds != dataset:
             raise UsageError(f"{sub.root}: submission.json says dataset {manifest_ds!r} but {dataset!r} was "
                              "requested")
-        return dataset
+        return DatasetChoice(dataset)
     if isinstance(manifest_ds, str):
         dataset_info(manifest_ds)
-        return manifest_ds
+        return DatasetChoice(manifest_ds)
     ids = list(sub.sources)
     if not ids:
         raise SubmissionError(f"{sub.root}: no prediction files found")
@@ -85,6 +140,8 @@ def infer_dataset(sub: Submission, dataset: str | None = None) -> str:
         raise UsageError(f"{sub.root}: some frame ids have a scene folder and some do not; cannot tell the "
                          "dataset (pass --dataset)")
     grid = (60, 60, 36) if with_scene else (60, 36, 60)
+    style = "scene/frame" if with_scene else "NYUv2-style"
+    ids_like = "scene/frame ids (scene0000_00/00000)" if with_scene else "NYUv2-style ids (NYU0003_0000)"
     candidates = []
     for name in list_datasets():
         info = dataset_info(name)
@@ -94,29 +151,41 @@ def infer_dataset(sub: Submission, dataset: str | None = None) -> str:
             continue
         if tuple(proto.grid_shape) == grid:
             candidates.append(name)
-    if len(candidates) > 1:
-        # a root counts only if it is configured or already there: guessing must never generate data
-        configured = [c for c in candidates if resolve_root(c, None, generate=False) is not None]
-        if len(configured) == 1:
-            return configured[0]
-    if len(candidates) != 1:
-        style = "scene/frame" if with_scene else "NYUv2-style"
-        fits = ", ".join(candidates) if candidates else "none"
-        raise UsageError(f"{sub.root}: cannot tell the dataset from {style} frame ids (datasets that fit: "
-                         f"{fits}); pass --dataset or put \"dataset\" in submission.json")
-    return candidates[0]
+    fits = ", ".join(candidates) if candidates else "none"
+    if len(candidates) == 1:
+        return DatasetChoice(candidates[0], f"the only registered dataset for {ids_like}")
+    if candidates:
+        with_variable = [c for c in candidates if _root_variable_set(c)]
+        if len(with_variable) == 1:
+            name = with_variable[0]
+            return DatasetChoice(name, f"{ids_like} fit {fits}; only {dataset_info(name).root_env} is set")
+        if not with_variable:
+            generated = [c for c in candidates if _default_data_exists(c)]
+            if len(generated) == 1:
+                return DatasetChoice(generated[0], f"{ids_like} fit {fits}; no root variable is set and "
+                                                   f"only {generated[0]} has data here (its generated default)")
+        else:
+            fits += f" (root variables set: {', '.join(dataset_info(c).root_env for c in with_variable)})"
+    raise UsageError(f"{sub.root}: cannot tell the dataset from {style} frame ids (datasets that fit: "
+                     f"{fits}); pass --dataset or put \"dataset\" in submission.json")
 
 
 def resolve_protocols(dataset: str, protocols: str | Sequence[str] | None,
                       manifest: dict[str, Any] | None = None) -> list[Protocol]:
     """The protocols to score with: the dataset's default, ``"all"``, a comma list, or names/paths.
 
+    ``protocols`` comes from the person running the command and may name protocol files; the manifest's
+    ``protocol`` (used when ``protocols`` is None) may only name registered protocols: the rules never come
+    from the submission (:func:`occbench.protocol.load_protocol`).
+
     Raises:
         UsageError: unknown protocol, or one for another dataset.
     """
     info = dataset_info(dataset)
+    from_operator = True
     if protocols is None and manifest and manifest.get("protocol") is not None:
         protocols = manifest["protocol"]
+        from_operator = False
     if protocols is None:
         names: list[str] = [info.default_protocol]
     elif isinstance(protocols, str):
@@ -125,9 +194,10 @@ def resolve_protocols(dataset: str, protocols: str | Sequence[str] | None,
         names = list(protocols)
     out: list[Protocol] = []
     for name in names:
-        proto = load_protocol(name)
+        proto = load_protocol(name, allow_path=from_operator)
         if proto.dataset != dataset:
-            raise UsageError(f"protocol {proto.name!r} scores dataset {proto.dataset!r}, not {dataset!r}")
+            where = "" if from_operator else f"{MANIFEST_FILE}: field 'protocol': "
+            raise UsageError(f"{where}protocol {proto.name!r} scores dataset {proto.dataset!r}, not {dataset!r}")
         if proto.name not in {p.name for p in out}:
             out.append(proto)
     grids = {tuple(p.grid_shape) for p in out}
@@ -169,6 +239,7 @@ class _ProtocolRun:
     position: dict[str, int] = field(default_factory=dict)
     cms: np.ndarray | None = None
     digests: list[bytes] = field(default_factory=list)
+    gt_digests: list[bytes] = field(default_factory=list)
     voxels_masked: int = 0
     breakdown: Any = None
     axis_check: Any = None
@@ -182,13 +253,14 @@ class _Loaded:
     digest: bytes
     problems: list[str]
     target: np.ndarray | None
+    target_digest: bytes = b""
 
 
 def _load_prediction(sub: Submission, frame_id: str, grid: tuple[int, int, int]) -> tuple[np.ndarray | None,
                                                                                           bytes, list[str]]:
     source = sub.sources[frame_id]
     try:
-        arr = sub.load_raw(frame_id)
+        arr = sub.load_raw(frame_id, grid)  # the grid bounds what is read (header checked first)
     except SubmissionError as exc:
         return None, b"", exc.problems
     problems = check_prediction(arr, grid, source.describe())
@@ -198,13 +270,11 @@ def _load_prediction(sub: Submission, frame_id: str, grid: tuple[int, int, int])
     return pred, frame_digest(frame_id, pred), []
 
 
-def _target_iterator(reader: DatasetReader, frame_ids: list[str]) -> Iterator[tuple[str, np.ndarray]] | None:
-    """The ground-truth cache's iterator when the cache module exists, else None (load per frame)."""
-    try:
-        from occbench.datasets.cache import iter_targets  # written by the data engineer
-    except ImportError:
-        return None
-    return iter_targets(reader, frame_ids)
+def _target_iterator(reader: DatasetReader, frame_ids: list[str]) -> Iterator[tuple[str, np.ndarray, bytes]]:
+    """``(frame id, stored target, target digest)`` in order, through the ground-truth cache."""
+    from occbench.datasets.cache import iter_targets_with_digests
+
+    return iter_targets_with_digests(reader, frame_ids)
 
 
 def _open_reader(dataset: str, data_root: str | Path | None) -> tuple[DatasetReader, Path]:
@@ -223,7 +293,7 @@ def evaluate(
     pred: str | Path | Submission,
     *,
     split: str,
-    dataset: str | None = None,
+    dataset: str | DatasetChoice | None = None,
     data_root: str | Path | None = None,
     protocols: str | Sequence[str] | None = None,
     partial: bool = False,
@@ -231,21 +301,26 @@ def evaluate(
     shard: tuple[int, int] | None = None,
     progress: ProgressFn | None = None,
     breakdowns: bool = False,
+    warn: Callable[[str], None] | None = None,
 ) -> list[dict[str, Any]]:
     """Score a submission; one result dict per protocol (schema: :mod:`occbench.results`).
 
     Args:
         pred: submission directory / HDF5 file, or an opened :class:`Submission`.
         split: split name or alias (``val`` is NYUv2's ``test``).
-        dataset: registry name; inferred from the submission when None (:func:`infer_dataset`).
+        dataset: registry name, or the :class:`DatasetChoice` of :func:`guess_dataset`; guessed from the
+            submission when None. When the dataset was guessed and none of the predicted frames is in the
+            split, the error says "pass --dataset" instead of listing every missing frame.
         data_root: ground-truth root; default: the dataset's environment variable.
         protocols: None (the dataset's default, or the manifest's), ``"all"``, ``"a,b"`` or a list.
         partial: score a root holding fewer frames than the protocol expects (result ``complete: false``);
-            predictions for frames absent from the root are then ignored.
+            predictions for frames in none of the root's frame lists are then not scored, and ``warn`` is
+            told how many (without ``partial`` they are errors).
         workers: threads reading predictions.
         shard: ``(index, count)``: score frames ``index::count`` of each frame list.
         progress: called as ``progress(done, total)`` after each frame.
         breakdowns: add ``result["breakdowns"]`` from :class:`occbench.breakdowns.BreakdownAccumulator`.
+        warn: called with one line per warning (the CLI prints ``warning: <line>``).
 
     Raises:
         SubmissionError: every problem of the submission, one line each.
@@ -253,7 +328,8 @@ def evaluate(
         UsageError: unknown split, dataset or protocol, bad shard.
     """
     sub = pred if isinstance(pred, Submission) else open_submission(pred)
-    dataset = infer_dataset(sub, dataset)
+    choice = dataset if isinstance(dataset, DatasetChoice) else guess_dataset(sub, dataset)
+    dataset = choice.name
     protos = resolve_protocols(dataset, protocols, sub.manifest)
     if shard is not None:
         index, count = shard
@@ -263,7 +339,8 @@ def evaluate(
         proto.resolve_split(split)  # unknown split -> UsageError before touching data
     _check_manifest_split(sub, protos[0], split)
     reader, root = _open_reader(dataset, data_root)
-    runs = _plan_runs(protos, split, reader, root, partial, shard)
+    runs = _plan_runs(protos, split, reader, root, partial, shard,
+                      lambda frames, name: _refuse_wrong_guess(sub, choice, frames, name))
     grid: tuple[int, int, int] = tuple(protos[0].grid_shape)  # type: ignore[assignment]
 
     order: dict[str, None] = {}
@@ -275,6 +352,13 @@ def evaluate(
     problems = list(sub.problems)
     problems.extend(check_coverage(sub, union, allowed_extra=all_full, ignore_extra=partial))
     present = [f for f in union if f in sub.sources]
+    if partial and warn is not None:
+        unlisted = sorted(set(sub.sources) - all_full)
+        if unlisted:  # never silently: a typo'd id and a frame the partial root lacks look the same here
+            shown = ", ".join(unlisted[:5]) + (", ..." if len(unlisted) > 5 else "")
+            warn(f"{sub.root}: {len(unlisted)} predicted frame{'s' if len(unlisted) > 1 else ''} in no "
+                 f"{runs[0].split} frame list of {root} {'were' if len(unlisted) > 1 else 'was'} not scored "
+                 f"(--partial): {shown}")
 
     if breakdowns:
         try:
@@ -292,6 +376,7 @@ def evaluate(
         run.cms = np.zeros((len(run.ids), n, n), dtype=np.int64)
         run.position = {f: i for i, f in enumerate(run.ids)}
         run.digests = [b""] * len(run.ids)
+        run.gt_digests = [b""] * len(run.ids)
         gs = run.protocol.grid_shape
         if AxisOrderCheck is not None and gs[0] == gs[1]:
             run.axis_check = AxisOrderCheck(run.protocol)
@@ -300,8 +385,7 @@ def evaluate(
 
     def load(fid: str) -> _Loaded:
         p, d, probs = _load_prediction(sub, fid, grid)
-        target = reader.load_target(fid) if targets is None and p is not None else None
-        return _Loaded(fid, p, d, probs, target)
+        return _Loaded(fid, p, d, probs, None)
 
     total = len(present)
     try:
@@ -313,26 +397,32 @@ def evaluate(
     return [_build_result(run, dataset, shard) for run in runs]
 
 
-def _score_all(loaded: Iterator[_Loaded], targets: Iterator[tuple[str, np.ndarray]] | None,
+def _refuse_wrong_guess(sub: Submission, choice: DatasetChoice, split_frames: set[str], split: str) -> None:
+    """A guessed dataset that holds none of the submission's frames: one line saying so, not one per frame."""
+    if choice.guessed_because is None or not sub.sources or any(f in split_frames for f in sub.sources):
+        return
+    raise UsageError(f"{sub.root}: none of the {len(sub.sources)} predicted frames is in split {split} of "
+                     f"dataset {choice.name}, which was guessed ({choice.guessed_because}); pass --dataset")
+
+
+def _score_all(loaded: Iterator[_Loaded], targets: Iterator[tuple[str, np.ndarray, bytes]],
                runs: list[_ProtocolRun], problems: list[str], root: Path, progress: ProgressFn | None,
                total: int) -> None:
     """Consume the loaded frames in order: score valid ones, collect problems, report progress."""
     for done, item in enumerate(loaded, start=1):
-        target = item.target
-        if targets is not None:
-            tid, target = next(targets)
-            if tid != item.frame_id:
-                raise DataError(f"{root}: ground-truth cache returned frame {tid} for {item.frame_id}")
+        tid, item.target, item.target_digest = next(targets)
+        if tid != item.frame_id:
+            raise DataError(f"{root}: ground-truth cache returned frame {tid} for {item.frame_id}")
         if item.problems:
             problems.extend(item.problems)
         elif not problems:  # once the submission is known invalid, only validation continues
-            _score_frame(runs, item, target, root)
+            _score_frame(runs, item, item.target, root)
+        item.target = None  # the consumer must not keep every target alive
         if progress is not None:
             progress(done, total)
-    if targets is not None:
-        # run the iterator to its end: the cache publishes its entry after the last frame
-        for tid, _ in targets:
-            raise DataError(f"{root}: ground-truth cache returned an unrequested frame {tid}")
+    # run the iterator to its end: the cache publishes its entry after the last frame
+    for tid, _, _ in targets:
+        raise DataError(f"{root}: ground-truth cache returned an unrequested frame {tid}")
 
 
 def _check_manifest_split(sub: Submission, proto: Protocol, split: str) -> None:
@@ -348,7 +438,13 @@ def _check_manifest_split(sub: Submission, proto: Protocol, split: str) -> None:
 
 
 def _plan_runs(protos: list[Protocol], split: str, reader: DatasetReader, root: Path, partial: bool,
-               shard: tuple[int, int] | None) -> list[_ProtocolRun]:
+               shard: tuple[int, int] | None,
+               check_guess: Callable[[set[str], str], None] | None = None) -> list[_ProtocolRun]:
+    """One run per protocol: its frame list from the root (and this shard's part of it).
+
+    ``check_guess(frames, split)`` runs once the lists are read, before their problems (counts) are raised,
+    so a wrongly guessed dataset is reported as such rather than as a frame count.
+    """
     runs: list[_ProtocolRun] = []
     problems: list[str] = []
     for proto in protos:
@@ -372,6 +468,8 @@ def _plan_runs(protos: list[Protocol], split: str, reader: DatasetReader, root: 
             problems.append(f"{root}: no {spec.name} frames of protocol {proto.name} found")
         ids = full[shard[0]::shard[1]] if shard is not None else full
         runs.append(_ProtocolRun(protocol=proto, split=spec.name, full_ids=full, ids=ids))
+    if check_guess is not None and runs:
+        check_guess(set().union(*(set(r.full_ids) for r in runs)), runs[0].split)
     if problems:
         raise DataError(problems)
     return runs
@@ -411,6 +509,7 @@ def _score_frame(runs: list[_ProtocolRun], item: _Loaded, target: np.ndarray | N
         assert run.cms is not None  # noqa: S101
         run.cms[pos] = cm
         run.digests[pos] = item.digest
+        run.gt_digests[pos] = item.target_digest
         if gt is not None and run.breakdown is not None:
             run.breakdown.add(item.frame_id, item.pred, gt)
         if gt is not None and run.axis_check is not None and run.axis_frames < AXIS_CHECK_FRAMES:
@@ -440,12 +539,14 @@ def _build_result(run: _ProtocolRun, dataset: str, shard: tuple[int, int] | None
         "voxels_scored": int(cm.sum()),
         "voxels_masked": run.voxels_masked,
         "predictions_digest": predictions_digest(run.digests),
+        "gt_digest": gt_digest(run.gt_digests),
         "per_frame": {"frame_ids": list(run.ids), "scene_ids": [_scene_of(f) for f in run.ids],
                       "confusion": encode_frame_confusions(run.cms)},
         "checkpoint_selected_on_eval_split": proto.checkpoint_selected_on_eval_split,
     }
     if shard is not None:
-        result["per_frame"]["frame_digests"] = base64.b64encode(b"".join(run.digests)).decode("ascii")
+        result["per_frame"]["frame_digests"] = encode_digests(run.digests)
+        result["per_frame"]["gt_frame_digests"] = encode_digests(run.gt_digests)
     if run.breakdown is not None:
         result["breakdowns"] = run.breakdown.to_dict()
     if run.axis_check is not None:
@@ -484,7 +585,10 @@ def merge_results(results: Sequence[dict[str, Any]], origins: Sequence[str] | No
 
     Checks: all are shards of the same count, of the same dataset, split, protocol and fingerprint; every
     shard index appears exactly once; frames are disjoint and each shard holds frames ``index::count`` of
-    the frame list. Matrices are summed and every number re-derived.
+    the frame list; each shard's ``gt_digest`` follows from its per-frame ground-truth digests. Matrices
+    are summed and every number re-derived, the digests combined in frame order. (Shards cover disjoint
+    frames, so whether they were scored against the same ground truth can only be told against the data:
+    :func:`ground_truth_problems`, which ``occbench merge`` runs when the data are there.)
 
     Raises:
         ResultError: one line per inconsistency.
@@ -498,7 +602,15 @@ def merge_results(results: Sequence[dict[str, Any]], origins: Sequence[str] | No
             problems.append(f"{origin}: not a shard result (no shard field)")
         if "frame_digests" not in res.get("per_frame", {}):
             problems.append(f"{origin}: per_frame.frame_digests missing; re-run the shard with this occbench")
+        elif "gt_frame_digests" not in res.get("per_frame", {}):
+            problems.append(f"{origin}: no ground-truth digests (a schema-{res.get('schema_version')} shard); "
+                            "re-run the shard with this occbench")
         problems.extend(verify_result(res, origin))
+        if isinstance(res.get("protocol"), dict) and res["protocol"].get("registered") is False:
+            # its scoring rules came from a protocol file merge has not been given: never re-derive the
+            # scores under other (MonoScene's) constants
+            problems.append(f"{origin}: scored under an unregistered protocol file "
+                            f"({res['protocol'].get('name')!r}); merge takes shards of registered protocols only")
     if problems:
         raise ResultError(problems)
     first, first_origin = results[0], origins[0]
@@ -539,17 +651,23 @@ def merge_results(results: Sequence[dict[str, Any]], origins: Sequence[str] | No
     n_classes = len(first["confusion_matrix"])
     cms = np.zeros((n_total, n_classes, n_classes), dtype=np.int64)
     digests: list[bytes] = [b""] * n_total
-    for index, (res, _) in enumerate(shards):
+    gt_digests: list[bytes] = [b""] * n_total
+    for index, (res, origin) in enumerate(shards):
         pf = res["per_frame"]
         n = len(pf["frame_ids"])
         shard_cms = decode_frame_confusions(pf["confusion"], n, n_classes)
-        raw = base64.b64decode(pf["frame_digests"])
+        try:
+            raw = decode_digests(pf["frame_digests"], n)
+        except ResultError as exc:
+            raise ResultError(f"{origin}: per_frame.frame_digests: {exc.problems[0]}") from None
+        raw_gt = decode_digests(pf["gt_frame_digests"], n)  # checked by verify_result above
         for j in range(n):
             k = index + j * count
             frame_ids[k] = pf["frame_ids"][j]
             scene_ids[k] = pf["scene_ids"][j]
             cms[k] = shard_cms[j]
-            digests[k] = raw[32 * j: 32 * (j + 1)]
+            digests[k] = raw[j]
+            gt_digests[k] = raw_gt[j]
     if frame_list_hash(frame_ids) != first["protocol"]["frames_hash"]:
         raise ResultError(f"{first_origin}: the merged frames do not form the frame list the shards were cut "
                           "from (frames_hash differs)")
@@ -570,6 +688,7 @@ def merge_results(results: Sequence[dict[str, Any]], origins: Sequence[str] | No
         "voxels_scored": int(cm.sum()),
         "voxels_masked": int(sum(int(r["voxels_masked"]) for r, _ in shards)),
         "predictions_digest": predictions_digest(digests),
+        "gt_digest": gt_digest(gt_digests),
         "per_frame": {"frame_ids": frame_ids, "scene_ids": scene_ids, "confusion": encode_frame_confusions(cms)},
         "checkpoint_selected_on_eval_split": first["checkpoint_selected_on_eval_split"],
     }
@@ -585,6 +704,42 @@ def merge_results(results: Sequence[dict[str, Any]], origins: Sequence[str] | No
         raise ResultError("some shards carry breakdowns and some do not; run every shard with --breakdowns "
                           "or none")
     return merged
+
+
+def ground_truth_problems(result: dict[str, Any], origin: str, data_root: str | Path) -> list[str]:
+    """Whether a result was scored against the ground truth at ``data_root`` as it is now (empty list: yes).
+
+    Recomputes the per-frame target digests of the result's frames (through the ground-truth cache, so a
+    warm check costs a read of the packed targets) and compares them with the result's ``gt_digest`` (for a
+    shard, frame by frame, naming the frames that differ). A result without a digest (schema 1) is one
+    problem line.
+    """
+    from occbench.datasets.cache import iter_targets_with_digests
+
+    recorded = result.get("gt_digest")
+    if not isinstance(recorded, str):
+        return [f"{origin}: carries no ground-truth digest (schema {result.get('schema_version')}); "
+                "re-evaluate it with this occbench"]
+    frame_ids = list((result.get("per_frame") or {}).get("frame_ids") or [])
+    root = Path(data_root)
+    reader, _ = _open_reader(str(result.get("dataset")), root)
+    try:
+        current = [d for _, _, d in iter_targets_with_digests(reader, frame_ids)]
+    except DataError as exc:
+        return [f"{origin}: its frames cannot be read from the ground truth at {root} ({exc.problems[0]})"]
+    if gt_digest(current) == recorded:
+        return []
+    differing: list[str] = []
+    blob = (result.get("per_frame") or {}).get("gt_frame_digests")
+    if isinstance(blob, str):
+        try:
+            per_frame = decode_digests(blob, len(frame_ids))
+            differing = [f for f, a, b in zip(frame_ids, per_frame, current, strict=True) if a != b]
+        except ResultError:
+            differing = []
+    where = (f" (frames {', '.join(differing[:5])}{', ...' if len(differing) > 5 else ''})" if differing else "")
+    return [f"{origin}: scored against other ground truth than the data at {root} now holds: gt_digest differs"
+            f"{where}; re-evaluate it"]
 
 
 def load_protocol_for_result(result: dict[str, Any]) -> dict[str, Any]:
@@ -614,7 +769,7 @@ def validate(
     pred: str | Path | Submission,
     *,
     split: str | None = None,
-    dataset: str | None = None,
+    dataset: str | DatasetChoice | None = None,
     data_root: str | Path | None = None,
     protocols: str | Sequence[str] | None = None,
     workers: int = 1,
@@ -629,7 +784,8 @@ def validate(
         SubmissionError: every problem, one line each (and the errors of :func:`evaluate` for the data).
     """
     sub = pred if isinstance(pred, Submission) else open_submission(pred)
-    dataset = infer_dataset(sub, dataset)
+    choice = dataset if isinstance(dataset, DatasetChoice) else guess_dataset(sub, dataset)
+    dataset = choice.name
     protos = resolve_protocols(dataset, protocols, sub.manifest)
     grid: tuple[int, int, int] = tuple(protos[0].grid_shape)  # type: ignore[assignment]
     problems = list(sub.problems)
@@ -640,7 +796,8 @@ def validate(
             proto.resolve_split(split)
         _check_manifest_split(sub, protos[0], split)
         reader, root = _open_reader(dataset, data_root)
-        runs = _plan_runs(protos, split, reader, root, partial=True, shard=None)
+        runs = _plan_runs(protos, split, reader, root, partial=True, shard=None,
+                          check_guess=lambda frames, name: _refuse_wrong_guess(sub, choice, frames, name))
         expected: dict[str, None] = {}
         for run in runs:
             for fid in run.full_ids:

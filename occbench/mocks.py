@@ -214,6 +214,12 @@ class MockReader(DatasetReader):
         head = spec.get("head")
         return ids[:head] if head else ids
 
+    def source_files(self, frame_id: str) -> list[Path]:
+        """The file a frame's target is read from (the ground-truth cache keys on its size and mtime)."""
+        if self._packed_index is not None:
+            return [self.root / "targets.u8"]
+        return [self.root / "targets" / f"{frame_id}.npy"]
+
     def load_target(self, frame_id: str) -> np.ndarray:
         """The stored target of one frame (uint8, stored grid, 255 kept)."""
         if self._packed_index is not None:

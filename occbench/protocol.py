@@ -13,6 +13,8 @@ from __future__ import annotations
 
 import hashlib
 import json
+import os
+import re
 from dataclasses import dataclass, field
 from functools import cache
 from importlib import resources
@@ -21,7 +23,7 @@ from typing import Any, Literal
 
 import numpy as np
 
-from occbench.errors import ProtocolError, UsageError
+from occbench.errors import OccbenchError, ProtocolError, UsageError, printable
 
 UnknownPolicy = Literal["ignore", "as_empty"]
 
@@ -72,6 +74,10 @@ class Protocol:
     checkpoint_selected_on_eval_split: bool = False
     notes: tuple[str, ...] = ()
     raw: dict[str, Any] = field(default_factory=dict, repr=False, compare=False)
+    #: False for a protocol file given on the command line (``--protocol path.json``); results record it
+    registered: bool = field(default=True, compare=False)
+    #: the file an unregistered protocol was read from
+    origin: str = field(default="", compare=False)
 
     @property
     def n_classes(self) -> int:
@@ -96,12 +102,20 @@ class Protocol:
         blob = json.dumps(semantic, sort_keys=True, separators=(",", ":")).encode()
         return hashlib.sha256(blob).hexdigest()[:16]
 
-    def fingerprint(self, frame_ids: list[str] | tuple[str, ...]) -> str:
-        """Fingerprint of this protocol applied to one frame list: ``<semantics hash>-<frames hash>``.
+    def identity_hash(self) -> str:
+        """SHA-256 (hex, first 16) of what the protocol is: its ``id``, ``dataset`` and semantics hash
+        (:func:`protocol_identity_hash`)."""
+        return protocol_identity_hash(self.id, self.dataset, self.semantics_hash())
 
-        Two results are comparable only when their fingerprints are equal.
+    def fingerprint(self, frame_ids: list[str] | tuple[str, ...]) -> str:
+        """Fingerprint of this protocol applied to one frame list: ``<identity hash>-<frames hash>``.
+
+        The identity hash covers the protocol id, the dataset and the scoring semantics, so two protocols with
+        the same semantics on the same frame ids (``synth-occscannet`` and ``occscannet``) still differ.
+        Two results are comparable only when their fingerprints are equal. (Result schema 1 used
+        ``<semantics hash>-<frames hash>``: :func:`fingerprint_v1`.)
         """
-        return f"{self.semantics_hash()}-{frame_list_hash(frame_ids)}"
+        return f"{self.identity_hash()}-{frame_list_hash(frame_ids)}"
 
     def prepare_gt(self, stored: np.ndarray) -> np.ndarray:
         """Turn a stored ground-truth grid into the evaluation grid of this protocol.
@@ -118,9 +132,17 @@ class Protocol:
         return gt
 
     def summary(self) -> dict[str, Any]:
-        """The fields a result records about its protocol (without the frame-list hash)."""
-        return {"name": self.name, "version": self.version, "id": self.id,
-                "semantics_hash": self.semantics_hash()}
+        """The fields a result records about its protocol (without the frame-list hash).
+
+        A protocol read from a file on the command line adds ``"registered": false`` (results of registered
+        protocols do not carry the field, so they stay byte-identical); ``leaderboard render --check``
+        refuses such results.
+        """
+        out: dict[str, Any] = {"name": self.name, "version": self.version, "id": self.id,
+                               "semantics_hash": self.semantics_hash()}
+        if not self.registered:
+            out["registered"] = False
+        return out
 
 
 def frame_list_hash(frame_ids: list[str] | tuple[str, ...]) -> str:
@@ -128,19 +150,165 @@ def frame_list_hash(frame_ids: list[str] | tuple[str, ...]) -> str:
     return hashlib.sha256("\n".join(frame_ids).encode()).hexdigest()[:16]
 
 
+def protocol_identity_hash(protocol_id: str, dataset: str, semantics_hash: str) -> str:
+    """SHA-256 (hex, first 16) of the canonical JSON ``{"dataset", "id", "semantics_hash"}``."""
+    blob = json.dumps({"dataset": dataset, "id": protocol_id, "semantics_hash": semantics_hash},
+                      sort_keys=True, separators=(",", ":")).encode()
+    return hashlib.sha256(blob).hexdigest()[:16]
+
+
+def fingerprint_from_fields(protocol_id: str, dataset: str, semantics_hash: str, frames_hash: str) -> str:
+    """The fingerprint :meth:`Protocol.fingerprint` gives, from the fields a result records."""
+    return f"{protocol_identity_hash(protocol_id, dataset, semantics_hash)}-{frames_hash}"
+
+
+def fingerprint_v1(semantics_hash: str, frames_hash: str) -> str:
+    """The fingerprint of result schema 1: ``<semantics hash>-<frames hash>`` (no protocol id, no dataset)."""
+    return f"{semantics_hash}-{frames_hash}"
+
+
 _REQUIRED = ("name", "version", "id", "dataset", "classes", "empty_id", "ignore_id", "unknown_policy",
              "grid_shape", "axis_order", "miou_classes", "absent_class_policy", "class_iou_epsilon", "splits")
 
+#: names, ids, dataset and split names: letters, digits, ``_ - .``, starting with a letter or digit
+_NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.\-]{0,99}$")
+#: the largest grid a protocol may declare (voxels); the published grids have 129,600
+MAX_GRID_VOXELS = 1 << 24
+#: the size bound of a protocol file given on the command line
+MAX_PROTOCOL_BYTES = 1024 * 1024
 
-def parse_protocol(data: dict[str, Any], origin: str) -> Protocol:
-    """Validate a protocol dict (from a JSON file named ``origin``) and build a :class:`Protocol`."""
+
+def split_path_problem(value: Any) -> str | None:
+    """Why ``value`` cannot name a split's list file or folder (None when it can).
+
+    A split's ``file`` / ``dir`` is resolved inside the ground-truth root, so it must be a relative POSIX
+    path that stays there: not absolute, no ``..`` (or ``.``) component, no empty component, no
+    backslash, no control character. ``/etc/passwd`` or ``../../x`` are refused before anything is read.
+    (A symlink *inside* the root is the data owner's choice, e.g. list files shared between roots, and is
+    followed.)
+    """
+    if not isinstance(value, str) or not value:
+        return "must be a non-empty relative path"
+    if value.startswith(("/", "~")) or "\\" in value or not value.isprintable():
+        return "must be a relative path inside the ground-truth root"
+    parts = value.split("/")
+    if any(part in ("", ".", "..") for part in parts):
+        return "must be a relative path inside the ground-truth root (no '..', '.' or empty components)"
+    return None
+
+
+def _is_int(value: Any) -> bool:
+    return isinstance(value, int) and not isinstance(value, bool)
+
+
+def _protocol_problems(data: Any, origin: str) -> list[str]:
+    """Every problem of a protocol dict (one line each); the checks that keep a protocol file from a stranger
+    from crashing the evaluator or reading outside the data root."""
+    if not isinstance(data, dict):
+        return [f"{origin}: a protocol file holds a JSON object"]
     missing = [k for k in _REQUIRED if k not in data]
     if missing:
-        raise ProtocolError(f"{origin}: missing fields {', '.join(missing)}")
+        return [f"{origin}: missing fields {', '.join(missing)}"]
+    problems: list[str] = []
+
+    def bad(name: str, what: str) -> None:
+        problems.append(f"{origin}: {name} {what}")
+
+    for key in ("name", "id", "dataset"):
+        if not isinstance(data[key], str) or not _NAME.match(data[key]):
+            bad(key, "must be a name of letters, digits, '_', '-' and '.'")
+    if not _is_int(data["version"]) or data["version"] < 1:
+        bad("version", "must be a positive integer")
+    classes = data["classes"]
+    if (not isinstance(classes, list) or not 2 <= len(classes) <= 255
+            or not all(isinstance(c, str) and c.isprintable() and 0 < len(c) <= 64 for c in classes)):
+        bad("classes", "must be a list of 2..255 class names")
+        classes = None
+    n_classes = len(classes) if classes else 256
+    for key in ("empty_id", "ignore_id"):
+        if not _is_int(data[key]) or not 0 <= data[key] <= 255:
+            bad(key, "must be an integer 0..255")
+    if _is_int(data["empty_id"]) and classes and not data["empty_id"] < n_classes:
+        bad("empty_id", "must be one of the classes")
     if data["unknown_policy"] not in ("ignore", "as_empty"):
-        raise ProtocolError(f"{origin}: unknown_policy must be 'ignore' or 'as_empty'")
-    if len(data["grid_shape"]) != 3:
-        raise ProtocolError(f"{origin}: grid_shape must have 3 entries")
+        bad("unknown_policy", "must be 'ignore' or 'as_empty'")
+    grid = data["grid_shape"]
+    if not isinstance(grid, list) or len(grid) != 3:
+        bad("grid_shape", "must have 3 entries")
+    elif not all(_is_int(n) and n >= 1 for n in grid) or grid[0] * grid[1] * grid[2] > MAX_GRID_VOXELS:
+        bad("grid_shape", f"must be 3 positive integers, at most {MAX_GRID_VOXELS} voxels in all")
+    axes = data["axis_order"]
+    if not isinstance(axes, list) or len(axes) != 3 or not all(isinstance(a, str) and len(a) <= 8 for a in axes):
+        bad("axis_order", "must be 3 axis names")
+    transform = data.get("gt_axes_transform")
+    if transform is not None and (not isinstance(transform, list) or sorted(transform) != [0, 1, 2]
+                                  or not all(_is_int(t) for t in transform)):
+        bad("gt_axes_transform", "must be null or a permutation of [0, 1, 2]")
+    miou = data["miou_classes"]
+    if (not isinstance(miou, list) or not miou or not all(_is_int(c) and 0 <= c < n_classes for c in miou)
+            or len(set(miou)) != len(miou)):
+        bad("miou_classes", "must be a non-empty list of distinct class ids")
+    if not isinstance(data["absent_class_policy"], str):
+        bad("absent_class_policy", "must be a string")
+    eps = data["class_iou_epsilon"]
+    if not isinstance(eps, (int, float)) or isinstance(eps, bool) or not 0 <= eps < 1:
+        bad("class_iou_epsilon", "must be a number in [0, 1)")
+    for key in ("title", "source", "main_score"):
+        if key in data and not isinstance(data[key], str):
+            bad(key, "must be a string")
+    if "checkpoint_selected_on_eval_split" in data and not isinstance(data["checkpoint_selected_on_eval_split"],
+                                                                      bool):
+        bad("checkpoint_selected_on_eval_split", "must be true or false")
+    if "notes" in data and (not isinstance(data["notes"], list) or not all(isinstance(n, str) for n in data["notes"])):
+        bad("notes", "must be a list of strings")
+    splits = data["splits"]
+    if not isinstance(splits, dict) or not splits:
+        bad("splits", "must be an object of split name -> split")
+        splits = {}
+    for name, spec in splits.items():
+        where = f"splits.{name}" if _NAME.match(name) else "splits"
+        if not _NAME.match(name):
+            bad(where, "names a split with characters other than letters, digits, '_', '-' and '.'")
+            continue
+        frames = spec.get("frames") if isinstance(spec, dict) else None
+        if not isinstance(frames, dict):
+            bad(where, "must be an object with a 'frames' object")
+            continue
+        kind = frames.get("kind")
+        key = {"list_file": "file", "directory": "dir"}.get(kind) if isinstance(kind, str) else None
+        if key is None:
+            bad(f"{where}.frames.kind", "must be 'list_file' or 'directory'")
+        else:
+            problem = split_path_problem(frames.get(key))
+            if problem is not None:
+                bad(f"{where}.frames.{key}", problem)
+        if "head" in frames and (not _is_int(frames["head"]) or frames["head"] < 0):
+            bad(f"{where}.frames.head", "must be a non-negative integer")
+        expected = spec.get("expected_frames")
+        if expected is not None and (not _is_int(expected) or expected < 0):
+            bad(f"{where}.expected_frames", "must be null or a non-negative integer")
+    aliases = data.get("split_aliases", {})
+    if not isinstance(aliases, dict) or not all(isinstance(k, str) and _NAME.match(k) and v in splits
+                                                for k, v in aliases.items()):
+        bad("split_aliases", "must map names to splits of the protocol")
+    return problems
+
+
+def parse_protocol(data: dict[str, Any], origin: str, *, registered: bool = True) -> Protocol:
+    """Validate a protocol dict (from a JSON file named ``origin``) and build a :class:`Protocol`.
+
+    Every field is type-checked and bounded (:func:`_protocol_problems`); a split's list file or folder
+    must be a relative path inside the ground-truth root (:func:`split_path_problem`).
+
+    Args:
+        registered: False for a protocol file given on the command line (recorded in results).
+
+    Raises:
+        ProtocolError: one line per problem.
+    """
+    problems = _protocol_problems(data, origin)
+    if problems:
+        raise ProtocolError(problems)
     splits = {
         name: SplitSpec(name=name, frames=dict(spec["frames"]), expected_frames=spec.get("expected_frames"))
         for name, spec in data["splits"].items()
@@ -157,7 +325,7 @@ def parse_protocol(data: dict[str, Any], origin: str) -> Protocol:
         class_iou_epsilon=float(data["class_iou_epsilon"]), main_score=data.get("main_score", "miou"),
         splits=splits, split_aliases=dict(data.get("split_aliases", {})),
         checkpoint_selected_on_eval_split=bool(data.get("checkpoint_selected_on_eval_split", False)),
-        notes=tuple(data.get("notes", ())), raw=data,
+        notes=tuple(data.get("notes", ())), raw=data, registered=registered, origin="" if registered else origin,
     )
 
 
@@ -165,15 +333,18 @@ def _protocol_dir() -> Path:
     return Path(str(resources.files("occbench") / "protocols"))
 
 
+def _read_protocol_file(path: Path, *, registered: bool) -> Protocol:
+    from occbench.safe_json import load_json_file
+
+    data = load_json_file(path, ProtocolError, what="protocol file", max_bytes=MAX_PROTOCOL_BYTES)
+    return parse_protocol(data, str(path), registered=registered)
+
+
 @cache
 def _all_protocols() -> dict[str, Protocol]:
     out: dict[str, Protocol] = {}
     for path in sorted(_protocol_dir().glob("*.json")):
-        try:
-            data = json.loads(path.read_text())
-        except json.JSONDecodeError as exc:
-            raise ProtocolError(f"{path}: not valid JSON ({exc})") from None
-        proto = parse_protocol(data, str(path))
+        proto = _read_protocol_file(path, registered=True)
         out[proto.name] = proto
     return out
 
@@ -183,25 +354,85 @@ def list_protocols() -> list[str]:
     return sorted(_all_protocols())
 
 
-def load_protocol(name_or_path: str) -> Protocol:
-    """Load a shipped protocol by name (``nyuv2``), by id (``nyuv2_monoscene_v1``), or a JSON file path.
+#: protocol files named by registered datasets, by (real path, size, mtime): they count as registered
+_REGISTRY_FILES: dict[tuple[str, int, int], Protocol] = {}
+
+
+def _registry_protocol_files() -> list[str]:
+    """Protocol file paths that a registered dataset names (``DatasetInfo.protocols``): the registry is
+    code, so its files are as trusted as the shipped ones (the mock datasets of the tests use them)."""
+    try:
+        from occbench.datasets import dataset_info, list_datasets
+    except ImportError:  # pragma: no cover - the registry always exists in the package
+        return []
+    paths: list[str] = []
+    for name in list_datasets():
+        info = dataset_info(name)
+        for entry in (info.default_protocol, *info.protocols):
+            if entry.endswith(".json") and entry not in paths:
+                paths.append(entry)
+    return paths
+
+
+def _registry_protocol(path: str) -> Protocol:
+    real = os.path.realpath(path)
+    try:
+        st = os.stat(real)
+    except OSError:
+        return _read_protocol_file(Path(path), registered=True)  # reports the problem
+    key = (real, st.st_size, st.st_mtime_ns)
+    proto = _REGISTRY_FILES.get(key)
+    if proto is None:
+        proto = _read_protocol_file(Path(path), registered=True)
+        if len(_REGISTRY_FILES) > 256:
+            _REGISTRY_FILES.clear()
+        _REGISTRY_FILES[key] = proto
+    return proto
+
+
+def load_protocol(name_or_path: str, *, allow_path: bool = False) -> Protocol:
+    """A registered protocol by name (``nyuv2``) or id (``nyuv2_monoscene_v1``); a JSON file only when the
+    person running the command gave it (``allow_path=True``: the CLI's ``--protocol path.json``).
+
+    Registered = shipped in ``occbench/protocols/``, or a protocol file named by a registered dataset. A
+    file given with ``allow_path`` is read through :mod:`occbench.safe_json`, validated like a shipped one,
+    and marked ``registered=False`` (results record ``protocol.registered: false``, and the leaderboard
+    refuses them). Names that come from files (a submission's manifest, a result's protocol name) are
+    always looked up with the default, so a submission can never choose its own scoring rules.
 
     Raises:
-        UsageError: unknown name.
+        UsageError: not a registered protocol (a path without ``allow_path``, an unknown name, not a string).
+        ProtocolError: a protocol file that cannot be read or is malformed.
     """
+    if not isinstance(name_or_path, str):
+        raise UsageError(f"protocol {name_or_path!r}: a protocol is named by a string")
     protocols = _all_protocols()
     if name_or_path in protocols:
         return protocols[name_or_path]
     for proto in protocols.values():
         if proto.id == name_or_path:
             return proto
-    path = Path(name_or_path)
-    if path.suffix == ".json" and path.is_file():
+    registry_files = _registry_protocol_files()
+    real = os.path.realpath(name_or_path) if name_or_path.endswith(".json") else None
+    for path in registry_files:
+        if name_or_path == path or (real is not None and real == os.path.realpath(path)):
+            return _registry_protocol(path)
+    for path in registry_files:
         try:
-            return parse_protocol(json.loads(path.read_text()), str(path))
-        except json.JSONDecodeError as exc:
-            raise ProtocolError(f"{path}: not valid JSON ({exc})") from None
-    raise UsageError(f"unknown protocol {name_or_path!r}; known: {', '.join(sorted(protocols))}")
+            proto = _registry_protocol(path)
+        except OccbenchError:
+            continue
+        if name_or_path in (proto.name, proto.id):
+            return proto
+    known = ", ".join(sorted(protocols))
+    looks_like_path = name_or_path.endswith(".json") or "/" in name_or_path or os.sep in name_or_path
+    if looks_like_path and not allow_path:
+        raise UsageError(f"protocol {printable(name_or_path)!r} is not a registered protocol; a protocol file is "
+                         f"accepted only from the command line (--protocol path.json); known: {known}")
+    path = Path(name_or_path)
+    if looks_like_path:
+        return _read_protocol_file(path, registered=False)
+    raise UsageError(f"unknown protocol {name_or_path!r}; known: {known}")
 
 
 def protocols_for_dataset(dataset: str) -> list[Protocol]:

@@ -218,10 +218,16 @@ def _default_root(dataset: str) -> Path | None:
     return Path(default_root(dataset)) if default_root is not None else None
 
 
-def render_frame_png(*, dataset: str, frame_id: str, pred_dir: str | Path | None = None,
+def render_frame_png(*, dataset: str | None = None, frame_id: str, pred_dir: Any = None,
                      data_root: str | Path | None = None, protocol_name: str | None = None,
                      show_ceiling: bool = False) -> bytes:
     """Render one frame of ``dataset``: its image, the prediction in ``pred_dir`` (optional) and its GT.
+
+    Args:
+        dataset: registry name; when None, guessed from the submission exactly as ``occbench eval`` does
+            (:func:`occbench.evaluate.guess_dataset`), or ``synth-occscannet`` without a submission.
+        pred_dir: any submission ``occbench eval`` accepts (a directory of per-frame files, one ``.h5``,
+            official pickles) or an opened :class:`occbench.submission.Submission`; optional.
 
     Raises:
         UsageError: unknown dataset/protocol, or no ground-truth root.
@@ -229,9 +235,20 @@ def render_frame_png(*, dataset: str, frame_id: str, pred_dir: str | Path | None
     """
     from occbench.datasets import dataset_info, open_dataset, resolve_root
     from occbench.protocol import load_protocol
+    from occbench.submission import Submission, close_hdf5_handles, open_submission
 
+    sub = None
+    if pred_dir is not None:
+        sub = pred_dir if isinstance(pred_dir, Submission) else open_submission(pred_dir)
+    if dataset is None:
+        if sub is not None:
+            from occbench.evaluate import guess_dataset
+
+            dataset = guess_dataset(sub).name
+        else:
+            dataset = "synth-occscannet"
     info = dataset_info(dataset)
-    protocol = load_protocol(protocol_name or info.default_protocol)
+    protocol = load_protocol(protocol_name or info.default_protocol, allow_path=True)  # the operator's --protocol
     root = resolve_root(dataset, data_root)
     if root is None and info.synthetic:
         root = _default_root(dataset)
@@ -244,12 +261,12 @@ def render_frame_png(*, dataset: str, frame_id: str, pred_dir: str | Path | None
         raise DataError(f"{root}: no frame {frame_id!r}") from None
     gt = protocol.prepare_gt(frame.target)
     pred = None
-    if pred_dir is not None:
-        from occbench.submission import open_submission
-
-        sub = open_submission(pred_dir)
+    if sub is not None:
         if frame_id not in sub.sources:
-            raise DataError(f"{pred_dir}: no prediction for frame {frame_id!r}")
-        pred = sub.load(frame_id, protocol.grid_shape)
+            raise DataError(f"{sub.root}: no prediction for frame {frame_id!r}")
+        try:
+            pred = sub.load(frame_id, protocol.grid_shape)
+        finally:
+            close_hdf5_handles()
     return render_grids_png(frame.image, pred, gt, protocol.axis_order, cam_pose=frame.cam_pose,
                             title=f"{dataset} {frame_id} (protocol {protocol.name})", show_ceiling=show_ceiling)

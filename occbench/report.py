@@ -5,16 +5,20 @@ Pure functions: :func:`comparison_table` returns text; :func:`per_class_bars_png
 writes files (atomically). Tables follow the ISO paper's layout: method, IoU, the 11 class IoUs, mIoU,
 all x100 with 2 decimals, the best value of each column in bold.
 
-Results are comparable only when their protocol fingerprints (protocol semantics + frame list) are equal;
-a set of results with different fingerprints is refused unless ``allow_mixed`` is set, and then every row
-names its protocol and nothing is set in bold (a "best" across protocols would be meaningless).
+Results are comparable only when they were scored under one protocol (id, dataset, scoring semantics) on one
+frame list (:func:`occbench.results.comparison_key`, the inputs of the protocol fingerprint, the same for every
+result schema) and, where both carry one, against the same ground truth (``gt_digest``). A set of results
+that is not is refused, one line per other protocol naming a file of each, as ``occbench compare`` refuses a
+pair, unless ``allow_mixed`` is set; then every row names its protocol and nothing is set in bold (a
+"best" across protocols would be meaningless). Incomplete results (``--partial``) and shards are marked
+``(partial ...)`` and never set in bold. Labels are escaped for the target format (markdown: ``|``, ``<``,
+``>``, ``&``, backslashes and line breaks, :func:`escape_markdown_cell`).
 """
 
 from __future__ import annotations
 
 import csv
 import io
-import json
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -23,11 +27,13 @@ from typing import Any
 from occbench.errors import ResultError
 from occbench.io_utils import atomic_write_bytes
 from occbench.labels import CLASS_COLORS, CLASS_NAMES
-from occbench.results import load_result, verify_result
+from occbench.results import comparison_key, load_result, verify_result
 
 SEMANTIC = CLASS_NAMES[1:]
 #: (key, header) of the numeric columns, in table order
 COLUMNS: tuple[tuple[str, str], ...] = (("iou", "IoU"), *((c, c) for c in SEMANTIC), ("miou", "mIoU"))
+#: the files :func:`write_plots` may write into its folder
+PLOT_FILES: tuple[str, str] = ("per_class_iou.png", "data_scaling.png")
 
 
 @dataclass(frozen=True)
@@ -52,8 +58,18 @@ class ReportEntry:
 
     @property
     def fingerprint(self) -> str:
-        """Protocol fingerprint (semantics hash + frame-list hash)."""
+        """Protocol fingerprint as recorded (schema 2: identity hash + frame-list hash)."""
         return str(self.result["protocol"].get("fingerprint"))
+
+    @property
+    def ranked(self) -> bool:
+        """True for a complete, unsharded result: only those can hold the best value of a column."""
+        return self.result.get("complete") is True and not self.result.get("shard")
+
+    def describe(self) -> str:
+        """``path (protocol P, dataset D, n frames)`` for messages."""
+        return (f"{self.path} (protocol {self.protocol_name}, dataset {self.result.get('dataset')}, "
+                f"{self.result.get('n_frames')} frames)")
 
     def percent(self, key: str) -> float:
         """A score x100: ``iou``, ``miou``, ``precision``, ``recall`` or a class name."""
@@ -71,11 +87,14 @@ def _describe(path: Path, result: dict[str, Any]) -> tuple[str, float]:
     fraction = extra.get("train_fraction", run.get("train_fraction", extra.get("training_data_fraction", 1.0)))
     meta_path = path.parent / "meta.json"
     if meta_path.is_file():
+        from occbench.safe_json import load_json_file
+
         try:
-            meta = json.loads(meta_path.read_text())
-            label = meta.get("method", label)
-            fraction = meta.get("training_data_fraction", fraction)
-        except (OSError, json.JSONDecodeError):
+            meta = load_json_file(meta_path, ResultError, max_bytes=1 << 20)  # bounded (occbench.safe_json)
+            if isinstance(meta, dict):
+                label = meta.get("method", label) if isinstance(meta.get("method", label), str) else label
+                fraction = meta.get("training_data_fraction", fraction)
+        except ResultError:
             pass  # a broken meta.json is the leaderboard's business; the result itself is still usable
     try:
         fraction = float(fraction)
@@ -107,36 +126,78 @@ def load_report_entries(paths: Sequence[str | Path]) -> list[ReportEntry]:
             problems.extend(found)
             continue
         label, fraction = _describe(path, result)
-        if result.get("complete") is not True or result.get("shard"):
-            label += f" (partial: {result.get('n_frames')}/{result.get('n_frames_expected')} frames)"
+        shard = result.get("shard")
+        if isinstance(shard, dict):
+            label += (f" (partial: shard {shard.get('index')}/{shard.get('count')}, {result.get('n_frames')}/"
+                      f"{result.get('n_frames_expected')} frames, not ranked)")
+        elif result.get("complete") is not True:
+            label += f" (partial: {result.get('n_frames')}/{result.get('n_frames_expected')} frames, not ranked)"
         entries.append(ReportEntry(path=path, result=result, label=label, training_fraction=fraction))
     if problems:
         raise ResultError(problems)
     return entries
 
 
+_MIXED_HINT = "pass --allow-mixed to tabulate them anyway (rows marked with their protocol, no bold)"
+
+
 def check_comparable(entries: Sequence[ReportEntry]) -> list[str]:
-    """Problems when ``entries`` were scored under different protocol fingerprints (empty = comparable)."""
-    prints = {e.fingerprint for e in entries}
-    if len(prints) <= 1:
+    """Problems when ``entries`` are not comparable (empty = comparable): one line for each further
+    (protocol, dataset, frame list) naming a file of it and the first file, then one per ground-truth
+    digest that differs from the first one's among results of one protocol."""
+    if not entries:
         return []
-    return [f"{e.path}: protocol {e.protocol_name} (fingerprint {e.fingerprint})" for e in entries] + [
-        "results of different protocols or frame lists are not comparable; pass --allow-mixed to tabulate them "
-        "anyway (rows marked with their protocol, no best-per-column bold)"]
+    first = entries[0]
+    groups: dict[tuple[Any, ...], ReportEntry] = {comparison_key(first.result): first}
+    problems: list[str] = []
+    for e in entries[1:]:
+        key = comparison_key(e.result)
+        if key not in groups:
+            groups[key] = e
+            problems.append(f"{first.describe()} and {e.describe()} were scored under different protocols, "
+                            f"datasets or frame lists; they are not comparable; {_MIXED_HINT}")
+    if problems:
+        return problems
+    digests: dict[str, ReportEntry] = {}
+    for e in entries:
+        digest = e.result.get("gt_digest")
+        if isinstance(digest, str) and digest not in digests:
+            digests[digest] = e
+    if len(digests) > 1:
+        (_, a), *others = digests.items()
+        problems.extend(f"{a.path} and {b.path} were scored against different ground truth (gt_digest differs); "
+                        f"they are not comparable; {_MIXED_HINT}" for _, b in others)
+    return problems
+
+
+def escape_markdown_cell(text: str) -> str:
+    """``text`` safe inside a markdown table cell: HTML metacharacters as entities (``&`` ``<`` ``>``),
+    ``|`` and backslashes escaped, line breaks and other control characters as spaces."""
+    out = str(text).replace("&", "&amp;").replace("<", "&lt;").replace(">", "&gt;")
+    out = out.replace("\\", "\\\\").replace("|", "\\|")
+    return "".join(" " if (ord(c) < 32 or ord(c) == 127) else c for c in out)
 
 
 def _best(entries: Sequence[ReportEntry], key: str) -> set[int]:
-    """Indices of the rows holding the best value of a column at the displayed rounding (ties all bold)."""
-    shown = [round(e.percent(key), 2) for e in entries]
-    top = max(shown)
-    return {i for i, v in enumerate(shown) if v == top}
+    """Indices of the ranked rows (complete, unsharded) holding the best value of a column at the displayed
+    rounding (ties all bold); none when fewer than two rows are ranked."""
+    shown = {i: round(e.percent(key), 2) for i, e in enumerate(entries) if e.ranked}
+    if len(shown) < 2:
+        return set()
+    top = max(shown.values())
+    return {i for i, v in shown.items() if v == top}
+
+
+_LATEX_SPECIALS: dict[str, str] = {
+    "\\": r"\textbackslash{}", "&": r"\&", "%": r"\%", "_": r"\_", "#": r"\#", "$": r"\$", "{": r"\{",
+    "}": r"\}", "^": r"\^{}", "~": r"\~{}", "<": r"\textless{}", ">": r"\textgreater{}",
+}
 
 
 def _latex_escape(text: str) -> str:
-    for a, b in (("\\", r"\textbackslash{}"), ("&", r"\&"), ("%", r"\%"), ("_", r"\_"), ("#", r"\#"),
-                 ("$", r"\$"), ("{", r"\{"), ("}", r"\}"), ("^", r"\^{}"), ("~", r"\~{}")):
-        text = text.replace(a, b)
-    return text
+    """LaTeX text-mode escape in one pass (so the braces of ``\textbackslash{}`` are not escaped again);
+    control characters become spaces."""
+    return "".join(_LATEX_SPECIALS.get(c, " " if (ord(c) < 32 or ord(c) == 127) else c) for c in text)
 
 
 def comparison_table(entries: Sequence[ReportEntry], *, fmt: str = "markdown", allow_mixed: bool = False) -> str:
@@ -153,7 +214,7 @@ def comparison_table(entries: Sequence[ReportEntry], *, fmt: str = "markdown", a
         raise ResultError(problems)
     if fmt == "csv":
         return _csv(entries)
-    bold = {key: (set() if mixed or len(entries) < 2 else _best(entries, key)) for key, _ in COLUMNS}
+    bold = {key: (set() if mixed else _best(entries, key)) for key, _ in COLUMNS}
     if fmt == "markdown":
         return _markdown(entries, bold, mixed)
     if fmt == "latex":
@@ -165,15 +226,17 @@ def _markdown(entries: Sequence[ReportEntry], bold: dict[str, set[int]], mixed: 
     head = ["method", *(["protocol"] if mixed else []), *(h for _, h in COLUMNS)]
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" + "---|" * (len(head) - 1)]
     for i, e in enumerate(entries):
-        cells = [e.label.replace("|", "/")] + ([f"{e.protocol_name} ⚠"] if mixed else [])
+        cells = [escape_markdown_cell(e.label)] + ([f"{escape_markdown_cell(e.protocol_name)} ⚠"] if mixed else [])
         for key, _ in COLUMNS:
             v = f"{e.percent(key):.2f}"
             cells.append(f"**{v}**" if i in bold[key] else v)
         lines.append("| " + " | ".join(cells) + " |")
     protos = sorted({(e.protocol_name, e.fingerprint) for e in entries})
     note = ("\n⚠ rows scored under different protocols or frame lists: not comparable, not ranked "
-            f"({'; '.join(f'{n} {f}' for n, f in protos)}).\n" if mixed
+            f"({'; '.join(f'{escape_markdown_cell(n)} {f}' for n, f in protos)}).\n" if mixed
             else f"\nAll rows: protocol `{protos[0][0]}`, fingerprint `{protos[0][1]}`; values x100.\n")
+    if any(not e.ranked for e in entries):
+        note += "Rows marked *partial* (incomplete or a shard) are never set in bold.\n"
     return "\n".join(lines) + "\n" + note
 
 
@@ -300,10 +363,10 @@ def write_plots(entries: Sequence[ReportEntry], plot_dir: str | Path, *, allow_m
     if problems and not allow_mixed:
         raise ResultError(problems)
     out_dir = Path(plot_dir)
-    written = [out_dir / "per_class_iou.png"]
+    written = [out_dir / PLOT_FILES[0]]
     atomic_write_bytes(written[0], per_class_bars_png(entries))
     series = scaling_series(entries)
     if series:
-        written.append(out_dir / "data_scaling.png")
+        written.append(out_dir / PLOT_FILES[1])
         atomic_write_bytes(written[-1], data_scaling_png(series))
     return written

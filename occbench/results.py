@@ -1,12 +1,17 @@
 """The versioned result schema (what ``occbench eval`` writes) and its loader.
 
-A result is a plain JSON object. Schema version 1 fields:
+A result is a plain JSON object. Schema version 2 fields (version 1: the same without ``gt_digest`` and
+``per_frame.gt_frame_digests``, and with the version-1 fingerprint rule):
 
 ============================  ====================================================================
-``schema_version``            1
+``schema_version``            2
 ``occbench_version``          version of the package that wrote it
 ``dataset``, ``split``        dataset registry name and the split as scored (aliases resolved)
-``protocol``                  ``{name, version, id, semantics_hash, frames_hash, fingerprint}``
+``protocol``                  ``{name, version, id, semantics_hash, frames_hash, fingerprint}``;
+                              ``fingerprint`` = ``<identity hash>-<frames_hash>``, identity hash = SHA-256
+                              of the canonical JSON of ``{id, dataset, semantics_hash}``
+                              (:func:`occbench.protocol.fingerprint_from_fields`); v1:
+                              ``<semantics_hash>-<frames_hash>``
 ``complete``                  False when fewer frames than the protocol expects were scored, or a shard
 ``n_frames``                  distinct frames scored; ``n_frames_expected`` what the protocol expects
 ``shard``                     null or ``{index, count}`` (``--shard i/N``; merge with ``occbench merge``)
@@ -15,10 +20,15 @@ A result is a plain JSON object. Schema version 1 fields:
 ``confusion_matrix``          12x12 int64, rows = GT, columns = prediction, over the scored voxels
 ``voxels_scored/_masked``     voxels that entered / were excluded by the unknown policy
 ``predictions_digest``        ``sha256:<hex>`` over frame ids and prediction bytes, in frame order
+``gt_digest``                 ``sha256:<hex>`` over the per-frame ground-truth digests in frame order; a
+                              frame's digest is SHA-256 of (frame id, NUL, stored grid shape, NUL, stored
+                              uint8 target bytes) (:func:`occbench.datasets.cache.target_digest`): the
+                              ground truth the result was scored against (v2)
 ``per_frame``                 ``{frame_ids, scene_ids, confusion}``; ``confusion`` is base64 of zlib of
                               int64 little-endian (n_frames, 12, 12), so statistics need no re-scoring
-                              shard results add ``frame_digests``: base64 of the 32-byte per-frame SHA-256
-                              digests, so ``occbench merge`` re-derives the unsharded predictions_digest
+                              shard results add ``frame_digests`` and ``gt_frame_digests``: base64 of the
+                              32-byte per-frame prediction / ground-truth digests, so ``occbench merge``
+                              re-derives the unsharded ``predictions_digest`` and ``gt_digest``
 ``checkpoint_selected_on_eval_split``  from the protocol (NYUv2: the val loader is the test set)
 ``ci``, ``breakdowns``        optional (``--ci``, breakdown options)
 ``axis_check``                optional: the axis-order check on square grids (``occbench.stats.AxisOrderCheck``)
@@ -26,11 +36,15 @@ A result is a plain JSON object. Schema version 1 fields:
 ============================  ====================================================================
 
 Results contain no timestamps, so the same inputs give byte-identical files (:func:`dumps_result`).
+Version-1 files load as they are (:func:`load_result` keeps their ``schema_version``) and verify under the
+version-1 fingerprint rule; they carry no ground-truth digest.
 """
 
 from __future__ import annotations
 
 import base64
+import binascii
+import hashlib
 import json
 import zlib
 from collections.abc import Callable, Sequence
@@ -43,7 +57,10 @@ from occbench.errors import ResultError
 from occbench.labels import CLASS_NAMES
 from occbench.metrics import scores_from_confusion
 
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 2
+
+#: versions :func:`load_result` returns as they are (a later version only added fields)
+READABLE_VERSIONS: tuple[int, ...] = (1, 2)
 
 #: scalar fields recomputed from the confusion matrix by :func:`verify_result`
 DERIVED_FIELDS = ("iou", "precision", "recall", "miou")
@@ -55,9 +72,30 @@ def encode_frame_confusions(cms: np.ndarray) -> str:
     return base64.b64encode(zlib.compress(arr.tobytes(), 1)).decode("ascii")
 
 
+#: most frames one result may hold: four times the largest split (Occ-ScanNet train, 45,755 frames)
+MAX_RESULT_FRAMES = 200_000
+
+
 def decode_frame_confusions(blob: str, n_frames: int, n_classes: int = 12) -> np.ndarray:
-    """Inverse of :func:`encode_frame_confusions`."""
-    raw = zlib.decompress(base64.b64decode(blob))
+    """Inverse of :func:`encode_frame_confusions`, inflated with a bound: the zlib stream must give exactly
+    ``n_frames * n_classes**2 * 8`` bytes and is never inflated past that (a decompression bomb in a result
+    file stops there), with ``n_frames`` at most :data:`MAX_RESULT_FRAMES`.
+
+    Raises:
+        ResultError: not base64 of a zlib stream of that size (one line, without the file name).
+    """
+    if not isinstance(blob, str) or isinstance(n_frames, bool) or not isinstance(n_frames, int) \
+            or not 0 <= n_frames <= MAX_RESULT_FRAMES:
+        raise ResultError(f"per-frame confusion matrices: need a base64 string and 0..{MAX_RESULT_FRAMES} frames")
+    want = n_frames * n_classes * n_classes * 8
+    try:
+        inflater = zlib.decompressobj()
+        raw = inflater.decompress(base64.b64decode(blob, validate=True), want + 1)
+    except (binascii.Error, ValueError, zlib.error):
+        raise ResultError("per-frame confusion matrices are not base64 of zlib data") from None
+    if len(raw) != want or not inflater.eof or inflater.unconsumed_tail:
+        raise ResultError(f"per-frame confusion matrices do not inflate to {n_frames} x {n_classes} x "
+                          f"{n_classes} int64 (at most {want} bytes are inflated)")
     return np.frombuffer(raw, dtype="<i8").reshape(n_frames, n_classes, n_classes).astype(np.int64)
 
 
@@ -86,51 +124,169 @@ def write_result(result: dict[str, Any], path: str | Path) -> None:
     atomic_write_text(Path(path), dumps_result(result))
 
 
+#: upgraders of versions that cannot be read as they are (none so far: version 2 only added fields)
 _UPGRADERS: dict[int, Callable[[dict[str, Any]], dict[str, Any]]] = {}
 
 
 def load_result(path: str | Path) -> dict[str, Any]:
-    """Load a result file of any known schema version, upgraded to the current one.
+    """Load a result file of any known schema version.
+
+    Versions in :data:`READABLE_VERSIONS` are returned as written (their ``schema_version`` tells
+    :func:`verify_result` which fingerprint rule applies); older ones would be upgraded.
 
     Raises:
         ResultError: unreadable, not a result, or from a newer schema.
     """
+    from occbench.safe_json import load_json_file
+
     p = Path(path)
-    try:
-        data = json.loads(p.read_text())
-    except (OSError, json.JSONDecodeError) as exc:
-        raise ResultError(f"{p}: not a readable result file ({exc})") from None
+    # bounded: regular files only, size and nesting capped, no NaN (occbench.safe_json)
+    data = load_json_file(p, ResultError, problem="not a readable result file", what="result file")
     if not isinstance(data, dict) or "schema_version" not in data:
         raise ResultError(f"{p}: not an occbench result (no schema_version)")
     version = data["schema_version"]
-    if not isinstance(version, int) or version > SCHEMA_VERSION:
+    if not isinstance(version, int) or isinstance(version, bool) or version < 1:
+        raise ResultError(f"{p}: schema_version {version!r} is not a schema version (1..{SCHEMA_VERSION})")
+    if version > SCHEMA_VERSION:
         raise ResultError(f"{p}: schema_version {version!r} is newer than this occbench ({SCHEMA_VERSION})")
-    while data["schema_version"] < SCHEMA_VERSION:
+    while data["schema_version"] not in READABLE_VERSIONS:
         data = _UPGRADERS[data["schema_version"]](data)
     return data
 
 
+def gt_digest(frame_digests: Sequence[bytes]) -> str:
+    """``sha256:<hex>`` over the per-frame ground-truth digests in frame order (as ``predictions_digest``)."""
+    h = hashlib.sha256()
+    for d in frame_digests:
+        h.update(d)
+    return "sha256:" + h.hexdigest()
+
+
+def encode_digests(digests: Sequence[bytes]) -> str:
+    """32-byte digests -> base64 of their concatenation (``per_frame.frame_digests`` / ``gt_frame_digests``)."""
+    return base64.b64encode(b"".join(digests)).decode("ascii")
+
+
+def decode_digests(blob: str, n_frames: int) -> list[bytes]:
+    """Inverse of :func:`encode_digests`; ResultError when it does not hold ``n_frames`` 32-byte digests."""
+    try:
+        raw = base64.b64decode(blob, validate=True)
+    except (binascii.Error, TypeError, ValueError):
+        raise ResultError("per-frame digests are not valid base64") from None
+    if len(raw) != 32 * n_frames:
+        raise ResultError(f"per-frame digests hold {len(raw)} bytes, expected {32 * n_frames} ({n_frames} frames)")
+    return [raw[32 * i: 32 * (i + 1)] for i in range(n_frames)]
+
+
+def comparison_key(result: dict[str, Any]) -> tuple[Any, Any, Any, Any]:
+    """What makes two results comparable, the same for every schema version: ``(protocol id, dataset,
+    semantics hash, frames hash)`` (the inputs of the version-2 fingerprint)."""
+    proto = result.get("protocol") if isinstance(result.get("protocol"), dict) else {}
+    return proto.get("id"), result.get("dataset"), proto.get("semantics_hash"), proto.get("frames_hash")
+
+
+def expected_fingerprint(result: dict[str, Any]) -> str | None:
+    """The fingerprint a result's recorded protocol fields give under its schema version's rule."""
+    from occbench.protocol import fingerprint_from_fields, fingerprint_v1
+
+    proto = result.get("protocol")
+    if not isinstance(proto, dict):
+        return None
+    sem, frames = proto.get("semantics_hash"), proto.get("frames_hash")
+    if not isinstance(sem, str) or not isinstance(frames, str):
+        return None
+    if result.get("schema_version") == 1:
+        return fingerprint_v1(sem, frames)
+    pid, dataset = proto.get("id"), result.get("dataset")
+    if not isinstance(pid, str) or not isinstance(dataset, str):
+        return None
+    return fingerprint_from_fields(pid, dataset, sem, frames)
+
+
 def verify_result(result: dict[str, Any], origin: str = "<result>", tol: float = 1e-12) -> list[str]:
-    """Problems with a result: numbers that do not follow from its confusion matrix. Empty list = fine."""
+    """Problems with a result (empty list = fine): numbers that do not follow from its confusion matrix, and a
+    protocol fingerprint, frame-list hash or ground-truth digest that does not follow from what it records
+    (:func:`_identity_problems`)."""
     problems: list[str] = []
+    if not isinstance(result, dict):
+        return [f"{origin}: a result is a JSON object"]
     try:
         cm = np.asarray(result["confusion_matrix"], dtype=np.int64)
-    except (KeyError, ValueError, TypeError):
+    except (KeyError, ValueError, TypeError, OverflowError):
         return [f"{origin}: missing or malformed confusion_matrix"]
     if cm.shape != (12, 12) or (cm < 0).any():
         return [f"{origin}: confusion_matrix must be 12x12 non-negative integers"]
     expected = scores_dict(cm)
     for key in DERIVED_FIELDS:
-        if key not in result or abs(float(result[key]) - expected[key]) > tol:
-            problems.append(f"{origin}: {key} = {result.get(key)!r} does not follow from the confusion matrix "
-                            f"({expected[key]!r})")
+        got = _number(result.get(key))
+        if got is None or abs(got - expected[key]) > tol:
+            problems.append(f"{origin}: {key} = {_shown(result.get(key))} does not follow from the confusion "
+                            f"matrix ({expected[key]!r})")
+    per_class = result.get("per_class_iou") if isinstance(result.get("per_class_iou"), dict) else {}
     for name, value in expected["per_class_iou"].items():
-        got = result.get("per_class_iou", {}).get(name)
-        if got is None or abs(float(got) - value) > tol:
-            problems.append(f"{origin}: per_class_iou[{name}] = {got!r} does not follow from the confusion matrix")
+        got = _number(per_class.get(name))
+        if got is None or abs(got - value) > tol:
+            problems.append(f"{origin}: per_class_iou[{name}] = {_shown(per_class.get(name))} does not follow "
+                            "from the confusion matrix")
     per_frame = result.get("per_frame")
     if per_frame:
-        frames = decode_frame_confusions(per_frame["confusion"], len(per_frame["frame_ids"]))
-        if not np.array_equal(frames.sum(axis=0), cm):
-            problems.append(f"{origin}: per-frame confusion matrices do not sum to confusion_matrix")
+        try:
+            ids = per_frame["frame_ids"] if isinstance(per_frame, dict) else None
+            frames = decode_frame_confusions(per_frame["confusion"] if isinstance(ids, list) else None,
+                                             len(ids) if isinstance(ids, list) else -1)
+        except (ResultError, KeyError) as exc:
+            reason = exc.problems[0] if isinstance(exc, ResultError) else "per_frame lacks confusion / frame_ids"
+            problems.append(f"{origin}: {reason}")
+        else:
+            if not np.array_equal(frames.sum(axis=0), cm):
+                problems.append(f"{origin}: per-frame confusion matrices do not sum to confusion_matrix")
+    problems.extend(_identity_problems(result, origin))
+    return problems
+
+
+def _number(value: Any) -> float | None:
+    """``value`` as a float when it is a JSON number (not a bool, not text), else None."""
+    if isinstance(value, bool) or not isinstance(value, int | float):
+        return None
+    return float(value)
+
+
+def _shown(value: Any) -> str:
+    """A recorded value for a message: numbers as they are, anything else by its type only."""
+    return repr(value) if value is None or _number(value) is not None else f"a {type(value).__name__}"
+
+
+def _identity_problems(result: dict[str, Any], origin: str) -> list[str]:
+    """The fingerprint follows from the recorded protocol fields (rule of the schema version); an unsharded
+    result's ``frames_hash`` is the hash of its frame ids; a v2 result's ``gt_digest`` is there and, for a
+    shard, follows from ``per_frame.gt_frame_digests``."""
+    from occbench.protocol import frame_list_hash
+
+    problems: list[str] = []
+    proto = result.get("protocol")
+    if not isinstance(proto, dict):
+        return [f"{origin}: no protocol record"]
+    wanted = expected_fingerprint(result)
+    if wanted is None or proto.get("fingerprint") != wanted:
+        problems.append(f"{origin}: protocol fingerprint {proto.get('fingerprint')!r} does not follow from its "
+                        f"protocol id, dataset, semantics and frame-list hashes ({wanted!r})")
+    per_frame = result.get("per_frame") if isinstance(result.get("per_frame"), dict) else {}
+    ids = per_frame.get("frame_ids")
+    if not result.get("shard") and isinstance(ids, list) and proto.get("frames_hash") != frame_list_hash(ids):
+        problems.append(f"{origin}: frames_hash {proto.get('frames_hash')!r} is not the hash of its frame ids")
+    if result.get("schema_version", SCHEMA_VERSION) >= 2:
+        digest = result.get("gt_digest")
+        if not isinstance(digest, str) or not digest.startswith("sha256:"):
+            problems.append(f"{origin}: no ground-truth digest (gt_digest), which schema 2 requires")
+        elif result.get("shard"):
+            blob = per_frame.get("gt_frame_digests")
+            try:
+                frames = decode_digests(blob, len(ids or [])) if isinstance(blob, str) else None
+            except ResultError as exc:
+                problems.append(f"{origin}: per_frame.gt_frame_digests: {exc.problems[0]}")
+            else:
+                if frames is None:
+                    problems.append(f"{origin}: a shard result without per_frame.gt_frame_digests")
+                elif gt_digest(frames) != digest:
+                    problems.append(f"{origin}: gt_digest does not follow from per_frame.gt_frame_digests")
     return problems

@@ -283,8 +283,9 @@ def compare_results(a: dict[str, Any], b: dict[str, Any], *, n_resamples: int = 
         "n_scenes", "n_frames", "protocol", "names"}``; ``delta`` = score(A) - score(B) (fractions).
 
     Raises:
-        ResultError: different protocols (id, version or scoring semantics), different frame sets, missing
-            or inconsistent per-frame matrices.
+        ResultError: different protocols (id, version or scoring semantics) or datasets, different frame
+            sets, different ground truth (both results carry a ``gt_digest`` and they differ), missing or
+            inconsistent per-frame matrices.
         UsageError: unknown ``method``, fewer than 2 scenes, invalid options.
     """
     _check_options(n_resamples, level)
@@ -299,8 +300,16 @@ def compare_results(a: dict[str, Any], b: dict[str, Any], *, n_resamples: int = 
         raise ResultError(f"{name_a} and {name_b} were scored under different protocols "
                           f"({key_a[0]} v{key_a[1]} {key_a[2]} vs {key_b[0]} v{key_b[1]} {key_b[2]}); "
                           "only results of one protocol can be compared")
+    if a.get("dataset") != b.get("dataset"):
+        raise ResultError(f"{name_a} and {name_b} were scored on different datasets ({a.get('dataset')} vs "
+                          f"{b.get('dataset')}); only results of one dataset can be compared")
     frames_a, scenes_a, cms_a = result_frames(a, name_a)
     frames_b, scenes_b, cms_b = result_frames(b, name_b)
+    gt_a, gt_b = a.get("gt_digest"), b.get("gt_digest")
+    if gt_a is not None and gt_b is not None and gt_a != gt_b and set(frames_a) == set(frames_b):
+        order = "" if frames_a == frames_b else " (their frames are also listed in another order)"
+        raise ResultError(f"{name_a} and {name_b} were scored against different ground truth (gt_digest "
+                          f"{gt_a} vs {gt_b}){order}; re-evaluate both on the same data")
     if set(frames_a) != set(frames_b):
         only_a = sorted(set(frames_a) - set(frames_b))
         only_b = sorted(set(frames_b) - set(frames_a))

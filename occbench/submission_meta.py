@@ -41,7 +41,6 @@ states that the original source printed fewer per-class decimals than the transc
 
 from __future__ import annotations
 
-import json
 import re
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -211,13 +210,18 @@ def parse_meta(data: Any, origin: Path) -> SubmissionMeta:
     )
 
 
+#: largest meta.json / reported.json
+MAX_META_BYTES = 1 << 20
+
+
 def _read_json(path: Path) -> Any:
-    try:
-        return json.loads(path.read_text())
-    except FileNotFoundError:
-        raise SubmissionError(f"{path}: file not found") from None
-    except (OSError, json.JSONDecodeError) as exc:
-        raise SubmissionError(f"{path}: not readable JSON ({exc})") from None
+    """A bounded JSON read (:mod:`occbench.safe_json`: regular file, size and nesting capped, no NaN)."""
+    from occbench.safe_json import load_json_file
+
+    if not path.exists() and not path.is_symlink():
+        raise SubmissionError(f"{path}: file not found")
+    return load_json_file(path, SubmissionError, problem="not readable JSON", what="meta file",
+                          max_bytes=MAX_META_BYTES)
 
 
 def load_meta(folder: str | Path) -> SubmissionMeta:

@@ -329,7 +329,7 @@ def test_synthetic_dataset_without_root_uses_the_generated_default(tmp_path: Pat
         pred_dir = write_submission(tmp_path / "pred", mock_predictions(bench), {"dataset": bench.name})
         r = run("eval", "--pred", pred_dir, "--split", "val")
     assert r.exit_code == 0, r.output
-    assert calls == [bench.name]
+    assert calls and set(calls) == {bench.name}  # asked once without generating (output check), once to use it
 
 
 def test_guessing_the_dataset_never_generates_synthetic_data(tmp_path: Path,

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import csv
-import importlib.util
 import io
 import json
 from pathlib import Path
@@ -16,12 +15,8 @@ from occbench.cli import cli
 from occbench.errors import ResultError
 from occbench.report import comparison_table, load_report_entries, scaling_series
 from occbench.results import write_result
+from historic import make_historic
 
-REPO = Path(__file__).resolve().parents[1]
-_spec = importlib.util.spec_from_file_location("make_historic", REPO / "tests/data/historic/make_historic.py")
-assert _spec is not None and _spec.loader is not None
-make_historic = importlib.util.module_from_spec(_spec)
-_spec.loader.exec_module(make_historic)
 
 FRAMES = ["NYU0001_0000", "NYU0002_0000"]
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"

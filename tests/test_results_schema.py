@@ -2,14 +2,17 @@
 
 from __future__ import annotations
 
+import hashlib
 import json
 
 import numpy as np
 import pytest
 
 from occbench.errors import ResultError
+from occbench.protocol import frame_list_hash, load_protocol
 from occbench.results import (
     SCHEMA_VERSION,
+    gt_digest,
     decode_frame_confusions,
     dumps_result,
     encode_frame_confusions,
@@ -49,9 +52,12 @@ def test_scores_dict_hand_case() -> None:
 
 def _result(cm: np.ndarray) -> dict:
     frames = np.stack([cm // 2, cm - cm // 2])
-    return {"schema_version": SCHEMA_VERSION, **scores_dict(cm),
-            "per_frame": {"frame_ids": ["a", "b"], "scene_ids": ["a", "b"],
-                          "confusion": encode_frame_confusions(frames)}}
+    proto = load_protocol("nyuv2")
+    ids = ["a", "b"]
+    return {"schema_version": SCHEMA_VERSION, **scores_dict(cm), "dataset": "nyuv2",
+            "protocol": {**proto.summary(), "frames_hash": frame_list_hash(ids), "fingerprint": proto.fingerprint(ids)},
+            "gt_digest": gt_digest([hashlib.sha256(f.encode()).digest() for f in ids]),
+            "per_frame": {"frame_ids": ids, "scene_ids": ids, "confusion": encode_frame_confusions(frames)}}
 
 
 def test_verify_accepts_consistent_and_flags_edited(tmp_path) -> None:

@@ -11,7 +11,7 @@ from click.testing import CliRunner
 from occbench.errors import ResultError, UsageError
 from occbench.labels import CLASS_NAMES
 from occbench.metrics import confusion_matrix, scores_from_confusion
-from occbench.protocol import load_protocol
+from occbench.protocol import fingerprint_v1, frame_list_hash, load_protocol
 from occbench.results import encode_frame_confusions, scores_dict, write_result
 from occbench.stats import (
     AxisOrderCheck,
@@ -45,8 +45,10 @@ def make_result(cms: np.ndarray, frame_ids: list[str], scene_ids: list[str],
     """A minimal schema-1 result dict around per-frame matrices (the fields stats reads)."""
     proto = load_protocol(protocol)
     total = cms.sum(axis=0)
+    frames_hash = frame_list_hash(frame_ids)
     result = {"schema_version": 1, "dataset": proto.dataset, "split": "val",
-              "protocol": {**proto.summary(), "fingerprint": proto.fingerprint(frame_ids)},
+              "protocol": {**proto.summary(), "frames_hash": frames_hash,
+                           "fingerprint": fingerprint_v1(proto.semantics_hash(), frames_hash)},
               "n_frames": len(frame_ids),
               "per_frame": {"frame_ids": frame_ids, "scene_ids": scene_ids,
                             "confusion": encode_frame_confusions(cms)}}

@@ -92,12 +92,15 @@ def test_manifest_is_read(tmp_path: Path) -> None:
     assert MANIFEST_FILE not in [s.path.name for s in sub.sources.values()]
 
 
-def test_bad_manifest_is_a_problem(tmp_path: Path) -> None:
+def test_bad_manifest_is_refused_at_once(tmp_path: Path) -> None:
+    """Without a usable manifest the dataset, split and protocol are unknown: open_submission raises."""
     write_submission(tmp_path, {"NYU0001_0000": pred()})
     (tmp_path / MANIFEST_FILE).write_text("{not json")
-    assert any("submission.json: not valid JSON" in p for p in open_submission(tmp_path).problems)
+    with pytest.raises(SubmissionError, match="submission.json: not valid JSON"):
+        open_submission(tmp_path)
     (tmp_path / MANIFEST_FILE).write_text('{"dataset": 3}')
-    assert any("field 'dataset' must be str" in p for p in open_submission(tmp_path).problems)
+    with pytest.raises(SubmissionError, match="field 'dataset' must be str"):
+        open_submission(tmp_path)
 
 
 # ---------------------------------------------------------------------------------------- bad arrays
@@ -332,3 +335,30 @@ def test_hdf5_manifest_attribute_and_nested_groups(tmp_path: Path) -> None:
     assert sub.manifest == {"dataset": "occscannet", "method": "m"}
     assert sub.frame_ids() == ["scene0000_00/00000"]
     assert any("nested group" in p for p in sub.problems)
+
+
+@pytest.mark.parametrize("dtype", [np.uint8, ">i2", np.int64])
+@pytest.mark.parametrize(("chunks", "shuffle", "fletcher32"), [
+    ((60, 36, 60), False, False), ((60, 36, 60), True, False), ((7, 11, 13), True, False),
+    ((16, 36, 60), False, True), ((60, 36, 1), True, True),
+])
+def test_hdf5_chunks_inflated_by_the_reader_equal_what_hdf5_reads(tmp_path: Path, dtype: object,
+                                                                  chunks: tuple[int, ...], shuffle: bool,
+                                                                  fletcher32: bool) -> None:
+    """The bounded inflate assembles gzip(+shuffle) datasets itself: the array must be HDF5's, edge chunks,
+    byte order and partially written datasets (fill value) included."""
+    a = pred(NYU, seed=3).astype(dtype)
+    with h5py.File(tmp_path / "p.h5", "w") as fh:
+        fh.create_dataset("NYU0001_0000", data=a, chunks=chunks, compression="gzip", shuffle=shuffle,
+                          fletcher32=fletcher32)
+        partial = fh.create_dataset("NYU0002_0000", shape=NYU, dtype=dtype, chunks=chunks, compression="gzip",
+                                    fillvalue=3)
+        partial[:30] = a[:30]
+    sub = open_submission(tmp_path / "p.h5")
+    assert sub.problems == []
+    with h5py.File(tmp_path / "p.h5", "r") as fh:
+        for fid in ("NYU0001_0000", "NYU0002_0000"):
+            want = fh[fid][()]
+            got = sub.load_raw(fid, NYU)
+            assert got.dtype == want.dtype and np.array_equal(got, want), fid
+    assert np.array_equal(sub.load("NYU0001_0000", NYU), a.astype(np.uint8))

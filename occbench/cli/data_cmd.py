@@ -36,7 +36,11 @@ def register(cli: click.Group, data: click.Group) -> None:
     def prepare_nyuv2_cmd(raw: Path, out: Path, overwrite: bool) -> None:
         """MonoScene's preprocess.py: x4 / x16 block-downsampled targets with the 36->11 class map."""
         from occbench.datasets.nyuv2 import prepare_nyuv2
+        from occbench.io_utils import check_output_dir
 
+        # --out may be the raw root itself (the usual setup): the pickles go to OUT/base/, beside the inputs
+        check_output_dir(out)
+        check_output_dir(out / "base")
         with _frame_bar("preparing") as bar:
             summary = prepare_nyuv2(raw, out, overwrite=overwrite, on_frame=bar.update)
         for sub in summary.written:
@@ -49,13 +53,20 @@ def register(cli: click.Group, data: click.Group) -> None:
                   help="ground-truth root (default: the dataset's environment variable)")
     @click.option("--protocol", default=None, help="protocol whose splits and counts are checked")
     @click.option("--targets-only", is_flag=True, help="do not require images and depth (enough to score)")
-    def check_cmd(dataset: str, data_root: Path | None, protocol: str | None, targets_only: bool) -> None:
+    @click.option("--deep", is_flag=True,
+                  help="also re-read every frame the ground-truth cache holds for this root and compare its "
+                       "content with the cache (size and mtime alone can be fooled); stale entries are removed")
+    def check_cmd(dataset: str, data_root: Path | None, protocol: str | None, targets_only: bool,
+                  deep: bool) -> None:
         """Check frame counts, target shapes, dtypes and labels, images and depth; exit 2 on problems."""
-        from occbench.datasets.check import check_dataset
+        from occbench.datasets.check import check_dataset, deep_check
 
         root = resolve_data_root(dataset, data_root)
         with _frame_bar("checking") as bar:
             report = check_dataset(dataset, root, protocol, media=not targets_only, on_frame=bar.update)
+        if deep and root.is_dir():
+            with _frame_bar("re-hashing") as bar:
+                deep_check(report, dataset, root, on_frame=bar.update)
         for line in report.lines():
             click.echo(line)
         report.raise_if_problems()

@@ -5,7 +5,12 @@ else for synthetic datasets :func:`occbench.synth.default_root`), call :mod:`occ
 
 ``--out results.json`` writes the result atomically. With several protocols (``--protocol all`` or a comma
 list) one file per protocol is written, the protocol name inserted before the suffix:
-``results.json`` -> ``results.occscannet.json``, ``results.occscannet-embodiedocc.json``.
+``results.json`` -> ``results.occscannet.json``, ``results.occscannet-embodiedocc.json``. Every output path
+is checked before any work starts (:func:`occbench.io_utils.check_output_paths`): not a directory, writable,
+and never one of the inputs (the submission and anything in it, anything in the data root, a protocol file;
+for ``merge`` the shard results), also through symlinks and hard links.
+
+When the dataset was guessed from the frame ids, the first line on stderr says which one and why.
 """
 
 from __future__ import annotations
@@ -14,12 +19,15 @@ import json
 import sys
 from collections.abc import Callable
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import click
 
-from occbench.errors import DataError, UsageError
+from occbench.errors import DataError, UsageError, printable
 from occbench.labels import CLASS_NAMES
+
+if TYPE_CHECKING:
+    from occbench.submission import Submission
 
 FORMATS = ("table", "json", "markdown", "csv")
 
@@ -50,6 +58,35 @@ def resolve_data_root(dataset: str, data_root: str | Path | None) -> Path:
     raise DataError(f"no ground-truth root for dataset {dataset!r}: pass --data-root or set {info.root_env}")
 
 
+def submission_inputs(sub: Submission) -> tuple[list[Path], list[Path]]:
+    """``(input files, input folders)`` of a submission for the output-path check: an HDF5 file given
+    directly is a file; a directory is a folder (everything in it is an input), its files listed as well
+    so that a hard link elsewhere is caught without walking the folder."""
+    root = Path(sub.root)
+    if root.is_dir():
+        files = sorted({Path(src.path) for src in sub.sources.values()})
+        return files, [root]
+    return [root], []
+
+
+def check_eval_outputs(out: Path | None, protocol_names: list[str], sub: Submission,
+                       data_root: Path | None, protocol_option: str | None) -> list[Path]:
+    """The files ``eval --out`` will write, checked before anything is scored (UsageError otherwise)."""
+    from occbench.io_utils import check_output_paths
+
+    if out is None:
+        return []
+    paths = out_paths(out, protocol_names)
+    files, folders = submission_inputs(sub)
+    if data_root is not None:
+        folders.append(data_root)
+    for name in (protocol_option or "").split(","):  # a protocol given as a file is an input too
+        if name.strip().endswith(".json") and Path(name.strip()).exists():
+            files.append(Path(name.strip()))
+    check_output_paths(paths, inputs=files, input_dirs=folders)
+    return paths
+
+
 def out_paths(out: Path, protocol_names: list[str]) -> list[Path]:
     """One output file per protocol (``results.json`` -> ``results.<protocol>.json`` when several)."""
     if len(protocol_names) == 1:
@@ -65,7 +102,7 @@ def score_rows(result: dict[str, Any], label: str) -> tuple[list[str], list[list
     """Headers and the one row of the ISO-paper table: IoU, Prec, Rec, the 11 classes, mIoU (x100)."""
     classes = [c for c in CLASS_NAMES[1:] if c in result["per_class_iou"]]
     headers = ["method", "IoU", "Prec", "Rec", *classes, "mIoU"]
-    row = [label, _pct(result["iou"]), _pct(result["precision"]), _pct(result["recall"]),
+    row = [printable(label), _pct(result["iou"]), _pct(result["precision"]), _pct(result["recall"]),
            *(_pct(result["per_class_iou"][c]) for c in classes), _pct(result["miou"])]
     return headers, [row]
 
@@ -76,6 +113,8 @@ def describe(result: dict[str, Any]) -> str:
     shard = result.get("shard")
     parts = [f"protocol {proto['name']} ({proto['id']})", f"dataset {result['dataset']}", f"split {result['split']}",
              f"{result['n_frames']}/{result['n_frames_expected']} frames"]
+    if proto.get("registered") is False:  # a --protocol file: say so next to the name it claims
+        parts[0] += " from an UNREGISTERED protocol file"
     if shard:
         parts.append(f"shard {shard['index']}/{shard['count']}")
     if not result["complete"]:
@@ -130,6 +169,12 @@ def warnings_of(results: list[dict[str, Any]]) -> list[str]:
     lines: list[str] = []
     for result in results:
         name = result["protocol"]["name"]
+        shard = result.get("shard")
+        if shard and result["n_frames"] == 0:
+            # kept, not refused: `occbench merge` needs every shard of a count, empty ones included
+            lines.append(f"{name}: shard {shard['index']}/{shard['count']} holds none of the frames (the list has "
+                         f"fewer than {shard['count']}); its scores are zeros, not a measurement; merge it with "
+                         "the other shards")
         if not result["complete"] and not result.get("shard"):
             lines.append(f"{name}: only {result['n_frames']} of {result['n_frames_expected']} frames scored "
                          "(--partial); not comparable with full-split numbers")
@@ -194,30 +239,46 @@ def register(cli: click.Group, data: click.Group) -> None:
                      partial: bool, out: Path | None, fmt: str, workers: int, shard: str | None, ci: bool,
                      n_resamples: int, seed: int, breakdowns: bool) -> None:
         """Score a submission against the ground truth of a split; prints the per-class table."""
-        from occbench.evaluate import add_confidence_intervals, evaluate, infer_dataset
+        from occbench.datasets import resolve_root
+        from occbench.evaluate import add_confidence_intervals, evaluate, guess_dataset, resolve_protocols
         from occbench.results import write_result
         from occbench.submission import open_submission
 
         shard_spec = parse_shard(shard)
         sub = open_submission(pred)
-        name = infer_dataset(sub, dataset)
-        root = resolve_data_root(name, data_root)
+        choice = guess_dataset(sub, dataset)
+        names = [p.name for p in resolve_protocols(choice.name, protocol, sub.manifest)]
+        # outputs first: a bad --out must fail before any data is generated or anything is scored
+        paths = check_eval_outputs(out, names, sub, resolve_root(choice.name, data_root, generate=False),
+                                   protocol)
+        if choice.note():  # a guessed dataset is the first thing said
+            click.echo(f"note: {choice.note()}", err=True)
+        for line in sub.warnings:  # e.g. ignored dotfiles
+            click.echo(f"warning: {printable(line)}", err=True)
+        root = resolve_data_root(choice.name, data_root)
         results = _with_progress("eval", lambda bar: evaluate(
-            sub, split=split, dataset=name, data_root=root, protocols=protocol, partial=partial,
-            workers=workers, shard=shard_spec, progress=bar, breakdowns=breakdowns))
+            sub, split=split, dataset=choice, data_root=root, protocols=protocol, partial=partial,
+            workers=workers, shard=shard_spec, progress=bar, breakdowns=breakdowns,
+            warn=lambda line: click.echo(f"warning: {printable(line)}", err=True)))
         if ci:
             for result in results:
                 add_confidence_intervals(result, n_resamples=n_resamples, seed=seed)
         label = str((sub.manifest or {}).get("method") or Path(pred).name)
-        if out is not None:
-            for result, path in zip(results, out_paths(out, [r["protocol"]["name"] for r in results]),
-                                    strict=True):
+        if paths:  # checked above; one per protocol, in the order evaluate() returns them
+            for result, path in zip(results, paths, strict=True):
                 write_result(result, path)
         for line in warnings_of(results):
-            click.echo(f"warning: {line}", err=True)
+            click.echo(f"warning: {printable(line)}", err=True)
         click.echo(render(results, fmt, label))
-        if out is not None and fmt != "json":
-            for path in out_paths(out, [r["protocol"]["name"] for r in results]):
+        if breakdowns and fmt in ("table", "markdown"):
+            from occbench.breakdowns import format_breakdowns
+
+            for result in results:
+                text = format_breakdowns(result)
+                if text:
+                    click.echo(f"\nbreakdowns, protocol {result['protocol']['name']}:\n\n{text}")
+        if paths and fmt != "json":
+            for path in paths:
                 click.echo(f"wrote {path}", err=True)
 
     @cli.command("validate")
@@ -230,28 +291,56 @@ def register(cli: click.Group, data: click.Group) -> None:
     def validate_command(pred: Path, dataset: str | None, split: str | None, data_root: str | None,
                          protocol: str | None, workers: int) -> None:
         """Check a submission without scoring it (exit 0 when valid, 2 with every problem listed)."""
-        from occbench.evaluate import infer_dataset, validate
+        from occbench.evaluate import guess_dataset, validate
         from occbench.submission import open_submission
 
         sub = open_submission(pred)
-        name = infer_dataset(sub, dataset)
-        root = resolve_data_root(name, data_root) if split is not None else None
+        choice = guess_dataset(sub, dataset)
+        if choice.note():  # a guessed dataset is the first thing said
+            click.echo(f"note: {choice.note()}", err=True)
+        for line in sub.warnings:
+            click.echo(f"warning: {printable(line)}", err=True)
+        root = resolve_data_root(choice.name, data_root) if split is not None else None
         summary = _with_progress("validate", lambda bar: validate(
-            sub, split=split, dataset=name, data_root=root, protocols=protocol, workers=workers, progress=bar))
-        click.echo(f"ok: {pred}: {summary['n_frames']} valid frames for dataset {summary['dataset']} "
+            sub, split=split, dataset=choice, data_root=root, protocols=protocol, workers=workers, progress=bar))
+        click.echo(f"ok: {printable(pred)}: {summary['n_frames']} valid frames for dataset {summary['dataset']} "
                    f"(grid {tuple(summary['grid_shape'])}); coverage: {summary['coverage']}")
 
     @cli.command("merge")
     @click.argument("shards", nargs=-1, required=True, type=click.Path(path_type=Path))
     @click.option("--out", required=True, type=click.Path(path_type=Path), help="Merged result file.")
     @click.option("--format", "fmt", type=click.Choice(FORMATS), default="table", show_default=True)
-    def merge_command(shards: tuple[Path, ...], out: Path, fmt: str) -> None:
-        """Merge the shard results of one evaluation (occbench eval --shard i/N) into one result."""
-        from occbench.evaluate import merge_results
+    @click.option("--data-root", default=None, type=click.Path(path_type=Path),
+                  help="Ground-truth root to check the shards' ground-truth digests against (default: the "
+                       "dataset's root variable, or the generated synthetic default when it exists).")
+    def merge_command(shards: tuple[Path, ...], out: Path, fmt: str, data_root: Path | None) -> None:
+        """Merge the shard results of one evaluation (occbench eval --shard i/N) into one result.
+
+        Shards cover disjoint frames, so whether they were all scored against the same ground truth is
+        checked against the data when it is there (each shard's per-frame ground-truth digests are
+        recomputed); otherwise a note says it was not checked.
+        """
+        from occbench.datasets import resolve_root
+        from occbench.errors import OccbenchError, ResultError
+        from occbench.evaluate import ground_truth_problems, merge_results
+        from occbench.io_utils import check_output_path
         from occbench.results import load_result, write_result
 
+        check_output_path(out, inputs=shards)
         loaded = [load_result(p) for p in shards]
         merged = merge_results(loaded, [str(p) for p in shards])
+        try:
+            root = resolve_root(str(merged["dataset"]), data_root, generate=False)
+        except OccbenchError:  # a dataset this installation does not register: nothing to check against
+            root = None
+        if root is not None and (data_root is not None or root.is_dir()):  # a given root must be there
+            problems = [line for res, path in zip(loaded, shards, strict=True)
+                        for line in ground_truth_problems(res, str(path), root)]
+            if problems:
+                raise ResultError(problems)
+        else:
+            click.echo(f"note: no ground truth of dataset {merged['dataset']} here (pass --data-root): the "
+                       "shards' ground-truth digests were not checked against the data", err=True)
         write_result(merged, out)
         click.echo(render([merged], fmt, out.stem))
         if fmt != "json":

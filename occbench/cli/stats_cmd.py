@@ -26,8 +26,8 @@ def register(cli: click.Group, data: click.Group) -> None:
     @cli.command("compare")
     @click.argument("result_a", type=click.Path(dir_okay=False))
     @click.argument("result_b", type=click.Path(dir_okay=False))
-    @click.option("--out", type=click.Path(dir_okay=False), default=None,
-                  help="Write the comparison as JSON (atomically) to this file.")
+    @click.option("--out", type=click.Path(), default=None,
+                  help="Write the comparison as JSON (atomically) to this file (never one of the inputs).")
     @click.option("--n-resamples", type=click.IntRange(min=1), default=10000, show_default=True,
                   help="Bootstrap resamples / permutations.")
     @click.option("--seed", type=int, default=0, show_default=True, help="Random seed.")
@@ -40,13 +40,16 @@ def register(cli: click.Group, data: click.Group) -> None:
         """Paired comparison of RESULT_A and RESULT_B (same protocol, same frames), resampling scenes.
 
         Prints A - B for mIoU, IoU, precision, recall and every class IoU with its interval and a two-sided
-        p-value (x100, 2 decimals).
+        p-value (x100, 2 decimals). Results of different protocols, datasets, frame sets or ground truth
+        (``gt_digest``) are refused.
         """
         import json
 
-        from occbench.io_utils import atomic_write_text
+        from occbench.io_utils import atomic_write_text, check_output_path
         from occbench.stats import compare_results, format_comparison
 
+        if out is not None:
+            check_output_path(out, inputs=[result_a, result_b])
         a, b = _load_checked(result_a), _load_checked(result_b)
         comparison = compare_results(a, b, n_resamples=n_resamples, seed=seed, method=method, level=level,
                                      names=(result_a, result_b))

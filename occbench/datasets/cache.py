@@ -2,15 +2,27 @@
 
 The first pass over a split reads every target through its reader and packs them into
 ``<cache>/gt/<key>.npy`` (uint8, shape (N, *grid), the targets in frame order) with a JSON index
-``<key>.json`` (frame ids, shape, one checksum per frame). Later passes memory-map the ``.npy``; no pickle
-is involved. ``<cache>`` is ``cache_dir`` if given, else ``$OCCBENCH_CACHE``, else ``~/.cache/occbench``.
+``<key>.json`` (frame ids, shape, one checksum and one SHA-256 digest per frame). Later passes read the
+``.npy`` in chunks; no pickle is involved. ``<cache>`` is ``cache_dir`` if given, else ``$OCCBENCH_CACHE``,
+else ``~/.cache/occbench``. Both files get the mode a plain new file gets (``0666 & ~umask``).
 
 The key is a SHA-256 of the reader class, the resolved root, the frame ids in order and each source file's
 path, size and ``mtime_ns`` (``reader.source_files``), so a changed, touched, added or removed source gives a
-new key. The JSON index is written last, and both files atomically: an interrupted build leaves no index
-and is simply rebuilt. A cache whose index or array does not match (truncated, wrong shape, bad JSON) is
-rebuilt; each yielded frame's checksum is checked, and on a mismatch the frame comes from its source instead,
-the cache files are deleted and the next pass rebuilds them: a corrupt cache is never trusted.
+new key. Size and mtime can be fooled (an edit that keeps both); :func:`verify_cache_sources`
+(``occbench data check --deep``) re-reads the sources of every entry of a root and compares their content
+digests with the index. The JSON index is written last, and both files atomically: an interrupted build
+leaves no index and is simply rebuilt. A cache whose index or array does not match (truncated, wrong shape,
+bad JSON) is rebuilt; each yielded frame's checksum is checked, and on a mismatch the frame comes from its
+source instead, the cache files are deleted and the next pass rebuilds them: a corrupt cache is never
+trusted. A directory (or anything but a file) where a cache file belongs is an error, not silently skipped.
+A reader whose ``source_files`` names nothing is never cached (no edit could change its key).
+
+Per frame the index holds two numbers: ``checksums``, a fast non-cryptographic checksum
+(:func:`_checksum`, a 4-lane Fletcher-64 over uint32 words) that every warm pass recomputes to make sure the
+bytes it serves are the bytes that were packed, and ``digests``, the SHA-256 :func:`target_digest` computed
+once when the entry is built. :func:`iter_targets_with_digests` yields the digest with each target, so the
+evaluator records which ground truth it scored against (``gt_digest`` in a result) without hashing
+2.6 GB of targets again on every warm pass.
 """
 
 from __future__ import annotations
@@ -20,14 +32,14 @@ import json
 import os
 import tempfile
 import zlib
-from collections.abc import Iterator, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
 
 import numpy as np
 
 from occbench.datasets.base import DatasetReader
 from occbench.errors import DataError
-from occbench.io_utils import atomic_write_text
+from occbench.io_utils import atomic_write_text, default_file_mode
 
 try:  # numba is a hard dependency; without it the checksum falls back to zlib's CRC-32
     from numba import njit
@@ -36,7 +48,7 @@ try:  # numba is a hard dependency; without it the checksum falls back to zlib's
 except ImportError:  # pragma: no cover - exercised only where numba is missing
     HAVE_NUMBA = False
 
-CACHE_FORMAT_VERSION = 1
+CACHE_FORMAT_VERSION = 2  # 2: per-frame SHA-256 digests in the index
 
 
 def default_cache_root() -> Path:
@@ -108,22 +120,48 @@ def _checksum(target: np.ndarray) -> int:
 CHECKSUM_NAME = "fletcher64x4-u32" if HAVE_NUMBA else "crc32"
 
 
+def target_digest(frame_id: str, target: np.ndarray) -> bytes:
+    """SHA-256 of one stored target: frame id, NUL, the shape as ``60x60x36``, NUL, the uint8 C-order bytes.
+
+    The identity of the ground truth a frame is scored against (``gt_digest`` of a result combines these in
+    frame order, :func:`occbench.results.gt_digest`).
+    """
+    arr = np.ascontiguousarray(target, dtype=np.uint8)
+    h = hashlib.sha256(frame_id.encode("utf-8"))
+    h.update(b"\0" + "x".join(str(n) for n in arr.shape).encode() + b"\0")
+    h.update(memoryview(arr).cast("B"))
+    return h.digest()
+
+
 def _open_cached(npy: Path, index: Path, frame_ids: Sequence[str],
-                 grid: tuple[int, ...]) -> tuple[np.ndarray, list[int]] | None:
+                 grid: tuple[int, ...]) -> tuple[np.ndarray, list[int], list[bytes]] | None:
     """Memory-map a cache entry if its index and array agree with what is asked; else None."""
     try:
         meta = json.loads(index.read_text())
         if (meta.get("version") != CACHE_FORMAT_VERSION or meta.get("checksum") != CHECKSUM_NAME
                 or meta.get("frame_ids") != list(frame_ids)
                 or tuple(meta.get("shape", ())) != (len(frame_ids), *grid)
-                or len(meta.get("checksums", ())) != len(frame_ids)):
+                or len(meta.get("checksums", ())) != len(frame_ids)
+                or len(meta.get("digests", ())) != len(frame_ids)):
+            return None
+        digests = [bytes.fromhex(d) for d in meta["digests"]]
+        if any(len(d) != 32 for d in digests):
             return None
         packed = np.load(npy, mmap_mode="r", allow_pickle=False)
     except Exception:  # noqa: BLE001 - whatever is wrong with a cache entry, it is rebuilt, never trusted
         return None
     if packed.dtype != np.uint8 or packed.shape != (len(frame_ids), *grid):
         return None
-    return packed, [int(c) for c in meta["checksums"]]
+    return packed, [int(c) for c in meta["checksums"]], digests
+
+
+def _refuse_non_files(*paths: Path) -> None:
+    """DataError when something that is not a regular file sits where a cache file belongs."""
+    problems = [f"{p}: a {'directory' if p.is_dir() else 'non-file'} where a ground-truth cache file belongs; "
+                "remove it (or point OCCBENCH_CACHE elsewhere)"
+                for p in paths if os.path.lexists(p) and not (p.is_file() and not p.is_symlink())]
+    if problems:
+        raise DataError(problems)
 
 
 #: frames read per chunk on warm passes (256 Occ-ScanNet frames = 33 MB)
@@ -146,19 +184,46 @@ def iter_targets(reader: DatasetReader, frame_ids: Sequence[str], *,
     folder cannot be written, targets are streamed from the reader without caching.
 
     Raises:
-        DataError: from the reader (missing or malformed source), or a target whose shape is not the
-            reader's ``stored_grid``.
+        DataError: from the reader (missing or malformed source), a target whose shape is not the reader's
+            ``stored_grid``, or a directory where a cache file belongs.
     """
+    for fid, target, _ in _iter(reader, frame_ids, cache_dir, with_digests=False):
+        yield fid, target
+
+
+def iter_targets_with_digests(reader: DatasetReader, frame_ids: Sequence[str], *,
+                              cache_dir: str | Path | None = None) -> Iterator[tuple[str, np.ndarray, bytes]]:
+    """:func:`iter_targets` yielding ``(frame_id, target, target_digest(frame_id, target))``.
+
+    Warm passes take the digest from the index (computed when the entry was built, from the same bytes,
+    which the per-frame checksum re-confirms); frames served from their sources are hashed as they are read.
+    """
+    yield from _iter(reader, frame_ids, cache_dir, with_digests=True)
+
+
+def _iter(reader: DatasetReader, frame_ids: Sequence[str], cache_dir: str | Path | None, *,
+          with_digests: bool) -> Iterator[tuple[str, np.ndarray, bytes]]:
     frame_ids = list(frame_ids)
     grid = tuple(reader.stored_grid)
     folder = Path(cache_dir) if cache_dir is not None else default_cache_root()
     folder = folder / "gt"
     key = cache_key(reader, frame_ids)
     npy, index = folder / f"{key}.npy", folder / f"{key}.json"
+    _refuse_non_files(npy, index)
+
+    def from_source(fid: str) -> tuple[str, np.ndarray, bytes]:
+        target = _checked(reader, fid, grid)
+        return fid, target, (target_digest(fid, target) if with_digests else b"")
+
+    if frame_ids and not reader.source_files(frame_ids[0]):
+        # a reader that names no source files gives a key that no edit could ever change: never cache it
+        for fid in frame_ids:
+            yield from_source(fid)
+        return
 
     cached = _open_cached(npy, index, frame_ids, grid) if index.is_file() else None
     if cached is not None:
-        packed, checksums = cached
+        packed, checksums, digests = cached
         # Read the packed file in chunks with plain reads instead of serving memory-mapped pages: mapped
         # pages count in the process's resident memory, which would then grow with the split size.
         data_offset = int(packed.offset)
@@ -181,12 +246,12 @@ def iter_targets(reader: DatasetReader, frame_ids: Sequence[str], *,
                         # corrupt entry: never trust it; serve the rest from the sources, rebuild next time
                         _remove(index, npy)
                         for fid2 in frame_ids[i:]:
-                            yield fid2, _checked(reader, fid2, grid)
+                            yield from_source(fid2)
                         return
-                    yield frame_ids[i], target
+                    yield frame_ids[i], target, digests[i]
         return
 
-    yield from _build(reader, frame_ids, grid, folder, npy, index, key)
+    yield from _build(reader, frame_ids, grid, folder, npy, index, key, with_digests)
 
 
 def _checked(reader: DatasetReader, frame_id: str, grid: tuple[int, ...]) -> np.ndarray:
@@ -198,37 +263,95 @@ def _checked(reader: DatasetReader, frame_id: str, grid: tuple[int, ...]) -> np.
 
 
 def _build(reader: DatasetReader, frame_ids: list[str], grid: tuple[int, ...], folder: Path, npy: Path,
-           index: Path, key: str) -> Iterator[tuple[str, np.ndarray]]:
+           index: Path, key: str, with_digests: bool) -> Iterator[tuple[str, np.ndarray, bytes]]:
     """First pass: stream from the reader while packing into a temporary .npy, then publish atomically."""
     try:
         folder.mkdir(parents=True, exist_ok=True)
         fd, tmp_name = tempfile.mkstemp(prefix=f".{key}.", suffix=".npy.tmp", dir=folder)
         os.close(fd)
         tmp = Path(tmp_name)
+        os.chmod(tmp, default_file_mode())  # mkstemp makes it 0600; the index is a plain 0666 & ~umask file
         packed = np.lib.format.open_memmap(tmp, mode="w+", dtype=np.uint8, shape=(len(frame_ids), *grid))
     except OSError:  # read-only or full cache folder: serve without caching
         for fid in frame_ids:
-            yield fid, _checked(reader, fid, grid)
+            target = _checked(reader, fid, grid)
+            yield fid, target, (target_digest(fid, target) if with_digests else b"")
         return
     checksums: list[int] = []
+    digests: list[str] = []
     complete = False
     try:
         for i, fid in enumerate(frame_ids):
             target = _checked(reader, fid, grid)
             packed[i] = target
             checksums.append(_checksum(target))
-            yield fid, target
+            digest = target_digest(fid, target)  # always: the index must hold every frame's digest
+            digests.append(digest.hex())
+            yield fid, target, digest
         packed.flush()
         del packed
+        _refuse_non_files(npy, index)  # something may have appeared there while we were building
         os.replace(tmp, npy)
         meta = {"version": CACHE_FORMAT_VERSION, "reader": f"{type(reader).__module__}.{type(reader).__qualname__}",
                 "root": str(reader.root.resolve()), "shape": [len(frame_ids), *grid], "frame_ids": frame_ids,
-                "checksum": CHECKSUM_NAME, "checksums": checksums}
+                "checksum": CHECKSUM_NAME, "checksums": checksums, "digests": digests}
         atomic_write_text(index, json.dumps(meta))  # written last: the index is the commit marker
         complete = True
     finally:
         if not complete:  # error, or the consumer stopped early: leave nothing half-written behind
             _remove(tmp)
+
+
+def verify_cache_sources(reader: DatasetReader, *, cache_dir: str | Path | None = None,
+                         on_frame: Callable[[], None] | None = None) -> tuple[int, int, list[str]]:
+    """Re-read, from the sources, every frame of every cache entry built from ``reader``'s root, and compare
+    its :func:`target_digest` with the one the entry recorded (``occbench data check --deep``).
+
+    An entry with a changed frame is removed (the next evaluation rebuilds it from the sources); a frame
+    whose source cannot be read any more is reported too.
+
+    Returns:
+        ``(entries checked, frames checked, problems)``; one problem line per changed frame.
+    """
+    folder = (Path(cache_dir) if cache_dir is not None else default_cache_root()) / "gt"
+    reader_name = f"{type(reader).__module__}.{type(reader).__qualname__}"
+    root = str(reader.root.resolve())
+    grid = tuple(reader.stored_grid)
+    entries = frames = 0
+    problems: list[str] = []
+    if not folder.is_dir():
+        return 0, 0, []
+    for index in sorted(folder.glob("*.json")):
+        try:
+            meta = json.loads(index.read_text())
+        except (OSError, ValueError):
+            continue
+        if not isinstance(meta, dict) or meta.get("reader") != reader_name or meta.get("root") != root:
+            continue
+        ids, recorded = meta.get("frame_ids"), meta.get("digests")
+        if meta.get("version") != CACHE_FORMAT_VERSION or not isinstance(ids, list) \
+                or not isinstance(recorded, list) or len(recorded) != len(ids):
+            continue  # an entry of another format is never served: nothing to verify
+        entries += 1
+        changed = False
+        for fid, want in zip(ids, recorded, strict=True):
+            frames += 1
+            if on_frame is not None:
+                on_frame()
+            try:
+                target = _checked(reader, fid, grid)
+            except DataError as exc:
+                problems.append(f"frame {fid}: its source cannot be read any more ({exc.problems[0]})")
+                changed = True
+                continue
+            if target_digest(fid, target).hex() != want:
+                problems.append(f"frame {fid}: ground truth differs from the cache entry {index.stem} built from "
+                                "it although size and mtime are unchanged; entry removed (rebuilt on the next "
+                                "evaluation)")
+                changed = True
+        if changed:
+            _remove(index, index.with_suffix(".npy"))
+    return entries, frames, problems
 
 
 def empty_frames(reader: DatasetReader, frame_ids: Sequence[str], *,
@@ -258,4 +381,5 @@ def clear_cache(cache_dir: str | Path | None = None) -> int:
     return removed
 
 
-__all__ = ["cache_key", "clear_cache", "default_cache_root", "empty_frames", "iter_targets"]
+__all__ = ["cache_key", "clear_cache", "default_cache_root", "empty_frames", "iter_targets",
+           "iter_targets_with_digests", "target_digest", "verify_cache_sources"]

@@ -4,6 +4,10 @@ Per split of the protocol: the frame count against ``expected_frames``, duplicat
 ``target_1_4`` and ``target_1_16`` (readable, shape, dtype uint8, labels in the protocol's classes or its
 ignore id), missing images or depth files, and the frames whose target has no occupied voxel (listed; they
 are valid for the metric, see protocols.md §4.6, so they are not problems).
+
+``--deep`` (:func:`deep_check`) also re-reads every frame that a ground-truth cache entry of this root holds
+and compares its content digest with the one recorded when the entry was built: the cache trusts a source
+whose size and mtime are unchanged, and an edit can keep both.
 """
 
 from __future__ import annotations
@@ -44,6 +48,8 @@ class DataCheckReport:
     protocol: str
     splits: list[SplitCheck] = field(default_factory=list)
     problems: list[str] = field(default_factory=list)
+    #: the line of the ``--deep`` content check, when it ran
+    deep_summary: str | None = None
 
     @property
     def ok(self) -> bool:
@@ -63,6 +69,8 @@ class DataCheckReport:
             out.append(f"  missing images: {len(s.missing_images)}, missing depth: {len(s.missing_depth)}")
             out.append(f"  frames with no occupied voxel: {len(s.empty_frames)}")
             out.extend(f"    {fid}" for fid in s.empty_frames)
+        if self.deep_summary is not None:
+            out.append(self.deep_summary)
         out.append("OK" if self.ok else f"{len(self.problems)} problem(s)")
         return out
 
@@ -167,7 +175,7 @@ def check_dataset(dataset: str, root: str | Path, protocol: str | None = None, *
         The report; call :meth:`DataCheckReport.raise_if_problems` to turn problems into a DataError.
     """
     info = dataset_info(dataset)
-    proto = load_protocol(protocol or info.default_protocol)
+    proto = load_protocol(protocol or info.default_protocol, allow_path=True)  # --protocol: the operator's
     root = Path(root)
     report = DataCheckReport(dataset, root, f"{proto.name} ({proto.id})")
     if proto.dataset != dataset and proto.name not in info.protocols:
@@ -179,6 +187,22 @@ def check_dataset(dataset: str, root: str | Path, protocol: str | None = None, *
     reader = open_dataset(dataset, root)
     for split in proto.splits.values():
         report.splits.append(check_split(reader, proto, split, report.problems, media=media, on_frame=on_frame))
+    return report
+
+
+def deep_check(report: DataCheckReport, dataset: str, root: str | Path, *, cache_dir: str | Path | None = None,
+               on_frame: Callable[[], None] | None = None) -> DataCheckReport:
+    """Add the content check of the ground-truth cache to ``report`` (:func:`occbench.datasets.cache.
+    verify_cache_sources`): one problem per frame whose source content no longer matches its cache entry."""
+    from occbench.datasets.cache import verify_cache_sources
+
+    reader = open_dataset(dataset, Path(root))
+    entries, frames, problems = verify_cache_sources(reader, cache_dir=cache_dir, on_frame=on_frame)
+    report.problems.extend(problems)
+    changed = len(problems)
+    report.deep_summary = (f"deep check: {frames} frames of {entries} ground-truth cache entr"
+                           f"{'y' if entries == 1 else 'ies'} re-read from the sources, {changed} changed"
+                           + ("" if entries else " (no cache entry for this root yet: nothing to compare)"))
     return report
 
 
@@ -208,4 +232,4 @@ def dataset_summary(dataset: str, root: str | Path) -> list[str]:
     return lines
 
 
-__all__ = ["DataCheckReport", "SplitCheck", "check_dataset", "check_split", "dataset_summary"]
+__all__ = ["DataCheckReport", "SplitCheck", "check_dataset", "check_split", "dataset_summary", "deep_check"]
