@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -19,18 +20,30 @@ K_FULL = np.array([[518.8579, 0, 320], [0, 519.4696, 240], [0, 0, 1.0]])
 
 
 @pytest.mark.skipif(not REF.is_file(), reason="reference manifest missing")
-def test_paper_model_matches_official_iso_keys_and_shapes():
+def test_paper_model_is_the_release_layout_key_for_key_in_order():
+    """The paper preset's ISO (official prior) = the released state dict: 2,333 keys, shapes, dtypes, order."""
+    from occbench_baselines.iso import paper_preset
+
     entries = json.loads(REF.read_text())
-    with torch.device("meta"):  # no memory: only names and shapes are compared
-        model = ISO(ISOConfig(depth_source="gt"), (60, 36, 60))
-    sd = {k: list(v.shape) for k, v in model.state_dict().items()}
-    official_non_prior = [e for e in entries if not e["key"].startswith("net_depth.")]
-    assert len(official_non_prior) == 1825 + 53
-    problems = [e["key"] for e in official_non_prior if sd.get(e["key"]) != e["shape"]]
-    assert problems == []
-    assert set(sd) == {e["key"] for e in official_non_prior}  # nothing extra either
-    n_depthnet = sum(v.numel() for k, v in model.named_parameters() if k.startswith("depthnet_1_1."))
-    assert n_depthnet == 4220224
+    with torch.device("meta"):  # no memory: only names, shapes and dtypes are compared
+        model = ISO(paper_preset("nyuv2").model, (60, 36, 60))
+    state = model.state_dict()
+    assert len(entries) == 2333
+    assert list(state) == [e["key"] for e in entries]
+    for e in entries:
+        assert list(state[e["key"]].shape) == e["shape"], e["key"]
+        assert str(state[e["key"]].dtype).removeprefix("torch.") == e["dtype"], e["key"]
+    # what --weights checks a file against, and its inverse (the prior's key map, both ways)
+    layout = model.checkpoint_layout()
+    assert list(layout) == [e["key"] for e in entries] and all(layout[e["key"]] == tuple(e["shape"]) for e in entries)
+    assert list(model.from_checkpoint_layout(dict(layout))) == list(state)
+    params = dict(model.named_parameters())
+    assert sum(v.numel() for v in params.values()) == 638_361_174  # checkpoints/README.md
+    assert sum(v.numel() for k, v in params.items() if k.startswith("depthnet_1_1.")) == 4_220_224
+    # frozen prior: only the non-prior parameters train (the release marks the 478,145 head values trainable
+    # but runs them under no_grad, so the same set is optimised)
+    assert sum(v.numel() for v in params.values() if v.requires_grad) == 303_045_525 - 478_145
+    assert not any(v.requires_grad for k, v in params.items() if k.startswith("net_depth."))
 
 
 def _tiny_batch(grid: tuple[int, int, int], order: str, b: int = 2) -> dict:
@@ -136,7 +149,9 @@ def test_presets_mirror_monoscene_and_the_paper():
         m = paper.model
         assert (m.encoder, m.feature, m.depth_source, m.fusion, m.multi_scale, m.depthnet_mid,
                 m.depthnet_lr_factor, m.encoder_eval_mode, m.conv2_padding) == \
-            ("tf_efficientnet_b7", 200, "depth-anything", "official", False, 256, 0.05, True, 0)
+            ("tf_efficientnet_b7", 200, "official", "official", False, 256, 0.05, True, 0)
+        # the release's training semantics: prior frozen (no gradients), DepthNet once per frame
+        assert (m.depth_learned, m.depthnet_batching) == (False, "per_sample")
         assert paper.data.image_size == (640, 480) and paper.data.with_depth and paper.data.with_raw_image
     cpu, mono_cpu = iso.cpu_preset("synth-occscannet"), monoscene.cpu_preset("synth-occscannet")
     assert cpu.train == mono_cpu.train  # same budget, schedule, batch, seed handling
@@ -145,6 +160,7 @@ def test_presets_mirror_monoscene_and_the_paper():
         if f.name != "conv2_padding":
             assert getattr(cpu.model, f.name) == getattr(mono_cpu.model, f.name), f.name
     assert cpu.model.depth_source == "simulated"
+    assert cpu.model.depthnet_batching == "batched"  # as the cpu preset's measured results (docs/iso.md)
 
 
 def test_ablation_switches_map_to_config():
@@ -160,3 +176,129 @@ def test_ablation_switches_map_to_config():
     assert str(cfg.depth_model_dir) == "/models/da"
     with pytest.raises(UsageError, match="unknown ISO option"):
         apply_ablation(base, {"depth": "gt"})
+
+
+def _tiny_official_prior(monkeypatch) -> None:
+    """``depth_source=official`` builds the tiny official prior (same structure, 4 narrow blocks)."""
+    from occbench_baselines.iso import official_prior as OP
+
+    def build(model_dir=None, learned=False, seed=0):  # noqa: ANN001, ANN202, ARG001
+        torch.manual_seed(1)
+        return OP.build_official_prior("tiny", frozen=not learned)
+
+    monkeypatch.setattr(OP, "build_from_options", build)
+
+
+def _one_training_step(model: ISO, batch: dict) -> dict[str, torch.Tensor]:
+    """What the trainer does per batch: train mode, forward, losses, backward, AdamW (weight decay on)."""
+    model.train()
+    optimizer = torch.optim.AdamW(model.param_groups(1e-3), lr=1e-3, weight_decay=1e-4)
+    terms = model.losses(model(batch), batch, training=True)
+    optimizer.zero_grad(set_to_none=True)
+    terms["total"].backward()
+    optimizer.step()
+    return terms
+
+
+def test_paper_semantics_frozen_official_prior_gets_no_gradient_and_does_not_change(monkeypatch):
+    _tiny_official_prior(monkeypatch)
+    torch.manual_seed(0)
+    model = ISO(_tiny_config(depth_source="official", depth_learned=False, depthnet_batching="per_sample"),
+                (60, 60, 36), "xyz")
+    prior_before = {k: v.detach().clone() for k, v in model.net_depth.state_dict().items()}
+    depthnet_before = model.depthnet_1_1.depth_pred.weight.detach().clone()
+    assert not model.prior_trainable
+    batch = _tiny_batch((60, 60, 36), "xyz")
+    assert not model.prior_depth(batch).requires_grad  # run without autograd, as infer_pil under no_grad
+    grouped = {id(p) for g in model.param_groups(1e-3) for p in g["params"]}
+    assert not any(id(p) in grouped for p in model.net_depth.parameters())
+    terms = _one_training_step(model, batch)
+    assert torch.isfinite(terms["total"]) and "depth" in terms
+    assert all(p.grad is None for p in model.net_depth.parameters())
+    after = model.net_depth.state_dict()
+    assert all(torch.equal(after[k], v) for k, v in prior_before.items())  # nothing changed, buffers included
+    assert not model.net_depth.training  # a frozen prior stays in eval mode under model.train()
+    assert not torch.equal(model.depthnet_1_1.depth_pred.weight, depthnet_before)  # the step did happen
+
+
+def test_depth_learned_deviation_trains_only_the_official_metric_head(monkeypatch):
+    _tiny_official_prior(monkeypatch)
+    torch.manual_seed(0)
+    model = ISO(_tiny_config(depth_source="official", depth_learned=True), (60, 60, 36), "xyz")
+    assert model.prior_trainable
+    _one_training_step(model, _tiny_batch((60, 60, 36), "xyz"))
+    grads = {k: p.grad for k, p in model.net_depth.named_parameters()}
+    assert all(g is None for k, g in grads.items() if k.startswith("core."))  # DINOv2 + DPT stay frozen
+    head = {k: g for k, g in grads.items() if not k.startswith("core.")}
+    assert head and any(g is not None and g.abs().sum() > 0 for g in head.values())
+
+
+def test_depthnet_batching_per_sample_is_the_official_train_mode_call():
+    """Through ISO.depthnet_logits: per_sample reproduces the official per-frame train-mode logits, batched
+    does not; in eval mode both give the official eval logits (golden/iso/depthnet.npz)."""
+    golden_dir = REF.parents[1] / "golden" / "iso"
+    if not (golden_dir / "depthnet.npz").is_file():
+        pytest.skip("golden DepthNet outputs missing")
+    from occbench_baselines.iso.depthnet import DepthNet
+    from occbench_baselines.iso.official_prior import seeded_state_dict
+
+    rules = json.loads((golden_dir / "weights_rules.json").read_text())
+    with np.load(golden_dir / "depthnet.npz") as z:
+        golden = {k: z[k] for k in z.files}
+    feats, depth = torch.from_numpy(golden["features"]), torch.from_numpy(golden["metric_depth"])
+    cam_k = torch.from_numpy(golden["cam_k"]).float()
+
+    with torch.device("meta"):  # the 3D and 2D parts are not run: no memory
+        iso = ISO(ISOConfig(depth_source="gt"), (60, 36, 60))
+
+    def logits(batching: str, train: bool) -> torch.Tensor:
+        iso.config = replace(iso.config, depthnet_batching=batching)
+        iso.depthnet_1_1 = DepthNet(201, 256, 200, 64).train(train)  # fresh BatchNorm statistics each call
+        iso.depthnet_1_1.load_state_dict(seeded_state_dict(rules, "depthnet_1_1."), strict=True)
+        with torch.no_grad():
+            return iso.depthnet_logits(feats, depth, cam_k)
+
+    def rel(a: torch.Tensor, b: np.ndarray) -> float:
+        return float((a - torch.from_numpy(b)).abs().max() / np.abs(b).max())
+
+    assert rel(logits("per_sample", True), golden["logits_train_per_sample"]) < 1e-5
+    assert rel(logits("batched", True), golden["logits_train_per_sample"]) > 0.1  # batch statistics differ
+    for batching in ("per_sample", "batched"):
+        assert rel(logits(batching, False), golden["logits_eval"]) < 1e-5
+
+
+@pytest.mark.skipif(not REF.is_file(), reason="reference manifest missing")
+def test_release_layout_file_passes_the_strict_check_and_a_damaged_one_is_named(tmp_path):
+    """A file with the release's 2,333 entries (zero-stride values, a few hundred kB) passes ``--weights``'
+    strict check against the paper model; a damaged one is refused in one line naming the keys."""
+    from occbench.errors import UsageError
+    from occbench_baselines.common.checkpoints import layout_problem, read_state_dict
+    from occbench_baselines.common.trainer import load_weights
+    from occbench_baselines.iso import paper_preset
+
+    entries = json.loads(REF.read_text())
+
+    def release_state() -> dict[str, torch.Tensor]:
+        return {e["key"]: torch.tensor(i, dtype=getattr(torch, e["dtype"])).expand(e["shape"])
+                for i, e in enumerate(entries)}
+
+    path = tmp_path / "iso_nyu.ckpt"
+    torch.save({"state_dict": release_state(), "epoch": 29, "pytorch-lightning_version": "2.0.9", "loops": {}}, path)
+    with torch.device("meta"):
+        model = ISO(paper_preset("nyuv2").model, (60, 36, 60))
+    state, info = read_state_dict(path)
+    assert info.layout == "lightning" and list(state) == [e["key"] for e in entries]
+    assert layout_problem(model.checkpoint_layout(), state, path) is None
+    damaged = release_state()
+    dropped = "net_depth.core.core.pretrained.blocks.23.ls2.gamma"
+    damaged.pop(dropped)
+    damaged["net_depth.core.core.pretrained.blocks.0.attn.q.weight"] = torch.zeros(1024, 1024)  # a split qkv
+    damaged["depthnet_1_1.reduce_conv.0.weight"] = torch.zeros(256, 200, 3, 3)
+    torch.save({"state_dict": damaged}, tmp_path / "damaged.ckpt")
+    with pytest.raises(UsageError) as err:
+        load_weights(model, tmp_path / "damaged.ckpt")
+    (line,) = err.value.problems
+    assert "damaged.ckpt: does not match the ISO model" in line
+    assert f"1 keys missing (first: {dropped})" in line
+    assert "1 unexpected keys (first: net_depth.core.core.pretrained.blocks.0.attn.q.weight)" in line
+    assert "depthnet_1_1.reduce_conv.0.weight (256, 200, 3, 3) vs (256, 201, 3, 3)" in line

@@ -68,21 +68,56 @@ def test_paper_model_reproduces_the_official_state_dict_layout() -> None:
     assert sum(p.numel() for p in model.parameters()) == 298_347_156  # checkpoints/README.md
 
 
+def _manifest_state(manifest: list[dict]) -> dict[str, torch.Tensor]:
+    """Every manifest entry at its shape, entry i holding the value i everywhere (a zero-stride view of one
+    element, so the file stays a few hundred kB while names, shapes, dtypes and order are the release's)."""
+    return {e["key"]: torch.tensor(i, dtype=getattr(torch, e["dtype"])).expand(e["shape"])
+            for i, e in enumerate(manifest)}
+
+
 @needs_manifest
-def test_official_style_checkpoint_loads_strictly(tmp_path: Path) -> None:
-    """A Lightning-style ``{"state_dict": ...}`` with every manifest key loads with weights_only=True."""
+def test_released_lightning_149_checkpoint_loads_strictly_executing_nothing(tmp_path: Path, monkeypatch) -> None:
+    """MonoScene's release as Lightning 1.4.9 writes it (class-keyed callbacks, AdamW / MultiStepLR state with
+    its Counter, AttributeDict hparams), written here without Lightning, loads all 1,825 entries strictly."""
+    from lightning_layout import CALLS, fake_lightning, lightning_149_blob
+
     from occbench_baselines.common.trainer import load_weights
 
     manifest = json.loads(MANIFEST.read_text())
-    gen = torch.Generator().manual_seed(0)
-    state = {}
-    for e in manifest:
-        dtype = getattr(torch, e["dtype"])
-        state[e["key"]] = (torch.randint(0, 5, e["shape"], dtype=dtype, generator=gen) if not dtype.is_floating_point
-                           else torch.empty(e["shape"], dtype=dtype).normal_(generator=gen))
     path = tmp_path / "monoscene_nyu.ckpt"
-    torch.save({"state_dict": state, "epoch": 29, "pytorch-lightning_version": "1.4.9"}, path)
-    del state
+    torch.save(lightning_149_blob(_manifest_state(manifest), fake_lightning(monkeypatch)), path)
+    assert path.stat().st_size < 5_000_000
+    model = MonoScene(MonoSceneConfig(), (60, 36, 60))
+    info = load_weights(model, path)
+    assert CALLS == []  # no Lightning class, reduction or state path ran
+    assert info.layout == "lightning" and info.metadata["pytorch-lightning_version"] == "1.4.9"
+    state = model.state_dict()
+    assert len(state) == len(manifest) == 1825
+    for i, e in enumerate(manifest):
+        t = state[e["key"]]
+        assert t.flatten()[0].item() == i and t.flatten()[-1].item() == i, e["key"]
+    # the same file with one entry dropped and one mis-shaped: one line naming them
+    broken = _manifest_state(manifest)
+    broken.pop(manifest[-1]["key"])
+    broken[manifest[0]["key"]] = torch.zeros(2)
+    torch.save(lightning_149_blob(broken, fake_lightning(monkeypatch)), tmp_path / "broken.ckpt")
+    from occbench.errors import UsageError
+
+    with pytest.raises(UsageError) as err:
+        load_weights(model, tmp_path / "broken.ckpt")
+    (line,) = err.value.problems
+    assert f"1 keys missing (first: {manifest[-1]['key']})" in line
+    assert f"1 shape mismatches (first: {manifest[0]['key']} (2,) vs {tuple(manifest[0]['shape'])})" in line
+
+
+@needs_manifest
+def test_official_style_checkpoint_loads_strictly(tmp_path: Path) -> None:
+    """A plain ``{"state_dict": ...}`` with every manifest key loads strictly (and with torch's weights_only)."""
+    from occbench_baselines.common.trainer import load_weights
+
+    manifest = json.loads(MANIFEST.read_text())
+    path = tmp_path / "monoscene_nyu.ckpt"
+    torch.save({"state_dict": _manifest_state(manifest), "epoch": 29, "pytorch-lightning_version": "1.4.9"}, path)
     model = MonoScene(MonoSceneConfig(), (60, 36, 60))
     load_weights(model, path)
     key = "net_3d_decoder.ssc_head_1_4.conv_classes.bias"

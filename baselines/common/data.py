@@ -17,10 +17,19 @@ network grid: NYUv2 (60, 36, 60), Occ-ScanNet (60, 60, 36)):
 ``depth``              (H, W) float32 metres, 0 = none (only when ``with_depth``; ISO)
 =====================  =======================================================================
 
-Augmentation (train only, models.md §6): colour jitter (brightness, contrast, saturation factors uniform
-in [1-j, 1+j], applied in that order), then with p = 0.5 a horizontal flip of the image (and raw image
-and depth) with ``u <- W-1-u``; voxel tensors are unchanged. Its randomness is a pure function of
-(seed, epoch, frame index), so an interrupted and resumed run sees the same samples.
+Augmentation (train only, models.md §6): colour jitter on the RGB only (``raw_img`` stays un-jittered, as
+ISO's dataset copies it before), then with p = 0.5 a horizontal flip of the image (and raw image and
+depth) with ``u <- W-1-u``; voxel tensors are unchanged. Two jitters (``DataConfig.color_jitter_mode``):
+
+* ``"torchvision"`` (the release; MonoScene's and ISO's ``ColorJitter(0.4, 0.4, 0.4)`` on the PIL image,
+  before ``ToTensor``): :func:`color_jitter_uint8`, brightness / contrast / saturation factors uniform in
+  [max(0, 1-j), 1+j], applied **in a random order per sample** to the 8-bit image, each op rounding to
+  uint8 as PIL's ``ImageEnhance`` does;
+* ``"float"`` (the cpu presets): :func:`color_jitter`, the same factors in the fixed order brightness,
+  contrast, saturation on the float image.
+
+Its randomness is a pure function of (seed, epoch, frame index), so an interrupted and resumed run sees the
+same samples.
 """
 
 from __future__ import annotations
@@ -52,6 +61,7 @@ class DataConfig:
         with_cp: compute the CRP relation matrix (needs ``target_1_16``).
         unknown_as_empty: train with 255 -> 0 (ISO on Occ-ScanNet) instead of ignoring 255.
         color_jitter: jitter strength j (0.4), train only.
+        color_jitter_mode: "torchvision" (the release: 8-bit, random order) or "float" (module docstring).
         flip: random horizontal flip, train only.
         with_raw_image, with_depth: extra keys for ISO.
     """
@@ -61,6 +71,7 @@ class DataConfig:
     with_cp: bool = True
     unknown_as_empty: bool = False
     color_jitter: float = 0.4
+    color_jitter_mode: str = "torchvision"
     flip: bool = True
     with_raw_image: bool = False
     with_depth: bool = False
@@ -87,6 +98,11 @@ class SSCDataset(torch.utils.data.Dataset):
         self.cache = FrameCache(cache_dir) if cache_dir is not None else None
         self.seed = seed
         self.epoch = 0
+        if config.color_jitter_mode not in JITTER_MODES:
+            from occbench.errors import UsageError
+
+            raise UsageError(f"data.color_jitter_mode={config.color_jitter_mode!r}: choose one of "
+                             f"{', '.join(JITTER_MODES)}")
 
     def set_epoch(self, epoch: int) -> None:
         """Select the augmentation stream of ``epoch``."""
@@ -136,12 +152,15 @@ class SSCDataset(torch.utils.data.Dataset):
             if depth.shape != (h, w):
                 depth = np.asarray(Image.fromarray(depth.astype(np.float32)).resize((w, h), Image.NEAREST))
         image = np.array(image, dtype=np.uint8, copy=True)  # readers may hand out read-only arrays
-        img = torch.from_numpy(image).permute(2, 0, 1).float() / 255.0
         pix = torch.from_numpy(tensors.projected_pix.copy())
         raw = torch.from_numpy(image)
-        if self.train:
-            gen = torch.Generator().manual_seed(hash_seed(self.seed, self.epoch, index))
-            img = color_jitter(img, cfg.color_jitter, gen)
+        gen = torch.Generator().manual_seed(hash_seed(self.seed, self.epoch, index)) if self.train else None
+        if gen is not None and cfg.color_jitter_mode == "torchvision":
+            image = color_jitter_uint8(image, cfg.color_jitter, gen)  # a new array: raw_img stays un-jittered
+        img = torch.from_numpy(image).permute(2, 0, 1).float() / 255.0
+        if gen is not None:
+            if cfg.color_jitter_mode == "float":
+                img = color_jitter(img, cfg.color_jitter, gen)
             if cfg.flip and torch.rand((), generator=gen).item() < 0.5:
                 img = img.flip(-1)
                 raw = raw.flip(1)
@@ -178,8 +197,74 @@ def hash_seed(*parts: int) -> int:
                >> np.uint64(1))
 
 
+JITTER_MODES = ("torchvision", "float")
+
+
+def pil_luma(rgb: np.ndarray) -> np.ndarray:
+    """PIL's ``convert("L")`` of (..., 3) uint8: ``(19595 R + 38470 G + 7471 B + 0x8000) >> 16`` (ITU-R 601-2
+    weights in 16-bit fixed point, rounded; Pillow ``Convert.c`` ``rgb2l``)."""
+    r, g, b = (rgb[..., i].astype(np.int32) for i in range(3))
+    return ((r * 19595 + g * 38470 + b * 7471 + 0x8000) >> 16).astype(np.uint8)
+
+
+def pil_blend(degenerate: np.ndarray, image: np.ndarray, factor: float) -> np.ndarray:
+    """PIL's ``Image.blend(degenerate, image, factor)`` on uint8: ``trunc(clip(d + f (i - d), 0, 255))`` in
+    float32 arithmetic (``factor`` cast to float32; Pillow ``Blend.c``), which ``ImageEnhance`` uses."""
+    alpha = np.float32(factor)
+    d = np.asarray(degenerate).astype(np.float32)
+    out = d + alpha * (np.asarray(image).astype(np.float32) - d)
+    return np.clip(out, 0.0, 255.0).astype(np.uint8)
+
+
+def adjust_brightness_uint8(image: np.ndarray, factor: float) -> np.ndarray:
+    """``ImageEnhance.Brightness``: blend with black."""
+    return pil_blend(np.zeros_like(image), image, factor)
+
+
+def adjust_contrast_uint8(image: np.ndarray, factor: float) -> np.ndarray:
+    """``ImageEnhance.Contrast``: blend with the grey level ``int(mean(L) + 0.5)`` of the whole image."""
+    luma = pil_luma(image)
+    mean = int(luma.sum(dtype=np.int64) / luma.size + 0.5)  # ImageStat's mean, then PIL's rounding
+    return pil_blend(np.full_like(image, mean), image, factor)
+
+
+def adjust_saturation_uint8(image: np.ndarray, factor: float) -> np.ndarray:
+    """``ImageEnhance.Color``: blend with the image's own grey version (L, repeated over the channels)."""
+    return pil_blend(np.repeat(pil_luma(image)[..., None], 3, axis=-1), image, factor)
+
+
+#: torchvision ``ColorJitter``'s op indices: 0 brightness, 1 contrast, 2 saturation (3, hue, is off at 0)
+_JITTER_OPS = (adjust_brightness_uint8, adjust_contrast_uint8, adjust_saturation_uint8)
+
+
+def jitter_params(strength: float, gen: torch.Generator) -> tuple[list[int], list[float]]:
+    """torchvision ``ColorJitter.get_params`` for brightness = contrast = saturation = ``strength``, hue off:
+    a random order of the three ops and three float32 factors uniform in [max(0, 1-s), 1+s]."""
+    order = torch.randperm(3, generator=gen).tolist()
+    factors = torch.empty(3).uniform_(max(0.0, 1.0 - strength), 1.0 + strength, generator=gen).tolist()
+    return order, factors
+
+
+def apply_color_jitter(image: np.ndarray, order: Sequence[int], factors: Sequence[float]) -> np.ndarray:
+    """Op ``order[0]``, then ``order[1]``, ... (0 brightness, 1 contrast, 2 saturation) with ``factors[op]``,
+    each on the 8-bit result of the previous one, as torchvision's ``ColorJitter.forward``. (H, W, 3) uint8."""
+    out = image.copy()
+    for op in order:
+        out = _JITTER_OPS[op](out, factors[op])
+    return out
+
+
+def color_jitter_uint8(image: np.ndarray, strength: float, gen: torch.Generator) -> np.ndarray:
+    """MonoScene's ``ColorJitter(s, s, s)`` as torchvision applies it to a PIL image (:func:`jitter_params`,
+    :func:`apply_color_jitter`). (H, W, 3) uint8 -> a new (H, W, 3) uint8."""
+    if strength <= 0:
+        return image.copy()
+    return apply_color_jitter(image, *jitter_params(strength, gen))
+
+
 def color_jitter(img: torch.Tensor, strength: float, gen: torch.Generator) -> torch.Tensor:
-    """Brightness, contrast, saturation with factors uniform in [1-s, 1+s]; img (3, H, W) in [0, 1]."""
+    """Brightness, contrast, saturation with factors uniform in [1-s, 1+s], in that order, on the float
+    image (the cpu presets' jitter, ``color_jitter_mode="float"``); img (3, H, W) in [0, 1]."""
     if strength <= 0:
         return img
     f = 1.0 + (torch.rand(3, generator=gen) * 2 - 1) * strength

@@ -6,20 +6,24 @@ prior, DepthNet over 64 LID bins with a depth BCE loss, and D-FLoSP (:mod:`.mode
 Presets (each built from MonoScene's preset of the same name, so the two baselines share budget and base
 network):
 
-* ``cpu`` (default): MonoScene's cpu preset, every field copied (EfficientNet-B0, 160x120, 16 features,
-  batch 2, AdamW 1e-3, its epochs) + the simulated metric prior (:class:`.depth_prior.SimulatedPrior`),
+* ``cpu`` (default): MonoScene's cpu preset, every field copied (timm ``tinynet_e``, 160x120, 16 features,
+  batch 2, AdamW 1e-3, its fixed budget of optimisation steps) + the simulated metric prior (:class:`.depth_prior.SimulatedPrior`),
   DepthNet(17, 32, 16, 64),
-  official fusion, DepthNet at the base lr (x 1.0, not the paper's x 0.05: see docs/iso.md); the encoder
-  trains in train mode;
-* ``paper``: 640x480, EfficientNet-B7, 200 features, Depth-Anything prior (``--set depth_model_dir=DIR``, a
-  local transformers model directory), DepthNet(201, 256, 200, 64), official fusion, AdamW 1e-4 / wd 1e-4,
-  DepthNet lr x 0.05, encoder in eval mode (``frozen_encoder``); NYUv2 30 epochs x0.1 at 20, Occ-ScanNet
-  60 / 40 (the released configs).
+  official fusion, DepthNet at the base lr (x 1.0, not the paper's x 0.05: see docs/iso.md) and once per
+  batch; the encoder trains in train mode;
+* ``paper``: the release as it trains (``iso.py``): 640x480, EfficientNet-B7, 200 features, the official
+  prior (Depth-Anything V1 ViT-L + ZoeDepth metric head, :mod:`.official_prior`; ``--set
+  depth_model_dir=FILE``, the metric-indoor checkpoint, to train) **frozen, without gradients**,
+  DepthNet(201, 256, 200, 64) called **once per frame**, official fusion, AdamW 1e-4 / wd 1e-4, DepthNet
+  lr x 0.05, encoder in eval mode (``frozen_encoder``), MonoScene's colour jitter as torchvision applies it;
+  NYUv2 30 epochs x0.1 at 20, Occ-ScanNet 60 / 40 (the released configs). ``--weights iso_nyu.ckpt`` loads
+  the released checkpoint (all 2,333 entries, strictly) instead of training.
 
 Ablation switches (``--set key=value``; Tables 3-5 of the paper): ``variant`` baseline / bev-depth /
-voxel-depth, ``depth_source`` gt / zoedepth / depth-anything / simulated, ``depth_learned`` true / false,
-``multi_scale`` true / false, ``fusion`` official / paper, ``depth_model_dir`` PATH. Every ``model.*``,
-``data.*`` and ``train.*`` field is reachable too (``--set model.depthnet_mid=64``).
+voxel-depth, ``depth_source`` official / gt / zoedepth / depth-anything / simulated, ``depth_learned`` true /
+false, ``depthnet_batching`` per_sample / batched, ``multi_scale`` true / false, ``fusion`` official / paper,
+``depth_model_dir`` PATH. Every ``model.*``, ``data.*`` and ``train.*`` field is reachable too
+(``--set model.depthnet_mid=64``).
 """
 
 from __future__ import annotations
@@ -35,14 +39,18 @@ from occbench_baselines.common.runner import Preset, TorchBaseline, parse_value
 ABLATION_OPTIONS: dict[str, ExtraOption] = {
     "variant": ExtraOption("Table 3: baseline (FLoSP only), bev-depth (LSS lifting), voxel-depth (D-FLoSP, ISO)",
                            None, ("voxel-depth", "bev-depth", "baseline")),
-    "depth_source": ExtraOption("Table 4 depth-method: depth-anything / zoedepth (local dir), gt, simulated",
-                                None, ("depth-anything", "zoedepth", "gt", "simulated")),
-    "depth_learned": ExtraOption("Table 4 'learned': train the prior's head (true) or freeze it (false)",
-                                 None, ("true", "false")),
+    "depth_source": ExtraOption("Table 4 depth-method: official (the release's prior: Depth-Anything V1 + ZoeDepth "
+                                "metric head), depth-anything / zoedepth (local dir), gt, simulated",
+                                None, ("official", "depth-anything", "zoedepth", "gt", "simulated")),
+    "depth_learned": ExtraOption("Table 4 'learned': train the prior's head (true; a deviation from the release) or "
+                                 "keep it frozen without gradients (false, the release)", None, ("true", "false")),
+    "depthnet_batching": ExtraOption("DepthNet once per frame (per_sample: the release, per-frame BatchNorm "
+                                     "statistics) or once per batch (batched)", None, ("per_sample", "batched")),
     "multi_scale": ExtraOption("Table 4/5 'multi-scale': per-scale depth weighting", None, ("true", "false")),
     "fusion": ExtraOption("D-FLoSP fusion: official (released code, default) or paper (the paper's text)",
                           None, ("official", "paper")),
-    "depth_model_dir": ExtraOption("local transformers model directory of the depth-anything / zoedepth prior"),
+    "depth_model_dir": ExtraOption("official: the Depth-Anything V1 metric-indoor file (or its directory), needed to "
+                                   "train; depth-anything / zoedepth: a local transformers model directory"),
 }
 
 
@@ -64,8 +72,11 @@ def paper_preset(dataset: str) -> Preset:
     from occbench_baselines.monoscene import paper_preset as mono_paper
 
     mono = mono_paper(dataset)
-    model = _from_monoscene(mono.model, depth_source="depth-anything", fusion="official", multi_scale=False,
-                            depth_learned=True, depthnet_mid=256, depthnet_lr_factor=0.05, encoder_eval_mode=True)
+    # the release's training semantics (iso.py): the official prior, frozen and run without gradients;
+    # DepthNet once per frame (per-frame BatchNorm statistics)
+    model = _from_monoscene(mono.model, depth_source="official", fusion="official", multi_scale=False,
+                            depth_learned=False, depthnet_batching="per_sample", depthnet_mid=256,
+                            depthnet_lr_factor=0.05, encoder_eval_mode=True)
     data = replace(mono.data, with_raw_image=True, with_depth=True)
     return replace(mono, name="paper", model=model, data=data)
 
@@ -83,7 +94,10 @@ def cpu_preset(dataset: str) -> Preset:
                             depthnet_lr_factor=1.0,
                             # a randomly initialised encoder in eval mode would never normalise (its BN
                             # running stats stay at 0/1); MonoScene's cpu preset trains it in train mode too
-                            encoder_eval_mode=False)
+                            encoder_eval_mode=False,
+                            # one DepthNet call per batch, as this preset's measured results were made
+                            # (docs/iso.md); --set depthnet_batching=per_sample gives the release's
+                            depthnet_batching="batched")
     data = replace(mono.data, with_raw_image=True, with_depth=True)
     return replace(mono, name="cpu", model=model, data=data)
 

@@ -325,7 +325,13 @@ class SimulatedPrior(nn.Module):
         return prior
 
 
-DEPTH_SOURCES = ("depth-anything", "zoedepth", "gt", "simulated")
+#: priors defined in their own module: source -> lazy "module:builder", each called as
+#: ``builder(model_dir=..., learned=..., seed=...)`` (a new one is one entry here)
+PRIOR_BUILDERS: dict[str, str] = {
+    # ISO's released prior: Depth-Anything V1 ViT-L + ZoeDepth metric head (model_dir = metric-indoor .pt file)
+    "official": "occbench_baselines.iso.official_prior:build_from_options",
+}
+DEPTH_SOURCES = ("depth-anything", "zoedepth", "gt", "simulated", *PRIOR_BUILDERS)
 
 
 def build_depth_prior(source: str, *, model_dir: str | Path | None = None, learned: bool = False,
@@ -333,6 +339,11 @@ def build_depth_prior(source: str, *, model_dir: str | Path | None = None, learn
     """The prior for ``source`` in :data:`DEPTH_SOURCES` (``model_dir`` for the transformers ones)."""
     if source not in DEPTH_SOURCES:
         raise UsageError(f"depth_source={source!r}: unknown; choose one of {', '.join(DEPTH_SOURCES)}")
+    if source in PRIOR_BUILDERS:
+        import importlib
+
+        module_name, attr = PRIOR_BUILDERS[source].split(":")
+        return getattr(importlib.import_module(module_name), attr)(model_dir=model_dir, learned=learned, seed=seed)
     if source in ("depth-anything", "zoedepth"):
         if not model_dir:
             raise UsageError(f"depth_source={source} needs depth_model_dir=<local transformers model directory> "

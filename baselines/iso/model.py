@@ -5,9 +5,19 @@ Composition (models.md §0, §4; module names follow the official state dict, ch
 * ``net_3d_decoder``: :class:`occbench_baselines.common.unet3d.UNet3D` (identical to MonoScene's);
 * ``net_rgb``: :class:`occbench_baselines.common.unet2d.UNet2D` with decoder ``conv2`` padding 0 (ISO);
 * ``depthnet_1_1``: :class:`DepthNet` (201, 256, 200, 64) in the paper preset;
-* ``net_depth``: the metric depth prior (:mod:`.depth_prior`); with transformers models its keys are
-  ``net_depth.model.{backbone,neck,head}.*`` (transformers' layout), **not** the official ZoeDepth-submodule
-  layout ``net_depth.core.core.pretrained.*``; the GT and simulated priors have no (or two) parameters.
+* ``net_depth``: the metric depth prior (:mod:`.depth_prior`). The paper preset's ``official`` prior
+  (:mod:`.official_prior`) has the released names (``net_depth.core.core.pretrained.*`` ...), so the whole
+  state dict is the release's 2,333 entries in its order and a released checkpoint loads strictly
+  (:meth:`ISO.checkpoint_layout`); with transformers models the keys are ``net_depth.model.*``; the GT and
+  simulated priors have no (or two) parameters.
+
+Training semantics of the release (``iso.py``), the paper preset's defaults:
+
+* the prior is **frozen**: it runs under ``torch.no_grad()`` (``infer_pil``), none of its parameters gets a
+  gradient or changes (``depth_learned=False``; ``true`` trains its metric head: a deviation);
+* DepthNet is called **once per sample** (``iso.py:290-294``), so in training each frame's BatchNorm uses
+  its own statistics (``depthnet_batching="per_sample"``; ``"batched"`` normalises over the batch, a
+  deviation). In eval mode the two agree (running statistics).
 
 Forward (``variant``):
 
@@ -39,6 +49,8 @@ from occbench_baselines.iso.depthnet import DepthNet
 from occbench_baselines.monoscene.model import MonoSceneConfig
 
 VARIANTS = ("voxel-depth", "bev-depth", "baseline")
+#: how DepthNet sees a batch: one call per frame (the release) or one per batch
+DEPTHNET_BATCHINGS = ("per_sample", "batched")
 
 
 @dataclass(frozen=True)
@@ -59,9 +71,13 @@ class ISOConfig(MonoSceneConfig):
         variant: see :data:`VARIANTS` (Table 3: baseline / +bev-depth / +voxel-depth).
         fusion: "official" (released code) or "paper" (the paper's text), :mod:`.dflosp`.
         multi_scale: per-scale depth weighting (Table 4's "multi-scale" column).
-        depth_source: "depth-anything", "zoedepth", "gt" or "simulated" (Table 4's "depth-method").
-        depth_model_dir: local transformers model directory for depth-anything / zoedepth.
-        depth_learned: the prior's parameters are trained (Table 4's "learned" column).
+        depth_source: "official" (the release's Depth-Anything V1 + ZoeDepth metric head), "depth-anything",
+            "zoedepth", "gt" or "simulated" (Table 4's "depth-method").
+        depth_model_dir: the official prior's standalone metric-indoor file (or its directory), or the local
+            transformers model directory for depth-anything / zoedepth.
+        depth_learned: train the prior's head (Table 4's "learned" column; the release keeps it frozen).
+        depthnet_batching: "per_sample" (the release: one DepthNet call per frame, per-frame BatchNorm
+            statistics in training) or "batched" (one call per batch).
         depthnet_mid: DepthNet width (paper: 256); n_bins: LID bins (64 over 0-10 m).
         depthnet_lr_factor: DepthNet's lr multiplier (ISO: 0.05, i.e. 5e-6).
         encoder_eval_mode: ISO's ``frozen_encoder=True``: the encoder runs in eval mode (BN running stats)
@@ -73,9 +89,10 @@ class ISOConfig(MonoSceneConfig):
     variant: str = "voxel-depth"
     fusion: str = "official"
     multi_scale: bool = False
-    depth_source: str = "depth-anything"
+    depth_source: str = "official"
     depth_model_dir: Path | None = None
-    depth_learned: bool = True
+    depth_learned: bool = False
+    depthnet_batching: str = "per_sample"
     depthnet_mid: int = 256
     n_bins: int = 64
     depthnet_lr_factor: float = 0.05
@@ -91,6 +108,8 @@ class ISOConfig(MonoSceneConfig):
             out.append(f"fusion={self.fusion!r}: choose one of {', '.join(FUSIONS)}")
         if self.depth_source not in DEPTH_SOURCES:
             out.append(f"depth_source={self.depth_source!r}: choose one of {', '.join(DEPTH_SOURCES)}")
+        if self.depthnet_batching not in DEPTHNET_BATCHINGS:
+            out.append(f"depthnet_batching={self.depthnet_batching!r}: choose one of {', '.join(DEPTHNET_BATCHINGS)}")
         return out
 
 
@@ -135,7 +154,50 @@ class ISO(nn.Module):
         super().train(mode)
         if mode and self.config.encoder_eval_mode:
             self.net_rgb.encoder.eval()  # ISO's frozen_encoder: eval mode only, weights still optimised
+        if mode and self.uses_depth and not self.prior_trainable:
+            self.net_depth.eval()  # a frozen prior has nothing to learn (the official one has no BN / dropout)
         return self
+
+    @property
+    def prior_trainable(self) -> bool:
+        """Whether the depth prior receives gradients (``depth_learned``; False in the release)."""
+        return bool(self.uses_depth and getattr(self.net_depth, "trainable", False))
+
+    def untrained_parts(self) -> list[str]:
+        """Problems that make training meaningless: the official prior without its pretrained weights.
+
+        The runner asks before training (with ``--weights`` the release supplies every weight).
+        """
+        if self.uses_depth and self.config.depth_source == "official" and \
+                getattr(self.net_depth, "weights_source", None) is None:
+            return ["depth_source=official has no weights: give depth_model_dir=FILE (the Depth-Anything V1 "
+                    "metric-indoor checkpoint, depth_anything_metric_depth_indoor.pt, or its directory) to train, "
+                    "or --weights with a released ISO checkpoint (occbench never downloads weights)"]
+        return []
+
+    def checkpoint_layout(self) -> dict[str, tuple[int, ...]]:
+        """The released checkpoint's key -> shape, in order (the trainer's strict ``--weights`` check).
+
+        Equal to this model's state dict except that the official prior's entries are named through its
+        key map (:func:`.official_prior.module_to_official`; the identity today).
+        """
+        return {k: tuple(v.shape) for k, v in self._prior_names(self.state_dict(), to_release=True).items()}
+
+    def from_checkpoint_layout(self, state: Mapping[str, torch.Tensor]) -> dict[str, torch.Tensor]:
+        """A released state dict renamed to this model's keys (inverse of :meth:`checkpoint_layout`)."""
+        return self._prior_names(state, to_release=False)
+
+    def _prior_names(self, state: Mapping[str, Any], *, to_release: bool) -> dict[str, Any]:
+        if not (self.uses_depth and self.config.depth_source == "official"):
+            return dict(state)
+        from occbench_baselines.iso.official_prior import module_to_official, official_to_module
+
+        prefix = "net_depth."
+        convert = module_to_official if to_release else official_to_module
+        prior = convert({k[len(prefix):]: v for k, v in state.items() if k.startswith(prefix)})
+        out = {k: v for k, v in state.items() if not k.startswith(prefix)}
+        out.update({prefix + k: v for k, v in prior.items()})  # the prior is last, as in the release
+        return out
 
     def parameter_groups(self, lr: float, depthnet_lr_factor: float | None = None) -> list[dict[str, Any]]:
         """AdamW groups: ``depthnet_1_1.*`` at ``lr x depthnet_lr_factor`` (ISO: 5e-6), the rest at ``lr``.
@@ -168,15 +230,27 @@ class ISO(nn.Module):
         """Argmax class per voxel, (B, *grid) uint8."""
         return outputs["ssc_logit"].argmax(dim=1).to(torch.uint8)
 
+    def prior_depth(self, batch: Mapping[str, Any]) -> torch.Tensor:
+        """``prior(raw_img)`` (B, 1, H, W) metres, NaN/Inf set to 0; without autograd when the prior is frozen
+        (as the release's ``infer_pil`` under ``torch.no_grad()``)."""
+        with torch.set_grad_enabled(torch.is_grad_enabled() and self.prior_trainable):
+            metric = self.net_depth(batch["raw_img"], batch)
+        return torch.nan_to_num(metric, nan=0.0, posinf=0.0, neginf=0.0)
+
+    def depthnet_logits(self, feats: torch.Tensor, metric: torch.Tensor, cam_k: torch.Tensor) -> torch.Tensor:
+        """DepthNet logits (B, N, H, W): one call per frame (``per_sample``, the release) or per batch."""
+        if self.config.depthnet_batching == "batched" or feats.shape[0] == 1:
+            return self.depthnet_1_1(feats, metric, cam_k)
+        return torch.cat([self.depthnet_1_1(feats[i:i + 1], metric[i:i + 1], cam_k[i:i + 1])
+                          for i in range(feats.shape[0])])
+
     def depth_distribution(self, batch: Mapping[str, Any], x_rgb: Mapping[str, torch.Tensor]) -> torch.Tensor:
         """``softmax(DepthNet(cat(F_1, prior(raw_img)), K))`` (B, N, H, W), NaN/Inf set to 0."""
-        raw = batch["raw_img"]
-        metric = self.net_depth(raw, batch)
-        metric = torch.nan_to_num(metric, nan=0.0, posinf=0.0, neginf=0.0)
+        metric = self.prior_depth(batch)
         feats = x_rgb["1_1"]
         if metric.shape[-2:] != feats.shape[-2:]:
             metric = nn.functional.interpolate(metric, size=feats.shape[-2:], mode="nearest")
-        logits = self.depthnet_1_1(feats, metric, batch["cam_k"].to(feats.device))
+        logits = self.depthnet_logits(feats, metric, batch["cam_k"].to(feats.device))
         probs = torch.softmax(logits, dim=1)
         return torch.nan_to_num(probs, nan=0.0, posinf=0.0, neginf=0.0)
 

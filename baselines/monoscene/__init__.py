@@ -5,13 +5,17 @@ Presets:
 * ``paper``: the published configuration (models.md §0, §6): 640x480 input, EfficientNet-B7
   (``tf_efficientnet_b7``; pretrained only from a local file: ``--set model.encoder_weights=PATH``), 200
   features, CRP with 4 relations, AdamW lr 1e-4 / wd 1e-4, x0.1 at epoch 20 of 30 (NYUv2) or 40 of 60
-  (Occ-ScanNet), colour jitter 0.4 + flip, batch 4;
+  (Occ-ScanNet), colour jitter 0.4 as torchvision's ``ColorJitter`` on the 8-bit image (random op order per
+  sample) + flip, batch 4; ``--weights`` loads the released Lightning 1.4.9 checkpoint (1,825 entries, strictly;
+  its callback / optimiser / scheduler state is read as inert data and ignored);
 * ``cpu`` (default): a small randomly initialised model that trains on the synthetic default in minutes on
   two cores: timm ``tinynet_e`` trunk (an EfficientNet, same tap points), decoder width 128, 160x120 input
   (intrinsics scaled), 16 3D features, no bottleneck in the ``Process`` blocks (only the downsampling
-  ones), SSC head without its ASPP, CRP (4 relations) with a single-dilation ASPP, one epoch at batch 2,
-  AdamW lr 1e-3 (a higher rate for a short schedule). Measured CPU time per step (batch 2): 3D network
-  ~3.7 s, 2D network ~2.1 s, losses ~1 s; the full-resolution 3D part dominates on a CPU.
+  ones), SSC head without its ASPP, CRP (4 relations) with a single-dilation ASPP, batch 2, AdamW lr 1e-3
+  (a higher rate for a short schedule), colour jitter in a fixed order on the float image; a fixed budget
+  of :data:`CPU_STEPS` optimisation steps for every training fraction, lr x0.1 after 2/3 of them.
+  Measured CPU time per step (batch 2, one thread, idle core): forward ~0.4 s, losses ~0.17 s, backward +
+  AdamW ~0.7 s; the full-resolution 3D part dominates on a CPU.
 """
 
 from __future__ import annotations
@@ -21,6 +25,13 @@ from typing import Any
 from occbench_baselines.common.data import DataConfig
 from occbench_baselines.common.runner import Preset, TorchBaseline
 from occbench_baselines.common.trainer import TrainConfig
+
+
+#: the cpu preset's step budget (batch 2), from the time budget of the default run (at most 6 minutes on
+#: two idle cores, first use included): an ISO step takes 0.76-0.78 s there, so 300 steps (~4 minutes)
+#: leave ~1 minute for data generation, the derived-tensor cache and prediction, and a margin
+#: (baselines/README.md, "Budget")
+CPU_STEPS = 300
 
 
 def _is_occscannet(dataset: str) -> bool:
@@ -35,7 +46,7 @@ def paper_preset(dataset: str) -> Preset:
     return Preset(
         name="paper",
         model=MonoSceneConfig(),
-        data=DataConfig(image_size=(640, 480)),
+        data=DataConfig(image_size=(640, 480), color_jitter_mode="torchvision"),  # ColorJitter(.4, .4, .4) on PIL
         train=TrainConfig(epochs=60 if long else 30, batch_size=4, lr=1e-4, weight_decay=1e-4,
                           milestones=(40,) if long else (20,), gamma=0.1, validate_every=1),
         eval_batch_size=1,
@@ -50,8 +61,13 @@ def cpu_preset(dataset: str) -> Preset:
         name="cpu",
         model=MonoSceneConfig(encoder="tinynet_e", decoder_features=128, feature=16, head_dilations=(),
                               crp_dilations=(1,), process_dilations=()),
-        data=DataConfig(image_size=(160, 120)),
-        train=TrainConfig(epochs=1, batch_size=2, lr=1e-3, weight_decay=1e-4, milestones=(1000,), gamma=0.1),
+        # the jitter this preset's measured results were made with (fixed order on floats); the paper
+        # preset's is torchvision's on the 8-bit image (common/data.py)
+        data=DataConfig(image_size=(160, 120), color_jitter_mode="float"),
+        # a fixed budget of optimisation steps, the same for every --train-fraction (a data-scaling study
+        # compares fractions at equal compute), lr x0.1 after 2/3 of it as the paper's 20 of 30 epochs
+        train=TrainConfig(epochs=1, batch_size=2, lr=1e-3, weight_decay=1e-4, milestones=(1000,), gamma=0.1,
+                          steps=CPU_STEPS, decay_at=(2 / 3,)),
         eval_batch_size=2,
     )
 
@@ -70,4 +86,4 @@ SPEC = TorchBaseline(
     build_model=build_model,
 )
 
-__all__ = ["SPEC", "build_model", "cpu_preset", "paper_preset"]
+__all__ = ["CPU_STEPS", "SPEC", "build_model", "cpu_preset", "paper_preset"]

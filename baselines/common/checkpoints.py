@@ -1,0 +1,383 @@
+"""Reading checkpoint files without executing anything: occbench's own, bare state dicts, and the released
+PyTorch Lightning 1.x / 2.x ``.ckpt`` files of MonoScene and ISO.
+
+Why not plain ``torch.load(weights_only=True)``: a Lightning 1.4.9 checkpoint (MonoScene's release) keys its
+callback state by the callback *class* (``{ModelCheckpoint: {...}}``) and may hold ``AttributeDict``
+hyper-parameters; torch's restricted unpickler refuses the first ("Unsupported global") and cannot fill
+the second (it sets items only on exact dicts). Loading with ``weights_only=False`` would import Lightning
+and run whatever the file names. Instead :func:`read_checkpoint` reads the torch zip archive itself
+(``<prefix>/data.pkl`` + ``<prefix>/data/<key>`` storages) with a restricted unpickler whose globals are:
+
+* torch's tensor-rebuild functions and storage types, replaced by this module's own implementations (a
+  tensor is ``as_strided`` over the bytes of its storage record, whose declared size is checked against
+  the archive before anything is allocated);
+* a few inert containers and scalars: ``collections.OrderedDict`` / ``Counter`` (MultiStepLR's milestones),
+  ``defaultdict`` (read as a dict), ``torch.Size``, ``torch.device``, torch dtypes, ``builtins`` containers,
+  ``_codecs.encode`` (protocol-2 bytes);
+* names under the training frameworks' modules (:data:`OPAQUE_MODULES`: ``pytorch_lightning``, ``lightning``,
+  ``lightning_fabric``, ``omegaconf``, ``numpy``, ...) become **inert stand-ins** made for this one load:
+  classes with the original ``__module__`` / ``__qualname__`` that store whatever the pickle hands them and
+  run nothing. Nothing is imported (Lightning need not be installed; if it is, it is not touched);
+* anything else (``os.system``, ``builtins.eval``, ...) is refused, naming the whole global.
+
+Files in torch's legacy (pre-1.6, non-zip) format go through ``torch.load(weights_only=True)``.
+
+A state dict is the file's ``state_dict`` entry (Lightning, occbench) or the file itself when it is a
+mapping of names to tensors (a bare ``torch.save(model.state_dict())``); every value must be a tensor.
+"""
+
+from __future__ import annotations
+
+import collections
+import io
+import pickle
+import re
+import zipfile
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import torch
+
+from occbench.errors import UsageError
+
+#: modules whose globals are read as inert stand-ins (training state of the frameworks that wrote the file)
+OPAQUE_MODULES = ("pytorch_lightning", "lightning", "lightning_fabric", "lightning_utilities", "omegaconf",
+                  "numpy", "typing", "pathlib", "argparse", "enum", "datetime")
+
+#: torch storage type name -> dtype (``torch.save`` writes typed storages by class name)
+STORAGE_DTYPES: dict[str, torch.dtype] = {
+    "DoubleStorage": torch.float64, "FloatStorage": torch.float32, "HalfStorage": torch.float16,
+    "BFloat16Storage": torch.bfloat16, "LongStorage": torch.int64, "IntStorage": torch.int32,
+    "ShortStorage": torch.int16, "CharStorage": torch.int8, "ByteStorage": torch.uint8,
+    "BoolStorage": torch.bool, "ComplexFloatStorage": torch.complex64, "ComplexDoubleStorage": torch.complex128,
+    "UntypedStorage": torch.uint8,
+}
+
+#: plain builtins a pickle may construct (calling them with data arguments runs no user code)
+SAFE_BUILTINS = {name: getattr(__import__("builtins"), name) for name in
+                 ("dict", "list", "tuple", "set", "frozenset", "int", "float", "complex", "bool", "str", "bytes",
+                  "bytearray", "slice", "range")}
+
+
+#: Python 2 module names that protocol-2 pickles use for the globals above
+PY2_MODULES = {"__builtin__": "builtins", "copy_reg": "copyreg"}
+
+
+class _Opaque:
+    """Base of the inert stand-ins: stores what the unpickler hands it, defines no behaviour."""
+
+    def __new__(cls, *args: Any, **kwargs: Any) -> _Opaque:  # noqa: ARG003 - NEWOBJ passes the pickled args
+        obj = super().__new__(cls)
+        obj.__dict__["_opaque_args"] = args
+        return obj
+
+    def __init__(self, *args: Any, **kwargs: Any) -> None:  # REDUCE calls the class: keep the arguments only
+        self.__dict__["_opaque_args"] = args
+
+    def __setstate__(self, state: Any) -> None:
+        self.__dict__["_opaque_state"] = state
+
+    def __setitem__(self, key: Any, value: Any) -> None:
+        self.__dict__.setdefault("_opaque_items", {})[key] = value
+
+    def append(self, value: Any) -> None:
+        self.__dict__.setdefault("_opaque_list", []).append(value)
+
+    def extend(self, values: Any) -> None:
+        self.__dict__.setdefault("_opaque_list", []).extend(values)
+
+    def __repr__(self) -> str:
+        return f"<opaque {type(self).__module__}.{type(self).__qualname__}>"
+
+
+def is_opaque(obj: Any) -> bool:
+    """True for an inert stand-in class or instance made by :func:`read_checkpoint`."""
+    return isinstance(obj, _Opaque) or (isinstance(obj, type) and issubclass(obj, _Opaque))
+
+
+@dataclass(frozen=True)
+class _StorageType:
+    """What a pickled ``torch.FloatStorage`` (etc.) global stands for: its element dtype."""
+
+    name: str
+    dtype: torch.dtype
+
+
+def _rebuild_tensor(storage: torch.Tensor, offset: int, size: Any, stride: Any, *_: Any) -> torch.Tensor:
+    """``torch._utils._rebuild_tensor(_v2)``: a strided view of the storage's elements (bounds checked)."""
+    size, stride = tuple(int(s) for s in size), tuple(int(s) for s in stride)
+    if not isinstance(storage, torch.Tensor) or len(size) != len(stride) or offset < 0 or min(stride, default=0) < 0:
+        raise pickle.UnpicklingError("malformed tensor record")
+    if all(s > 0 for s in size):
+        extent = offset + sum((n - 1) * st for n, st in zip(size, stride, strict=True)) + 1
+        if extent > storage.numel():
+            raise pickle.UnpicklingError(f"tensor of size {size} reaches element {extent} of a storage of "
+                                         f"{storage.numel()}")
+    return torch.as_strided(storage, size, stride, offset)
+
+
+def _rebuild_tensor_v3(storage: torch.Tensor, offset: int, size: Any, stride: Any, requires_grad: Any,
+                       hooks: Any, dtype: torch.dtype, *_: Any) -> torch.Tensor:
+    """``torch._utils._rebuild_tensor_v3``: an untyped (byte) storage viewed as ``dtype``."""
+    if not isinstance(dtype, torch.dtype):
+        raise pickle.UnpicklingError("malformed tensor record (dtype)")
+    typed = storage if storage.dtype == dtype else storage.view(dtype)
+    return _rebuild_tensor(typed, offset, size, stride)
+
+
+def _rebuild_parameter(data: Any, *_: Any) -> Any:
+    """``torch._utils._rebuild_parameter(_with_state)``: the tensor itself (a state dict needs no Parameter)."""
+    if not isinstance(data, torch.Tensor):
+        raise pickle.UnpicklingError("malformed parameter record")
+    return data
+
+
+def _rebuild_from_type_v2(func: Any, new_type: Any, args: Any, state: Any) -> Any:  # noqa: ARG001
+    """``torch._tensor._rebuild_from_type_v2``: only with one of this module's rebuild functions."""
+    if func not in (_rebuild_tensor, _rebuild_tensor_v3, _rebuild_parameter):
+        raise pickle.UnpicklingError("malformed tensor record (rebuild function)")
+    return func(*args)
+
+
+def _codecs_encode(text: Any, encoding: Any = "utf-8") -> bytes:
+    """``_codecs.encode``, which protocol 2 uses for ``bytes``; strings only."""
+    if not isinstance(text, str) or encoding not in ("latin1", "latin-1", "utf-8"):
+        raise pickle.UnpicklingError("_codecs.encode with unexpected arguments")
+    return text.encode(encoding)
+
+
+def _defaultdict(*_: Any) -> dict:
+    """``collections.defaultdict(factory)`` read as a plain dict (the factory is never called)."""
+    return {}
+
+
+def _reconstructor(cls: Any, base: Any, state: Any) -> Any:  # noqa: ARG001
+    """``copyreg._reconstructor`` (protocol 0/1 objects): only for stand-ins."""
+    if not (isinstance(cls, type) and issubclass(cls, _Opaque)):
+        raise pickle.UnpicklingError("copyreg._reconstructor of a non-framework class")
+    return cls()
+
+
+_FUNCTIONS: dict[str, Any] = {
+    "torch._utils._rebuild_tensor": _rebuild_tensor,
+    "torch._utils._rebuild_tensor_v2": _rebuild_tensor,
+    "torch._utils._rebuild_tensor_v3": _rebuild_tensor_v3,
+    "torch._utils._rebuild_parameter": _rebuild_parameter,
+    "torch._utils._rebuild_parameter_with_state": _rebuild_parameter,
+    "torch._tensor._rebuild_from_type_v2": _rebuild_from_type_v2,
+    "torch.Size": torch.Size,
+    "torch.device": torch.device,
+    "collections.OrderedDict": collections.OrderedDict,
+    "collections.Counter": collections.Counter,
+    "collections.defaultdict": _defaultdict,
+    "_codecs.encode": _codecs_encode,
+    "codecs.encode": _codecs_encode,
+    "copyreg._reconstructor": _reconstructor,
+    **{f"builtins.{k}": v for k, v in SAFE_BUILTINS.items()},
+}
+
+
+class RefusedGlobal(pickle.UnpicklingError):
+    """A global outside what a checkpoint may name; ``name`` is the whole dotted name."""
+
+    def __init__(self, name: str) -> None:
+        super().__init__(name)
+        self.name = name
+
+
+class _CheckpointUnpickler(pickle.Unpickler):
+    """The restricted unpickler of one archive (see the module docstring)."""
+
+    def __init__(self, data: io.BytesIO, archive: zipfile.ZipFile, prefix: str) -> None:
+        super().__init__(data, encoding="utf-8")
+        self.archive = archive
+        self.prefix = prefix
+        self.storages: dict[str, torch.Tensor] = {}
+        self.standins: dict[str, type] = {}  # made for this load only
+
+    def find_class(self, module: str, name: str) -> Any:
+        # protocol 2 writes Python 2 module names; map them back as pickle's own loader does (fix_imports)
+        module = PY2_MODULES.get(module, module)
+        full = f"{module}.{name}"
+        if full in _FUNCTIONS:
+            return _FUNCTIONS[full]
+        if module == "torch":
+            if name in STORAGE_DTYPES:
+                return _StorageType(name, STORAGE_DTYPES[name])
+            if isinstance(getattr(torch, name, None), torch.dtype):
+                return getattr(torch, name)
+        if module.split(".")[0] in OPAQUE_MODULES:
+            if full not in self.standins:
+                standin = type(name.rsplit(".", 1)[-1], (_Opaque,), {"__module__": module, "__qualname__": name})
+                self.standins[full] = standin
+            return self.standins[full]
+        raise RefusedGlobal(full)
+
+    def persistent_load(self, pid: Any) -> torch.Tensor:
+        if not (isinstance(pid, tuple) and len(pid) == 5 and pid[0] == "storage"
+                and isinstance(pid[1], _StorageType)):
+            raise pickle.UnpicklingError(f"unsupported persistent id {pid!r:.80}")
+        _, stype, key, _location, numel = pid
+        key = str(key)
+        if key in self.storages:
+            return self.storages[key]
+        record = f"{self.prefix}data/{key}"
+        try:
+            info = self.archive.getinfo(record)
+        except KeyError:
+            raise pickle.UnpicklingError(f"storage record {record} is missing from the archive") from None
+        itemsize = torch.empty((), dtype=stype.dtype).element_size()
+        if not isinstance(numel, int) or numel < 0 or info.file_size != numel * itemsize:
+            raise pickle.UnpicklingError(f"storage {key} declares {numel} x {itemsize} bytes, the archive holds "
+                                         f"{info.file_size}")
+        raw = torch.empty(info.file_size, dtype=torch.uint8)  # allocated only after the size check
+        if info.file_size and _read_record_into(self.archive, info, raw.numpy()) != info.file_size:
+            raise pickle.UnpicklingError(f"storage {key} is truncated")
+        tensor = raw.view(stype.dtype) if stype.dtype != torch.uint8 else raw
+        self.storages[key] = tensor
+        return tensor
+
+
+def _read_record_into(archive: zipfile.ZipFile, info: zipfile.ZipInfo, out: Any) -> int:
+    """Read one archive record into the buffer ``out``; returns the bytes read.
+
+    torch writes records uncompressed, so they are read straight from the file at their data offset (one
+    copy, as fast as ``torch.load``); compressed records go through :mod:`zipfile`.
+    """
+    fp = archive.fp
+    if info.compress_type != zipfile.ZIP_STORED or fp is None:
+        with archive.open(info) as fh:
+            return fh.readinto(out)
+    fp.seek(info.header_offset)
+    header = fp.read(30)  # local file header: signature ... file name length (26), extra field length (28)
+    if len(header) != 30 or header[:4] != b"PK\x03\x04":
+        raise pickle.UnpicklingError(f"bad local header for {info.filename}")
+    fp.seek(info.header_offset + 30 + int.from_bytes(header[26:28], "little") + int.from_bytes(header[28:30], "little"))
+    view = memoryview(out).cast("B")
+    done = 0
+    while done < len(view):
+        got = fp.readinto(view[done:])
+        if not got:
+            break
+        done += got
+    return done
+
+
+def _archive_prefix(archive: zipfile.ZipFile) -> str:
+    """The record folder of a torch zip archive (``archive/`` or the file stem), from its ``data.pkl``."""
+    names = [n for n in archive.namelist() if n.endswith("data.pkl") and n.count("/") == 1]
+    if len(names) != 1:
+        raise pickle.UnpicklingError("no (or several) <prefix>/data.pkl records: not a torch checkpoint archive")
+    return names[0][: -len("data.pkl")]
+
+
+def _legacy_load(path: Path) -> Any:
+    """Pre-1.6 (non-zip) torch files through torch's own restricted loader; the refused global named whole."""
+    try:
+        return torch.load(path, map_location="cpu", weights_only=True)
+    except pickle.UnpicklingError as exc:
+        match = re.search(r"GLOBAL ([\w.]+)", str(exc))
+        if match:
+            raise RefusedGlobal(match.group(1)) from None
+        raise
+
+
+def read_checkpoint(path: str | Path) -> Any:
+    """The unpickled content of a torch checkpoint file, executing nothing (module docstring).
+
+    Raises:
+        UsageError: one line naming the file and the problem (a refused global by its whole dotted name).
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise UsageError(f"{path}: no such checkpoint file")
+    try:
+        if not zipfile.is_zipfile(path):
+            return _legacy_load(path)
+        with zipfile.ZipFile(path) as archive:
+            prefix = _archive_prefix(archive)
+            order = archive.read(f"{prefix}byteorder").decode().strip() if f"{prefix}byteorder" in \
+                archive.namelist() else "little"
+            if order != "little":
+                raise pickle.UnpicklingError(f"byte order {order!r} (only little-endian files are read)")
+            return _CheckpointUnpickler(io.BytesIO(archive.read(f"{prefix}data.pkl")), archive, prefix).load()
+    except RefusedGlobal as exc:
+        raise UsageError(f"{path}: refused to load: the file names the global {exc.name}, which is neither a "
+                         "tensor, a plain container nor training state of PyTorch Lightning (nothing was "
+                         "executed)") from None
+    except UsageError:
+        raise
+    except Exception as exc:  # noqa: BLE001 - any other failure means a bad file
+        first = str(exc).strip().splitlines()[0] if str(exc).strip() else ""
+        raise UsageError(f"{path}: not a loadable checkpoint ({type(exc).__name__}: {first})") from None
+
+
+@dataclass
+class CheckpointInfo:
+    """Where a state dict came from: ``layout`` "lightning", "occbench" or "bare", plus plain metadata."""
+
+    layout: str
+    metadata: dict[str, Any] = field(default_factory=dict)
+
+
+#: plain entries of a Lightning / occbench checkpoint worth recording next to a score
+METADATA_KEYS = ("epoch", "global_step", "pytorch-lightning_version", "position")
+
+
+def state_dict_from(blob: Any, path: str | Path) -> tuple[dict[str, torch.Tensor], CheckpointInfo]:
+    """The state dict inside a loaded checkpoint (``state_dict`` entry, or the mapping itself).
+
+    Raises:
+        UsageError: no state dict, or entries that are not ``str -> tensor`` (first few named).
+    """
+    if not isinstance(blob, Mapping):
+        raise UsageError(f"{path}: not a checkpoint (a {type(blob).__name__}, not a mapping)")
+    if "state_dict" in blob:
+        state = blob["state_dict"]
+        layout = "lightning" if any(k.startswith("pytorch-lightning") or k in ("callbacks", "loops")
+                                    for k in blob if isinstance(k, str)) else "occbench"
+    elif blob and all(isinstance(v, torch.Tensor) for v in blob.values()):
+        state, layout = blob, "bare"
+    else:
+        raise UsageError(f"{path}: no 'state_dict' entry and not a bare state dict (top-level keys: "
+                         f"{', '.join(map(str, list(blob)[:6]))})")
+    if not isinstance(state, Mapping):
+        raise UsageError(f"{path}: 'state_dict' is a {type(state).__name__}, not a mapping")
+    bad = [str(k) for k, v in state.items() if not isinstance(k, str) or not isinstance(v, torch.Tensor)]
+    if bad:
+        raise UsageError(f"{path}: {len(bad)} state-dict entries are not tensors, e.g. {bad[:3]}")
+    meta = {k: blob[k] for k in METADATA_KEYS if k in blob and isinstance(blob[k], (int, str, dict))
+            and not is_opaque(blob[k])}
+    return dict(state), CheckpointInfo(layout, meta)
+
+
+def read_state_dict(path: str | Path) -> tuple[dict[str, torch.Tensor], CheckpointInfo]:
+    """:func:`read_checkpoint` + :func:`state_dict_from`."""
+    return state_dict_from(read_checkpoint(path), path)
+
+
+def layout_problem(expected: Mapping[str, tuple[int, ...]], state: Mapping[str, torch.Tensor], path: str | Path,
+                   what: str = "the model") -> str | None:
+    """One line naming the first missing, unexpected and mis-shaped keys of ``state`` against ``expected``
+    (key -> shape, in the model's order), or None when they match exactly."""
+    missing = [k for k in expected if k not in state]
+    unexpected = [k for k in state if k not in expected]
+    shapes = [f"{k} {tuple(state[k].shape)} vs {tuple(expected[k])}" for k in expected
+              if k in state and tuple(state[k].shape) != tuple(expected[k])]
+    parts = []
+    if missing:
+        parts.append(f"{len(missing)} keys missing (first: {', '.join(missing[:3])})")
+    if unexpected:
+        parts.append(f"{len(unexpected)} unexpected keys (first: {', '.join(unexpected[:3])})")
+    if shapes:
+        parts.append(f"{len(shapes)} shape mismatches (first: {'; '.join(shapes[:2])})")
+    if not parts:
+        return None
+    return f"{path}: does not match {what} ({len(state)} entries in the file, {len(expected)} expected): " + \
+        "; ".join(parts)
+
+
+__all__ = ["CheckpointInfo", "OPAQUE_MODULES", "RefusedGlobal", "is_opaque", "layout_problem", "read_checkpoint",
+           "read_state_dict", "state_dict_from"]

@@ -1,0 +1,193 @@
+"""Checkpoint reading without executing anything (occbench_baselines.common.checkpoints): Lightning 1.4.9 and
+2.x layouts written here without Lightning, bare state dicts, refused payloads, size checks, strict loading."""
+
+from __future__ import annotations
+
+import collections
+import os
+import pickle
+import sys
+import zipfile
+from pathlib import Path
+
+import pytest
+
+torch = pytest.importorskip("torch")
+
+from occbench.errors import UsageError  # noqa: E402
+from occbench_baselines.common.checkpoints import (is_opaque, layout_problem, read_checkpoint,  # noqa: E402
+                                                   read_state_dict)
+from occbench_baselines.common.trainer import load_weights  # noqa: E402
+from lightning_layout import CALLS, fake_lightning, lightning_149_blob  # noqa: E402
+
+def _tiny_model() -> torch.nn.Module:
+    torch.manual_seed(0)
+    return torch.nn.Sequential(torch.nn.Conv2d(3, 4, 3), torch.nn.BatchNorm2d(4), torch.nn.Conv2d(4, 2, 1))
+
+
+def test_lightning_149_checkpoint_loads_its_state_dict_executing_nothing(tmp_path, monkeypatch):
+    pl = fake_lightning(monkeypatch)
+    model = _tiny_model()
+    blob = lightning_149_blob(model.state_dict(), pl)
+    path = tmp_path / "monoscene_nyu.ckpt"
+    torch.save(blob, path)
+    assert CALLS == []  # writing ran nothing (the reductions are only recorded in the file)
+    # the file really is what torch's own restricted loader refuses
+    with pytest.raises(pickle.UnpicklingError, match="ModelCheckpoint"):
+        torch.load(path, weights_only=True)
+
+    # any import of Lightning during the load would be seen here
+    imports: list[str] = []
+
+    class Spy:
+        @staticmethod
+        def find_spec(name, path=None, target=None):  # noqa: ANN001, ANN205, ARG004
+            if name.split(".")[0] in ("pytorch_lightning", "lightning"):
+                imports.append(name)
+            return None
+
+    monkeypatch.setattr(sys, "meta_path", [Spy(), *sys.meta_path])
+    loaded = read_checkpoint(path)
+    assert CALLS == [] and imports == []  # no stand-in path, no __reduce__ function, no import ran
+    state, info = read_state_dict(path)
+    assert CALLS == [] and imports == []
+    assert info.layout == "lightning"
+    assert info.metadata == {"epoch": 29, "global_step": 23850, "pytorch-lightning_version": "1.4.9"}
+    ref = model.state_dict()
+    assert list(state) == list(ref)
+    for key, value in ref.items():
+        assert torch.equal(state[key], value), key
+    # the training state is there, opaque: class-keyed callbacks are inert stand-ins, not the classes
+    (cb_key, _) = [(k, v) for k, v in loaded["callbacks"].items() if k.__qualname__ == "ModelCheckpoint"][0]
+    assert is_opaque(cb_key) and cb_key is not pl.ModelCheckpoint
+    assert cb_key.__module__ == "pytorch_lightning.callbacks.model_checkpoint"
+    assert loaded["lr_schedulers"][0]["milestones"] == collections.Counter({20: 1})
+    assert is_opaque(loaded["hyper_parameters"]) and is_opaque(loaded["trainer_stage"])
+    # and it loads strictly into the model it came from
+    fresh = _tiny_model()
+    for p in fresh.parameters():
+        torch.nn.init.zeros_(p)
+    load_weights(fresh, path)
+    assert CALLS == []
+    for key, value in ref.items():
+        assert torch.equal(fresh.state_dict()[key], value), key
+
+
+def test_lightning_2_checkpoint_and_bare_and_legacy_state_dicts(tmp_path):
+    model = _tiny_model()
+    ref = model.state_dict()
+    lightning2 = {"epoch": 59, "global_step": 100, "pytorch-lightning_version": "2.0.9", "state_dict": ref,
+                  "loops": {"fit_loop": {"state_dict": {}, "epoch_progress": {"total": {"ready": 60}}}},
+                  "callbacks": {"ModelCheckpoint{'monitor': 'val/mIoU', 'mode': 'max'}": {"best_model_score":
+                                                                                        torch.tensor(0.3)}},
+                  "optimizer_states": [], "lr_schedulers": [], "hparams_name": "kwargs",
+                  "hyper_parameters": {"feature": 200}}
+    files = {"l2.ckpt": (lightning2, {}), "bare.pth": (ref, {}),
+             "legacy.pth": (ref, {"_use_new_zipfile_serialization": False})}
+    for name, (obj, kw) in files.items():
+        torch.save(obj, tmp_path / name, **kw)
+        state, info = read_state_dict(tmp_path / name)
+        assert list(state) == list(ref), name
+        assert all(torch.equal(state[k], v) for k, v in ref.items()), name
+        assert info.layout == {"l2.ckpt": "lightning", "bare.pth": "bare", "legacy.pth": "bare"}[name]
+    # shared storages (views) come back as views with the right values
+    base = torch.arange(12.0)
+    torch.save({"state_dict": {"a": base[2:8].view(2, 3), "b": base.view(3, 4).t()}}, tmp_path / "views.pt")
+    state, _ = read_state_dict(tmp_path / "views.pt")
+    assert torch.equal(state["a"], base[2:8].view(2, 3)) and torch.equal(state["b"], base.view(3, 4).t())
+
+
+class _Payload:
+    def __init__(self, func, *args) -> None:  # noqa: ANN001, ANN002
+        self.func, self.args = func, args
+
+    def __reduce__(self):  # noqa: ANN204
+        return (self.func, self.args)
+
+
+def test_unsafe_payloads_are_refused_naming_the_whole_global(tmp_path):
+    marker = tmp_path / "pwned"
+    cases = {
+        "system.ckpt": {"state_dict": {}, "x": _Payload(os.system, f"touch {marker}")},
+        "eval.ckpt": {"state_dict": {"w": torch.ones(1)}, "hp": _Payload(eval, f"open({str(marker)!r}, 'w')")},
+        "in_state.ckpt": {"state_dict": {"w": _Payload(os.system, f"touch {marker}")}},
+    }
+    expect = {"system.ckpt": os.system.__module__ + ".system", "eval.ckpt": "builtins.eval",
+              "in_state.ckpt": os.system.__module__ + ".system"}
+    for name, blob in cases.items():
+        torch.save(blob, tmp_path / name)
+        with pytest.raises(UsageError) as err:
+            read_checkpoint(tmp_path / name)
+        message = str(err.value)
+        assert "\n" not in message and name in message
+        assert f"global {expect[name]}," in message  # the whole dotted name
+        assert not marker.exists()
+    # a long module path is shown whole (the old message was cut at 200 characters)
+    long_mod = "very_long_package_name_" * 8 + ".models.module"
+    archive = tmp_path / "long.ckpt"
+    pkl = b"\x80\x02c" + long_mod.encode() + b"\nThing\n)R."
+    with zipfile.ZipFile(archive, "w") as zf:
+        zf.writestr("long/data.pkl", pkl)
+        zf.writestr("long/byteorder", "little")
+    with pytest.raises(UsageError) as err:
+        read_checkpoint(archive)
+    assert f"{long_mod}.Thing" in str(err.value) and len(str(err.value)) > 200
+
+
+def _rewrite(src: Path, dst: Path, record_suffix: str, new_bytes: bytes) -> None:
+    with zipfile.ZipFile(src) as zin, zipfile.ZipFile(dst, "w") as zout:
+        for item in zin.infolist():
+            data = zin.read(item)
+            zout.writestr(item.filename, new_bytes if item.filename.endswith(record_suffix) else data)
+
+
+def test_declared_storage_sizes_are_checked_and_bad_files_are_one_line(tmp_path):
+    torch.save({"state_dict": {"w": torch.ones(1000)}}, tmp_path / "ok.ckpt")
+    _rewrite(tmp_path / "ok.ckpt", tmp_path / "short.ckpt", "/data/0", b"\x00" * 40)
+    with pytest.raises(UsageError, match=r"short\.ckpt: .*declares 1000 x 4 bytes, the archive holds 40"):
+        read_checkpoint(tmp_path / "short.ckpt")
+    (tmp_path / "junk.ckpt").write_bytes(b"not a checkpoint")
+    with pytest.raises(UsageError, match=r"junk\.ckpt: not a loadable checkpoint"):
+        read_checkpoint(tmp_path / "junk.ckpt")
+    with pytest.raises(UsageError, match="no such checkpoint file"):
+        read_checkpoint(tmp_path / "missing.ckpt")
+    torch.save({"epoch": 1, "loops": {}}, tmp_path / "nostate.ckpt")
+    with pytest.raises(UsageError, match="no 'state_dict' entry"):
+        read_state_dict(tmp_path / "nostate.ckpt")
+
+
+def test_layout_problem_names_first_missing_unexpected_and_misshaped_keys(tmp_path):
+    expected = {"a.weight": (4, 3), "a.bias": (4,), "b.weight": (2, 4), "b.bias": (2,)}
+    state = {"a.weight": torch.zeros(4, 3), "a.bias": torch.zeros(5), "extra.x": torch.zeros(1)}
+    line = layout_problem(expected, state, "f.ckpt", "the toy model")
+    assert line is not None and "\n" not in line
+    assert line.startswith("f.ckpt: does not match the toy model (3 entries in the file, 4 expected)")
+    assert "2 keys missing (first: b.weight, b.bias)" in line
+    assert "1 unexpected keys (first: extra.x)" in line
+    assert "1 shape mismatches (first: a.bias (5,) vs (4,))" in line
+    assert layout_problem(expected, {k: torch.zeros(v) for k, v in expected.items()}, "f", "m") is None
+
+
+def test_load_weights_refuses_a_partial_checkpoint_in_one_line(tmp_path):
+    model = _tiny_model()
+    state = model.state_dict()
+    state.pop("2.bias")
+    torch.save({"state_dict": state}, tmp_path / "partial.ckpt")
+    with pytest.raises(UsageError) as err:
+        load_weights(_tiny_model(), tmp_path / "partial.ckpt")
+    assert len(err.value.problems) == 1
+    assert "1 keys missing (first: 2.bias)" in err.value.problems[0]
+
+
+def test_read_checkpoint_agrees_with_torch_load_on_plain_files(tmp_path):
+    """On a file torch's own restricted loader reads, both give the same dtypes, shapes, strides-free values."""
+    blob = {"state_dict": {"x": torch.randn(3, 4).t(), "n": torch.tensor(7), "h": torch.ones(2, dtype=torch.float16),
+                           "b": torch.tensor([True, False]), "bf": torch.randn(5).to(torch.bfloat16)},
+            "position": {"epoch": 1, "batch": 0, "step": 3}, "rng": torch.get_rng_state()}
+    torch.save(blob, tmp_path / "plain.ckpt")
+    ours = read_checkpoint(tmp_path / "plain.ckpt")
+    ref = torch.load(tmp_path / "plain.ckpt", weights_only=True)
+    for key, value in ref["state_dict"].items():
+        got = ours["state_dict"][key]
+        assert got.dtype == value.dtype and got.shape == value.shape and torch.equal(got, value), key
+    assert ours["position"] == ref["position"] and torch.equal(ours["rng"], ref["rng"])
