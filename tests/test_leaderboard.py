@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import importlib.util
 import json
 import shutil
 from pathlib import Path
@@ -23,14 +22,11 @@ from occbench.leaderboard import (
 )
 from occbench.results import write_result
 from occbench.submission_meta import load_meta, parse_meta, parse_reported
+from historic import make_historic
 
 REPO = Path(__file__).resolve().parents[1]
 SUBMISSIONS = REPO / "submissions"
 
-_spec = importlib.util.spec_from_file_location("make_historic", REPO / "tests/data/historic/make_historic.py")
-assert _spec is not None and _spec.loader is not None
-make_historic = importlib.util.module_from_spec(_spec)
-_spec.loader.exec_module(make_historic)
 
 FRAMES = ["scene0000_00/00000", "scene0000_00/00010", "scene0001_00/00020"]
 

@@ -13,7 +13,6 @@ channels, and a 1x1 ``resize_output_1_s`` to ``out_features`` at each scale.
 
 from __future__ import annotations
 
-import sys
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -21,33 +20,12 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-_TORCHVISION_SHIM: object | None = None
+from occbench.torch_compat import import_beside_cpu_torch
 
 
 def import_timm():  # noqa: ANN201 - returns the timm module
-    """Import timm, working around a torchvision whose compiled ops fail to load.
-
-    timm imports torchvision; a CUDA torchvision wheel next to a CPU torch fails at import with
-    ``operator torchvision::nms does not exist`` (its fake-kernel registration needs the op schema). We
-    then declare the two schemas it registers unconditionally and import again; no torchvision op is used.
-    """
-    global _TORCHVISION_SHIM
-    try:
-        import timm
-
-        return timm
-    except RuntimeError as exc:
-        if "torchvision::" not in str(exc):
-            raise
-    for name in [n for n in sys.modules if n.split(".")[0] in ("torchvision", "timm")]:
-        del sys.modules[name]
-    lib = torch.library.Library("torchvision", "FRAGMENT")
-    lib.define("nms(Tensor dets, Tensor scores, float iou_threshold) -> Tensor")
-    lib.define("qnms(Tensor qdets, Tensor scores, float iou_threshold) -> Tensor")
-    _TORCHVISION_SHIM = lib  # keep the library object alive
-    import timm
-
-    return timm
+    """Import timm, which imports torchvision, beside the CPU torch (:mod:`occbench.torch_compat` says why)."""
+    return import_beside_cpu_torch("timm")
 
 
 @dataclass(frozen=True)

@@ -14,7 +14,7 @@ from typing import Any
 import click
 
 from occbench import __version__
-from occbench.errors import OccbenchError
+from occbench.errors import OccbenchError, printable
 
 #: modules that add commands; each defines ``register(cli: click.Group, data: click.Group) -> None``
 COMMAND_MODULES: tuple[str, ...] = (
@@ -23,14 +23,16 @@ COMMAND_MODULES: tuple[str, ...] = (
     "occbench.cli.synth_cmd",
     "occbench.cli.baseline_cmd",
     "occbench.cli.leaderboard_cmd",
+    "occbench.cli.submit_cmd",
     "occbench.cli.stats_cmd",
 )
 
 
 def report_error(exc: OccbenchError) -> None:
-    """Print every problem of ``exc`` as one line on stderr."""
+    """Print every problem of ``exc`` as one line on stderr (control characters escaped: a name taken from a
+    file can never start a line of its own, :func:`occbench.errors.printable`)."""
     for line in exc.problems:
-        click.echo(f"error: {line}", err=True)
+        click.echo(f"error: {printable(line)}", err=True)
 
 
 class OccbenchGroup(click.Group):

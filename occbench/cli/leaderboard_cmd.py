@@ -10,8 +10,19 @@ from pathlib import Path
 
 import click
 
-from occbench.errors import ResultError
+from occbench.errors import ResultError, UsageError
 from occbench.io_utils import atomic_write_text
+
+
+def _parse_data_roots(pairs: tuple[str, ...]) -> dict[str, Path]:
+    """``("synth-occscannet=/data/x", ...)`` -> ``{dataset: Path}`` (UsageError naming a malformed pair)."""
+    roots: dict[str, Path] = {}
+    for pair in pairs:
+        name, sep, path = pair.partition("=")
+        if not sep or not name or not path:
+            raise UsageError(f"--data-root {pair!r}: expected DATASET=PATH, e.g. occscannet=/data/OccScanNet")
+        roots[name] = Path(path)
+    return roots
 
 
 def register(cli: click.Group, data: click.Group) -> None:
@@ -25,37 +36,63 @@ def register(cli: click.Group, data: click.Group) -> None:
     @leaderboard.command("render")
     @click.option("--submissions", "submissions_dir", type=click.Path(path_type=Path), default=Path("submissions"),
                   show_default=True, help="Folder of submissions/<slug>/meta.json entries.")
-    @click.option("--out", type=click.Path(dir_okay=False, path_type=Path), default=Path("LEADERBOARD.md"),
+    @click.option("--out", type=click.Path(path_type=Path), default=Path("LEADERBOARD.md"),
                   show_default=True, help="Markdown file to write (or to check).")
     @click.option("--check", is_flag=True,
                   help="Write nothing; exit 2 with one line per problem when the file is stale or an entry is "
                        "invalid (numbers not following from the confusion matrix, protocol changed, partial).")
-    def leaderboard_render(submissions_dir: Path, out: Path, check: bool) -> None:
+    @click.option("--html", "html_dir", type=click.Path(file_okay=False, path_type=Path), default=None,
+                  help="Also write the static site here (index.html + a page per reproduced entry; the folder is "
+                       "replaced as a whole); with --check, also compare it page by page.")
+    @click.option("--data-root", "data_roots", multiple=True, metavar="DATASET=PATH",
+                  help="Ground truth of DATASET to check the entries' ground-truth digests against (repeatable; "
+                       "default: the dataset's root variable, or the generated synthetic default if it exists).")
+    def leaderboard_render(submissions_dir: Path, out: Path, check: bool, html_dir: Path | None = None,
+                           data_roots: tuple[str, ...] = ()) -> None:
         """Render the leaderboard markdown (generated, do not edit by hand).
 
         \b
         Example:
           occbench leaderboard render
+          occbench leaderboard render --html build/site   # and the static site
           occbench leaderboard render --check     # in CI
         """
         from occbench.leaderboard import build_leaderboard, check_leaderboard
 
+        roots = _parse_data_roots(data_roots)
         if check:
-            problems = check_leaderboard(submissions_dir, out)
+            problems = check_leaderboard(submissions_dir, out, data_roots=roots)
+            if html_dir is not None:
+                from occbench.leaderboard_html import check_site
+
+                problems += check_site(submissions_dir, html_dir, data_roots=roots)
             if problems:
                 raise ResultError(problems)
-            click.echo(f"{out}: up to date")
+            click.echo(f"{out}: up to date" + (f"; {html_dir}: up to date" if html_dir is not None else ""))
             return
-        atomic_write_text(out, build_leaderboard(submissions_dir))
+        from occbench.io_utils import check_output_path
+
+        check_output_path(out, input_dirs=[submissions_dir])
+        text = build_leaderboard(submissions_dir, data_roots=roots)
+        site = None
+        if html_dir is not None:
+            from occbench.leaderboard_html import build_site, check_site_dir, write_site
+
+            site = build_site(submissions_dir, data_roots=roots)  # all rendered, folder checked, before any write
+            check_site_dir(html_dir, inputs=[submissions_dir, out])
+        atomic_write_text(out, text)
         click.echo(f"wrote {out}")
+        if site is not None and html_dir is not None:
+            write_site(site, html_dir, inputs=[submissions_dir, out])
+            click.echo(f"wrote {html_dir} ({len(site)} pages)")
 
     @cli.command("report")
     @click.argument("results", nargs=-1, required=True, type=click.Path(dir_okay=False, path_type=Path))
     @click.option("--format", "fmt", type=click.Choice(["markdown", "csv", "latex"]), default="markdown",
                   show_default=True)
-    @click.option("--out", type=click.Path(dir_okay=False, path_type=Path), default=None,
+    @click.option("--out", type=click.Path(path_type=Path), default=None,
                   help="Write the table here instead of standard output.")
-    @click.option("--plot-dir", type=click.Path(file_okay=False, path_type=Path), default=None,
+    @click.option("--plot-dir", type=click.Path(path_type=Path), default=None,
                   help="Also write PNG plots here: per-class bars and, with several training fractions, the "
                        "data-scaling curve.")
     @click.option("--allow-mixed", is_flag=True,
@@ -70,7 +107,14 @@ def register(cli: click.Group, data: click.Group) -> None:
           occbench report a/results.json b/results.json --format latex --out table.tex --plot-dir plots
         """
         from occbench import report as rep
+        from occbench.io_utils import check_output_dir, check_output_path, check_output_paths
 
+        if out is not None:
+            check_output_path(out, inputs=results)
+        if plot_dir is not None:
+            check_output_dir(plot_dir, inputs=results, label="--plot-dir")
+            check_output_paths([plot_dir / name for name in rep.PLOT_FILES], inputs=[*results, *([out] if out else [])],
+                               label="--plot-dir")
         entries = rep.load_report_entries(list(results))
         table = rep.comparison_table(entries, fmt=fmt, allow_mixed=allow_mixed)
         if out is None:
@@ -83,16 +127,19 @@ def register(cli: click.Group, data: click.Group) -> None:
                 click.echo(f"wrote {path}")
 
     @cli.command("render")
-    @click.option("--pred", "pred_dir", type=click.Path(file_okay=False, path_type=Path), default=None,
-                  help="Prediction directory (one <frame_id>.npy per frame, the protocol's grid).")
+    @click.option("--pred", "pred_dir", type=click.Path(path_type=Path), default=None,
+                  help="Submission, any layout `occbench eval` accepts (directory of per-frame files, one .h5, "
+                       "official pickles).")
     @click.option("--frame", "frame_id", required=True, help="Frame id, e.g. scene0000_00/00000.")
-    @click.option("--out", type=click.Path(dir_okay=False, path_type=Path), required=True, help="PNG to write.")
-    @click.option("--dataset", default="synth-occscannet", show_default=True)
+    @click.option("--out", type=click.Path(path_type=Path), required=True, help="PNG to write.")
+    @click.option("--dataset", default=None,
+                  help="Dataset name (default: guessed from --pred as `occbench eval` does; synth-occscannet "
+                       "without --pred).")
     @click.option("--protocol", "protocol_name", default=None, help="Default: the dataset's default protocol.")
     @click.option("--data-root", type=click.Path(file_okay=False, path_type=Path), default=None,
                   help="Ground-truth root (default: the dataset's environment variable, or the synthetic cache).")
     @click.option("--show-ceiling", is_flag=True, help="Draw the ceiling class too (it hides the room from above).")
-    def render(pred_dir: Path | None, frame_id: str, out: Path, dataset: str, protocol_name: str | None,
+    def render(pred_dir: Path | None, frame_id: str, out: Path, dataset: str | None, protocol_name: str | None,
                data_root: Path | None, show_ceiling: bool) -> None:
         """Input image, prediction and ground truth side by side as 3D voxel views (paper colours).
 
@@ -101,10 +148,20 @@ def register(cli: click.Group, data: click.Group) -> None:
           occbench render --pred preds/ --frame scene0000_00/00000 --out frame.png
         """
         from occbench import render as rnd
+        from occbench.cli.eval_cmd import submission_inputs
+        from occbench.datasets import resolve_root
+        from occbench.evaluate import DatasetChoice, guess_dataset
+        from occbench.io_utils import atomic_write_bytes, check_output_path
+        from occbench.submission import open_submission
 
-        png = rnd.render_frame_png(dataset=dataset, frame_id=frame_id, pred_dir=pred_dir,
+        sub = open_submission(pred_dir) if pred_dir is not None else None
+        choice = guess_dataset(sub, dataset) if sub is not None else DatasetChoice(dataset or "synth-occscannet")
+        files, folders = submission_inputs(sub) if sub is not None else ([], [])
+        gt_root = resolve_root(choice.name, data_root, generate=False)
+        check_output_path(out, inputs=files, input_dirs=folders + ([gt_root] if gt_root is not None else []))
+        if choice.note():
+            click.echo(f"note: {choice.note()}", err=True)
+        png = rnd.render_frame_png(dataset=choice.name, frame_id=frame_id, pred_dir=sub,
                                    data_root=data_root, protocol_name=protocol_name, show_ceiling=show_ceiling)
-        from occbench.io_utils import atomic_write_bytes
-
         atomic_write_bytes(out, png)
         click.echo(f"wrote {out}")

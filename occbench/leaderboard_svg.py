@@ -1,0 +1,210 @@
+"""Inline SVG charts of the leaderboard site: per-class IoU bars, a confusion-matrix heatmap, data scaling.
+
+Drawn as SVG text by hand rather than with matplotlib: the output is a pure function of the numbers (no ids,
+dates or font metrics that change between matplotlib versions), so ``occbench leaderboard render --html
+--check`` can compare pages byte for byte on any machine. Every label is HTML-escaped. Coordinates are
+written with one decimal, colours as ``#rrggbb``.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from html import escape
+
+import numpy as np
+
+from occbench.labels import CLASS_COLORS, CLASS_NAMES
+
+#: line colours of the data-scaling plot, one per method (colour-blind-safe, as report.py's plots)
+SERIES_COLOURS: tuple[str, ...] = ("#4c72b0", "#dd8452", "#55a868", "#c44e52", "#8172b3", "#937860")
+
+
+def _f(x: float) -> str:
+    """A coordinate with one decimal, without a trailing ``.0`` (smaller, still deterministic)."""
+    text = f"{x:.1f}"
+    return text[:-2] if text.endswith(".0") else text
+
+
+def hex_colour(rgb: tuple[int, int, int]) -> str:
+    """``(r, g, b)`` -> ``#rrggbb``."""
+    return "#{:02x}{:02x}{:02x}".format(*rgb)
+
+
+def class_colour(name: str) -> str:
+    """The ISO paper's colour of a class (``occbench.labels.CLASS_COLORS``)."""
+    return hex_colour(CLASS_COLORS[CLASS_NAMES.index(name)])
+
+
+def _text(x: float, y: float, text: str, *, size: int = 11, anchor: str = "middle", extra: str = "") -> str:
+    return (f'<text x="{_f(x)}" y="{_f(y)}" font-size="{size}" text-anchor="{anchor}"{extra}>'
+            f"{escape(text)}</text>")
+
+
+def per_class_bars_svg(values: dict[str, float], *, title: str, miou: float | None = None) -> str:
+    """Bars of per-class IoU in % (0..100), one per class in the class's paper colour, value on top.
+
+    ``values`` maps class name -> IoU in %; ``miou`` (in %) adds a dashed mIoU line across the bars.
+    """
+    names = list(values)
+    width, height = 640, 300
+    left, right, top, bottom = 44, 12, 28, 72
+    plot_w, plot_h = width - left - right, height - top - bottom
+    step = plot_w / max(1, len(names))
+
+    def y_of(v: float) -> float:
+        return top + plot_h * (1.0 - max(0.0, min(100.0, v)) / 100.0)
+
+    parts = [f'<svg xmlns="http://www.w3.org/2000/svg" class="chart" viewBox="0 0 {width} {height}" '
+             f'width="{width}" height="{height}" role="img" aria-label="{escape(title)}">',
+             _text(width / 2, 16, title, size=13, extra=' font-weight="bold"')]
+    for tick in range(0, 101, 20):
+        y = y_of(tick)
+        parts.append(f'<line x1="{left}" y1="{_f(y)}" x2="{width - right}" y2="{_f(y)}" stroke="#ddd"/>')
+        parts.append(_text(left - 6, y + 4, str(tick), size=10, anchor="end"))
+    parts.append(_text(12, top + plot_h / 2, "IoU (%)", size=11,
+                       extra=f' transform="rotate(-90 12 {_f(top + plot_h / 2)})"'))
+    for i, name in enumerate(names):
+        v = values[name]
+        x = left + step * i + step * 0.15
+        y = y_of(v)
+        parts.append(f'<rect x="{_f(x)}" y="{_f(y)}" width="{_f(step * 0.7)}" height="{_f(top + plot_h - y)}" '
+                     f'fill="{class_colour(name) if name in CLASS_NAMES else "#888888"}" stroke="#555" '
+                     f'stroke-width="0.5"><title>{escape(name)}: {v:.2f} %</title></rect>')
+        parts.append(_text(x + step * 0.35, y - 3, f"{v:.1f}", size=9))
+        lx, ly = x + step * 0.35, top + plot_h + 10
+        parts.append(_text(lx, ly, name, size=10, anchor="end",
+                           extra=f' transform="rotate(-40 {_f(lx)} {_f(ly)})"'))
+    if miou is not None:
+        y = y_of(miou)
+        parts.append(f'<line x1="{left}" y1="{_f(y)}" x2="{width - right}" y2="{_f(y)}" stroke="#222" '
+                     f'stroke-dasharray="5 3"/>')
+        # the legend of the dashed line sits in the top-right corner, clear of the bars' value labels
+        lx = width - right - 110
+        parts.append(f'<line x1="{lx}" y1="{top + 8}" x2="{lx + 22}" y2="{top + 8}" stroke="#222" '
+                     f'stroke-dasharray="5 3"/>')
+        parts.append(_text(lx + 28, top + 12, f"mIoU {miou:.2f}", size=10, anchor="start"))
+    parts.append(f'<line x1="{left}" y1="{top + plot_h}" x2="{width - right}" y2="{top + plot_h}" stroke="#333"/>')
+    parts.append("</svg>")
+    return "\n".join(parts)
+
+
+def _blue(fraction: float) -> str:
+    """White (0) to dark blue (1), linear in RGB."""
+    f = max(0.0, min(1.0, fraction))
+    low, high = (255, 255, 255), (8, 48, 107)
+    return hex_colour(tuple(round(a + (b - a) * f) for a, b in zip(low, high, strict=True)))  # type: ignore[arg-type]
+
+
+def confusion_heatmap_svg(cm: np.ndarray | Sequence[Sequence[int]], class_names: Sequence[str], *,
+                          title: str) -> str:
+    """Row-normalised confusion matrix: cell (g, p) = % of the voxels of ground-truth class g predicted as p.
+
+    Rows = ground truth, columns = prediction (as the result schema's ``confusion_matrix``); each cell's
+    tooltip gives the voxel count. Rows without ground-truth voxels are drawn grey ("absent").
+    """
+    m = np.asarray(cm, dtype=np.int64)
+    n = m.shape[0]
+    cell = 34
+    left, top = 96, 40
+    size_w, size_h = left + n * cell + 16, top + n * cell + 92
+    parts = [f'<svg xmlns="http://www.w3.org/2000/svg" class="chart" viewBox="0 0 {size_w} {size_h}" '
+             f'width="{size_w}" height="{size_h}" role="img" aria-label="{escape(title)}">',
+             _text(size_w / 2, 16, title, size=13, extra=' font-weight="bold"'),
+             _text(left + n * cell / 2, 32, "predicted class (columns)", size=10)]
+    for g in range(n):
+        total = int(m[g].sum())
+        y = top + g * cell
+        parts.append(_text(left - 6, y + cell / 2 + 4, class_names[g], size=10, anchor="end"))
+        for p in range(n):
+            x = left + p * cell
+            count = int(m[g, p])
+            if total == 0:
+                fill, label, tip = "#e6e6e6", "", f"GT {class_names[g]}: absent"
+            else:
+                share = count / total
+                fill = _blue(share)
+                label = f"{100 * share:.0f}" if count else ""
+                tip = f"GT {class_names[g]} -> predicted {class_names[p]}: {count} voxels ({100 * share:.2f} %)"
+            stroke = ' stroke="#000" stroke-width="1.5"' if g == p else ' stroke="#fff" stroke-width="0.5"'
+            parts.append(f'<rect x="{x}" y="{y}" width="{cell}" height="{cell}" fill="{fill}"{stroke}>'
+                         f"<title>{escape(tip)}</title></rect>")
+            if label:
+                colour = "#fff" if total and count / total > 0.55 else "#111"
+                parts.append(_text(x + cell / 2, y + cell / 2 + 4, label, size=10, extra=f' fill="{colour}"'))
+    for p in range(n):
+        lx, ly = left + p * cell + cell / 2, top + n * cell + 8
+        parts.append(_text(lx, ly, class_names[p], size=10, anchor="end",
+                           extra=f' transform="rotate(-50 {_f(lx)} {_f(ly)})"'))
+    parts.append(_text(10, top + n * cell / 2, "ground truth (rows)", size=10,
+                       extra=f' transform="rotate(-90 10 {_f(top + n * cell / 2)})"'))
+    parts.append("</svg>")
+    return "\n".join(parts)
+
+
+def data_scaling_svg(series: dict[str, list[tuple[float, float | None, float]]], *, title: str) -> str:
+    """Training fraction (log scale) against mIoU (solid) and IoU (dashed), one colour per method.
+
+    ``series`` maps a label -> ``[(fraction in (0, 1], IoU % or None, mIoU %), ...]`` sorted by fraction.
+    """
+    width, height = 820, 330
+    left, right, top, bottom = 48, 330, 28, 48
+    plot_w, plot_h = width - left - right, height - top - bottom
+    fractions = sorted({f for points in series.values() for f, _, _ in points})
+    lo, hi = math.log10(min(fractions)), math.log10(max(fractions))
+    if hi - lo < 1e-9:
+        lo, hi = lo - 0.5, hi + 0.5
+    pad = 0.06 * (hi - lo)
+    # the y axis ends at the next multiple of 10 above the best score (at most 100), so low curves stay legible
+    best = max((v for points in series.values() for _, u, m in points for v in (u, m) if v is not None), default=0.0)
+    y_max = min(100.0, 10.0 * math.floor(best / 10.0) + 10.0)
+    y_step = 20 if y_max > 50 else (10 if y_max > 20 else 5)
+
+    def x_of(f: float) -> float:
+        return left + plot_w * (math.log10(f) - lo + pad) / (hi - lo + 2 * pad)
+
+    def y_of(v: float) -> float:
+        return top + plot_h * (1.0 - max(0.0, min(y_max, v)) / y_max)
+
+    parts = [f'<svg xmlns="http://www.w3.org/2000/svg" class="chart" viewBox="0 0 {width} {height}" '
+             f'width="{width}" height="{height}" role="img" aria-label="{escape(title)}">',
+             _text(left, 16, title, size=13, anchor="start", extra=' font-weight="bold"')]
+    for tick in range(0, int(y_max) + 1, y_step):
+        y = y_of(tick)
+        parts.append(f'<line x1="{left}" y1="{_f(y)}" x2="{left + plot_w}" y2="{_f(y)}" stroke="#ddd"/>')
+        parts.append(_text(left - 6, y + 4, str(tick), size=10, anchor="end"))
+    for f in fractions:
+        x = x_of(f)
+        parts.append(f'<line x1="{_f(x)}" y1="{top}" x2="{_f(x)}" y2="{top + plot_h}" stroke="#eee"/>')
+        parts.append(_text(x, top + plot_h + 16, f"{100 * f:g} %", size=10))
+    parts.append(_text(left + plot_w / 2, height - 8, "training data (% of the train split, log scale)", size=11))
+    parts.append(_text(12, top + plot_h / 2, "score (%)", size=11,
+                       extra=f' transform="rotate(-90 12 {_f(top + plot_h / 2)})"'))
+    parts.append(f'<rect x="{left}" y="{top}" width="{plot_w}" height="{plot_h}" fill="none" stroke="#333"/>')
+    legend_y = top + 6
+    for i, (label, points) in enumerate(series.items()):
+        colour = SERIES_COLOURS[i % len(SERIES_COLOURS)]
+        for key, dash, marker in (("miou", "", "circle"), ("iou", ' stroke-dasharray="6 4"', "square")):
+            pts = [(x_of(f), y_of(m if key == "miou" else u)) for f, u, m in points
+                   if (m if key == "miou" else u) is not None]
+            if not pts:
+                continue
+            path = " ".join(f"{_f(x)},{_f(y)}" for x, y in pts)
+            parts.append(f'<polyline points="{path}" fill="none" stroke="{colour}" stroke-width="2"{dash}/>')
+            for (x, y), (f, u, m) in zip(pts, [p for p in points if (p[2] if key == "miou" else p[1]) is not None],
+                                         strict=True):
+                value = m if key == "miou" else u
+                tip = f"{label}, {100 * f:g} % data: {'mIoU' if key == 'miou' else 'IoU'} {value:.2f}"
+                shape = (f'<circle cx="{_f(x)}" cy="{_f(y)}" r="4" fill="{colour}">' if marker == "circle" else
+                         f'<rect x="{_f(x - 3.5)}" y="{_f(y - 3.5)}" width="7" height="7" fill="#fff" '
+                         f'stroke="{colour}" stroke-width="2">')
+                parts.append(f"{shape}<title>{escape(tip)}</title></{marker if marker == 'circle' else 'rect'}>")
+            lx = left + plot_w + 14
+            parts.append(f'<line x1="{lx}" y1="{_f(legend_y)}" x2="{lx + 22}" y2="{_f(legend_y)}" '
+                         f'stroke="{colour}" stroke-width="2"{dash}/>')
+            short = label if len(label) <= 48 else label[:47] + "…"
+            parts.append(_text(lx + 28, legend_y + 4, f"{short} {'mIoU' if key == 'miou' else 'IoU'}", size=10,
+                               anchor="start"))
+            legend_y += 16
+    parts.append("</svg>")
+    return "\n".join(parts)

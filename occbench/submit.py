@@ -1,0 +1,576 @@
+"""``occbench submit``: a new leaderboard entry ``submissions/<slug>/`` in one step, checked as CI checks it.
+
+Two kinds of entry (fields: :mod:`occbench.submission_meta`):
+
+* **reproduced** — from a result file written by ``occbench eval`` / ``run-baseline`` (or predictions the
+  CLI scores first, through :func:`occbench.evaluate.evaluate` like ``occbench eval``). ``dataset``,
+  ``split`` and ``protocol`` come from the result; the training fraction from its ``extra`` record when
+  there is one. Refused: an incomplete or sharded result, a protocol that is not one of the shipped
+  protocols (a result marked ``protocol.registered: false``, an unknown name, or an id / version / semantics
+  hash other than the shipped file's), numbers that do not follow from the confusion matrix
+  (:func:`occbench.leaderboard.check_result`, the same checks as ``leaderboard render --check``);
+* **reported** — the numbers a paper printed, kept as the decimal strings printed (``reported.json``);
+  paper and table reference are required, the protocol is a shipped name or none ("not stated").
+
+Pure part: :func:`prepare_reproduced` / :func:`prepare_reported` validate everything and return the files
+of the entry (:class:`EntryFiles`) or raise with every problem. Disk part: :func:`submit_entry` builds the
+folder in a temporary directory inside the submissions folder, swaps it into place (atomically, also with
+``replace``: :func:`occbench.io_utils.replace_dir`), re-renders LEADERBOARD.md (and a site directory when
+asked), then runs :func:`occbench.leaderboard.check_leaderboard` — the function behind
+``leaderboard render --check`` — and rolls everything back if it reports anything. :func:`changed_rows`
+is the small diff of table rows the CLI prints.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import re
+import shutil
+import tempfile
+from collections.abc import Iterable, Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from occbench.errors import OccbenchError, ResultError, SubmissionError, UsageError
+from occbench.leaderboard import CLASS_HEADERS, check_result
+from occbench.safe_json import loads_json
+from occbench.submission_meta import (
+    META_FILE,
+    REPORTED_FILE,
+    SEMANTIC_CLASSES,
+    parse_meta,
+    parse_reported,
+)
+
+#: an entry folder name: lowercase letters and digits in words joined by single '-', '_' or '.'
+SLUG_PATTERN = re.compile(r"^[a-z0-9]+(?:[-_.][a-z0-9]+)*$")
+SLUG_MAX = 64
+
+#: what ``none`` (any case) given for a nullable field means: null, or an empty list
+NONE_WORDS = frozenset({"none", "null", "-"})
+
+#: fields a submitter must give (prompted for on a terminal), by entry kind; ``none`` is an answer
+REQUIRED_FIELDS: dict[str, tuple[str, ...]] = {
+    "reproduced": ("method", "paper", "input_modality", "pretrained_depth_prior", "extra_data"),
+    "reported": ("method", "paper", "input_modality", "pretrained_depth_prior", "extra_data", "reported_in",
+                 "dataset", "split", "protocol"),
+}
+
+#: the question asked for each field, and the option that sets it
+FIELD_PROMPTS: dict[str, tuple[str, str]] = {
+    "method": ("Method name as shown in the table", "--method"),
+    "paper": ("Paper (title or arXiv id; 'none' if unpublished)", "--paper"),
+    "input_modality": ("Input at test time (rgb, rgb+predicted-depth, ...)", "--input-modality"),
+    "pretrained_depth_prior": ("Pretrained depth network used (e.g. Depth-Anything; 'none')", "--depth-prior"),
+    "extra_data": ("Training data or supervision beyond the train split, ';'-separated ('none')", "--extra-data"),
+    "reported_in": ("Where the numbers are printed (paper and table, e.g. 'ISO paper Table 2')", "--table"),
+    "dataset": ("Dataset (nyuv2, occscannet, ...)", "--dataset"),
+    "split": ("Evaluated split (test, val, ...)", "--split"),
+    "protocol": ("occbench protocol the numbers were measured with ('none' if the source does not say)",
+                 "--protocol"),
+}
+
+# a header of a scores CSV -> reported.json key: the keys, the class names, the table's abbreviations
+_SCORE_ALIASES: dict[str, str] = {
+    **{k: k for k in ("iou", "miou", "precision", "recall")}, "prec": "precision", "rec": "recall",
+    **{c: c for c in SEMANTIC_CLASSES}, **{h.lower(): c for c, h in CLASS_HEADERS.items()},
+}
+
+
+@dataclass(frozen=True)
+class EntryFiles:
+    """The files of one entry folder, ready to be written: ``{file name: bytes}``."""
+
+    slug: str
+    source: str
+    meta: dict[str, Any]
+    files: dict[str, bytes]
+    warnings: tuple[str, ...] = ()
+
+
+@dataclass
+class SubmitOutcome:
+    """What :func:`submit_entry` did."""
+
+    slug: str
+    folder: Path
+    replaced: bool
+    changed_rows: list[str] = field(default_factory=list)
+    site_pages: int | None = None
+
+
+# ------------------------------------------------------------------------------------------ names
+
+
+def slug_problems(slug: str) -> list[str]:
+    """Why ``slug`` cannot name an entry folder (empty list: it can)."""
+    if not SLUG_PATTERN.match(slug) or len(slug) > SLUG_MAX:
+        return [f"slug {slug!r} is not a safe entry name: lowercase letters and digits in words joined by single "
+                f"'-', '_' or '.', at most {SLUG_MAX} characters (e.g. nyuv2-my-method)"]
+    return []
+
+
+def derive_slug(dataset: str, method: str, training_fraction: float = 1.0) -> str:
+    """``<dataset>-<method words>[-<pct>pct]``, lowercased, e.g. ``nyuv2-iso`` or ``synth-occscannet-iso-10pct``."""
+    words = re.sub(r"[^a-z0-9]+", "-", f"{dataset}-{method}".lower()).strip("-")
+    suffix = f"-{100.0 * training_fraction:g}pct".replace(".", "p") if training_fraction < 1.0 else ""
+    return (words[: SLUG_MAX - len(suffix)].rstrip("-") + suffix) or "entry"
+
+
+def is_none(value: str) -> bool:
+    """True for the words that mean "none" in a nullable field."""
+    return value.strip().lower() in NONE_WORDS
+
+
+def missing_fields(source: str, given: Mapping[str, Any]) -> list[str]:
+    """The required fields (:data:`REQUIRED_FIELDS`) of a ``source`` entry absent from ``given``."""
+    return [name for name in REQUIRED_FIELDS[source] if given.get(name) is None]
+
+
+def missing_message(source: str, missing: Sequence[str]) -> list[str]:
+    """One line per missing field, naming its option (for a non-interactive run)."""
+    return [f"missing {FIELD_PROMPTS[name][1]} ({FIELD_PROMPTS[name][0]}); standard input is not a terminal, so "
+            "nothing is asked" for name in missing]
+
+
+# ----------------------------------------------------------------------------------------- fields
+
+
+def _nullable(value: str | None) -> str | None:
+    if value is None or is_none(value):
+        return None
+    return value.strip()
+
+
+def _list_field(values: Iterable[str] | None) -> list[str]:
+    items = [v.strip() for v in (values or ()) if v.strip()]
+    return [] if len(items) == 1 and is_none(items[0]) else items
+
+
+def _common_meta(given: Mapping[str, Any], problems: list[str]) -> dict[str, Any]:
+    """The descriptive meta.json fields shared by both kinds of entry, from the submitter's answers."""
+    year = given.get("year")
+    if isinstance(year, str):
+        year = None if is_none(year) else year
+        if year is not None:
+            try:
+                year = int(year)
+            except ValueError:
+                problems.append(f"--year {year!r}: not a year")
+                year = None
+    extra = given.get("extra_data")
+    if isinstance(extra, str):
+        extra = extra.split(";")
+    return {
+        "method": str(given.get("method") or "").strip(),
+        "paper": _nullable(given.get("paper")),
+        "venue": _nullable(given.get("venue")),
+        "year": year,
+        "code_url": _nullable(given.get("code_url")),
+        "input_modality": str(given.get("input_modality") or "").strip(),
+        "pretrained_depth_prior": _nullable(given.get("pretrained_depth_prior")),
+        "extra_data": _list_field(extra),
+    }
+
+
+def _optional_meta(given: Mapping[str, Any]) -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    if given.get("floor"):
+        out["floor"] = True
+    for key in ("cited_in_mixed_tables", "flags", "notes"):
+        items = _list_field(given.get(key))
+        if items:
+            out[key] = items
+    return out
+
+
+def _dump_json(data: Any) -> bytes:
+    return (json.dumps(data, indent=2, ensure_ascii=False) + "\n").encode("utf-8")
+
+
+def _check_meta(meta: dict[str, Any], slug: str, problems: list[str]) -> Any:
+    """Validate ``meta`` with the leaderboard's own parser, as if it were ``submissions/<slug>/meta.json``."""
+    try:
+        return parse_meta(meta, Path("submissions") / slug / META_FILE)
+    except SubmissionError as exc:
+        problems.extend(exc.problems)
+        return None
+
+
+# ------------------------------------------------------------------------------------ reproduced
+
+
+def recorded_training_fraction(result: Mapping[str, Any]) -> float | None:
+    """The training fraction a result records (``extra.run.train_fraction`` from ``run-baseline``, or
+    ``extra.train_fraction``), or None."""
+    extra = result.get("extra") if isinstance(result.get("extra"), dict) else {}
+    run = extra.get("run") if isinstance(extra.get("run"), dict) else {}
+    value = run.get("train_fraction", extra.get("train_fraction"))
+    return float(value) if isinstance(value, (int, float)) and not isinstance(value, bool) else None
+
+
+def protocol_registration_problems(result: Mapping[str, Any], origin: str) -> list[str]:
+    """Problems when a result was not scored under a protocol shipped with this occbench.
+
+    Unregistered: ``protocol.registered`` is false (``occbench eval --protocol path.json``), the name is not a
+    shipped protocol, or its id / version differ from the shipped file's (the semantics hash is compared by
+    :func:`occbench.leaderboard.check_result`).
+    """
+    from occbench.protocol import list_protocols, load_protocol
+
+    info = result.get("protocol") if isinstance(result.get("protocol"), dict) else {}
+    name = info.get("name")
+    if info.get("registered") is False:
+        return [f"{origin}: scored under an unregistered protocol ({name!r}, from a protocol file); only results "
+                "of the protocols shipped with occbench can be submitted (`occbench list protocols`)"]
+    if name not in list_protocols():
+        return [f"{origin}: protocol {name!r} is not a registered protocol (known: {', '.join(list_protocols())})"]
+    shipped = load_protocol(str(name))
+    problems = []
+    if info.get("id") != shipped.id:
+        problems.append(f"{origin}: protocol id {info.get('id')!r} is not the registered {name!r} protocol's "
+                        f"id {shipped.id!r}")
+    if info.get("version") != shipped.version:
+        problems.append(f"{origin}: protocol version {info.get('version')!r} is not the registered {name!r} "
+                        f"protocol's version {shipped.version}; re-evaluate")
+    return problems
+
+
+def _result_disagreements(result: Mapping[str, Any], given: Mapping[str, Any], origin: str) -> list[str]:
+    """``--dataset`` / ``--split`` / ``--protocol`` given next to a result must say what the result says."""
+    from occbench.protocol import list_protocols, load_protocol
+
+    proto = result.get("protocol") if isinstance(result.get("protocol"), dict) else {}
+    problems = []
+    if given.get("dataset") is not None and given["dataset"] != result.get("dataset"):
+        problems.append(f"{origin}: scored on dataset {result.get('dataset')!r}, not --dataset {given['dataset']!r}")
+    if given.get("protocol") is not None and given["protocol"] != proto.get("name"):
+        problems.append(f"{origin}: scored under protocol {proto.get('name')!r}, not --protocol {given['protocol']!r}")
+    split = given.get("split")
+    if split is not None:
+        name = proto.get("name")
+        aliases = load_protocol(str(name)).split_aliases if name in list_protocols() else {}
+        if aliases.get(split, split) != result.get("split"):
+            problems.append(f"{origin}: scored on split {result.get('split')!r}, not --split {split!r}")
+    return problems
+
+
+def prepare_reproduced(result: dict[str, Any], origin: str, given: Mapping[str, Any], *,
+                       slug: str | None = None) -> EntryFiles:
+    """Validate a reproduced entry: the result (complete, unsharded, registered protocol, numbers following
+    from its confusion matrix) and the submitter's fields; return its files (meta.json + results.json).
+
+    ``given`` holds the meta.json fields (``method``, ``paper``, ... as :data:`FIELD_PROMPTS`; nullable ones
+    as text, ``none`` = null), plus optional ``training_data_fraction``, ``floor``, ``flags``, ``notes``,
+    ``cited_in_mixed_tables``.
+
+    Raises:
+        SubmissionError: every problem found, one line each.
+    """
+    from occbench.results import dumps_result
+
+    problems = [f"missing {FIELD_PROMPTS[n][1]}" for n in missing_fields("reproduced", given)]
+    meta = _common_meta(given, problems)
+    proto = result.get("protocol") if isinstance(result.get("protocol"), dict) else {}
+    problems.extend(_result_disagreements(result, given, origin))
+    recorded = recorded_training_fraction(result)
+    fraction = given.get("training_data_fraction")
+    if fraction is None:
+        fraction = recorded if recorded is not None else 1.0
+    elif recorded is not None and abs(float(fraction) - recorded) > 1e-12:
+        problems.append(f"{origin}: the result records a training fraction of {recorded:g} (extra), but "
+                        f"--training-fraction is {float(fraction):g}")
+    meta.update({"training_data_fraction": float(fraction), "protocol": proto.get("name"),
+                 "protocol_verified": True, "dataset": result.get("dataset"), "split": result.get("split"),
+                 "source": "reproduced", **_optional_meta(given)})
+    slug = slug or derive_slug(str(meta["dataset"]), meta["method"] or "entry", float(fraction))
+    problems.extend(slug_problems(slug))
+    registration = protocol_registration_problems(result, origin)
+    problems.extend(registration)
+    parsed = _check_meta(meta, slug, problems)
+    if parsed is not None and not registration:
+        problems.extend(check_result(result, parsed, origin))
+    if problems:
+        raise SubmissionError(problems)
+    return EntryFiles(slug=slug, source="reproduced", meta=meta,
+                      files={META_FILE: _dump_json(meta), "results.json": dumps_result(result).encode("utf-8")})
+
+
+# -------------------------------------------------------------------------------------- reported
+
+
+def parse_scores_text(text: str, origin: str) -> dict[str, Any]:
+    """A small scores file -> the ``reported.json`` dict (values kept as the text printed).
+
+    JSON: the ``reported.json`` object itself (``{"iou": "47.11", "miou": "31.25", "per_class_iou": {...}}``).
+    CSV: a header line and one line of values; headers are ``iou``, ``miou``, ``precision``, ``recall`` and
+    the class names or the table's abbreviations (``ceil.``, ``win.``, ``furn.``, ``objs.``), any case.
+
+    Raises:
+        SubmissionError: not JSON / CSV of that shape, unknown or repeated columns.
+    """
+    stripped = text.strip()
+    if stripped.startswith("{"):
+        data = loads_json(stripped, origin, SubmissionError, problem="not readable JSON")
+        if not isinstance(data, dict):
+            raise SubmissionError(f"{origin}: must hold a JSON object")
+        return data
+    rows = [r for r in csv.reader(io.StringIO(stripped)) if any(cell.strip() for cell in r)]
+    if len(rows) != 2 or len(rows[0]) != len(rows[1]):
+        raise SubmissionError(f"{origin}: a scores CSV has one header line and one line of values, as many "
+                              "cells each")
+    problems: list[str] = []
+    values: dict[str, str] = {}
+    for head, cell in zip(rows[0], rows[1], strict=True):
+        key = _SCORE_ALIASES.get(head.strip().lower())
+        if key is None:
+            problems.append(f"{origin}: unknown column {head.strip()!r} (iou, miou, precision, recall, "
+                            f"{', '.join(SEMANTIC_CLASSES)})")
+        elif key in values:
+            problems.append(f"{origin}: column {head.strip()!r} given twice")
+        else:
+            values[key] = cell.strip()
+    if problems:
+        raise SubmissionError(problems)
+    return reported_values(values)
+
+
+def reported_values(values: Mapping[str, str | None]) -> dict[str, Any]:
+    """Flat ``{iou, miou, precision, recall, <class>: text}`` -> the ``reported.json`` dict (per-class
+    values nested under ``per_class_iou``; absent keys left out)."""
+    out: dict[str, Any] = {k: values[k] for k in ("iou", "miou", "precision", "recall") if values.get(k) is not None}
+    per_class = {c: values[c] for c in SEMANTIC_CLASSES if values.get(c) is not None}
+    if per_class:
+        out["per_class_iou"] = per_class
+    return out
+
+
+def prepare_reported(scores: dict[str, Any], given: Mapping[str, Any], *, slug: str | None = None,
+                     origin: str = "scores") -> EntryFiles:
+    """Validate a reported entry (the submitter's fields and the printed scores); return its files
+    (meta.json + reported.json).
+
+    ``scores`` is the ``reported.json`` dict (:func:`parse_scores_text`, :func:`reported_values`). The paper
+    and ``reported_in`` (paper and table) are required; ``protocol`` is a shipped protocol name or None (not
+    stated, then unranked); ``protocol_verified`` (default True when a protocol is named) False marks a
+    protocol that is assumed. With a protocol, the dataset must be its dataset and the split one of its
+    splits (aliases resolved).
+
+    Raises:
+        SubmissionError: every problem found, one line each.
+    """
+    from occbench.datasets import list_datasets
+    from occbench.protocol import list_protocols, load_protocol
+
+    problems = [f"missing {FIELD_PROMPTS[n][1]}" for n in missing_fields("reported", given)]
+    meta = _common_meta(given, problems)
+    if given.get("paper") is not None and meta["paper"] is None:
+        problems.append("--paper: a reported entry names the paper its numbers come from")
+    dataset = str(given.get("dataset") or "").strip()
+    split = str(given.get("split") or "").strip()
+    protocol = _nullable(given.get("protocol"))
+    if dataset and dataset not in list_datasets():
+        problems.append(f"--dataset {dataset!r} is not a registered dataset (known: {', '.join(list_datasets())})")
+    if protocol is not None:
+        if protocol not in list_protocols():
+            problems.append(f"--protocol {protocol!r} is not a registered protocol (known: "
+                            f"{', '.join(list_protocols())}; 'none' when the source does not state one)")
+        else:
+            shipped = load_protocol(protocol)
+            if dataset and shipped.dataset != dataset:
+                problems.append(f"--protocol {protocol!r} scores dataset {shipped.dataset!r}, not {dataset!r}")
+            if split:
+                try:
+                    split = shipped.split_aliases.get(split, split)
+                    shipped.resolve_split(split)
+                except OccbenchError as exc:
+                    problems.extend(exc.problems)
+    verified = bool(given.get("protocol_verified", True)) and protocol is not None
+    fraction = float(given.get("training_data_fraction") or 1.0)
+    meta.update({"training_data_fraction": fraction, "protocol": protocol, "protocol_verified": verified,
+                 "dataset": dataset, "split": split, "source": "reported",
+                 "reported_in": _nullable(given.get("reported_in")), **_optional_meta(given)})
+    slug = slug or derive_slug(dataset or "entry", meta["method"] or "entry", fraction)
+    problems.extend(slug_problems(slug))
+    _check_meta(meta, slug, problems)
+    warnings: list[str] = []
+    try:
+        parsed = parse_reported(scores, Path(origin))
+    except SubmissionError as exc:
+        problems.extend(exc.problems)
+    else:
+        from occbench.leaderboard import consistency_gap
+
+        gap = consistency_gap(parsed)
+        if gap is not None and abs(gap[0]) > gap[1] + 1e-9:
+            warnings.append(f"the printed mIoU {parsed.miou.text} is not the mean of the printed per-class values "
+                            f"(gap {gap[0]:+.3f}, rounding allows {gap[1]:.3f}); the row will be flagged ⚠ — check "
+                            "the transcription")
+    if problems:
+        raise SubmissionError(problems)
+    return EntryFiles(slug=slug, source="reported", meta=meta,
+                      files={META_FILE: _dump_json(meta), REPORTED_FILE: _dump_json(scores)},
+                      warnings=tuple(warnings))
+
+
+# ------------------------------------------------------------------------------------------ disk
+
+
+def _table_rows(markdown: str) -> list[tuple[str, str, str, str]]:
+    """``(section heading, rank, identity, row line)`` for every body row of every leaderboard table.
+
+    ``rank`` is the first cell of a ranked table (``""`` in tables without a rank column, e.g. data scaling);
+    ``identity`` is the row without its rank cell, so a row that only moved keeps its identity.
+    """
+    lines = markdown.splitlines()
+    out: list[tuple[str, str, str, str]] = []
+    heading = ""
+    ranked = False
+    separator = re.compile(r"^\|(?:-+\|)+$")
+    for i, line in enumerate(lines):
+        if line.startswith("#"):
+            heading = line
+        elif line.startswith("|") and not separator.match(line):
+            cells = [c.strip() for c in line.strip("|").split("|")]
+            if i + 1 < len(lines) and separator.match(lines[i + 1]):
+                ranked = cells[0] == "rank"  # a header row
+                continue
+            rank = cells[0] if ranked else ""
+            out.append((heading, rank, " | ".join(cells[1:] if ranked else cells), line))
+    return out
+
+
+def changed_rows(old_markdown: str, new_markdown: str) -> list[str]:
+    """The table rows that differ between two leaderboards, grouped under their section headings.
+
+    ``+ | row |`` a new row, ``- | row |`` a row gone (a changed row shows as both), and
+    ``~ method (source): rank a -> b`` a row that only moved. Empty when no row differs.
+    """
+    old_rows, new_rows = _table_rows(old_markdown), _table_rows(new_markdown)
+    out: list[str] = []
+    headings: list[str] = []
+    for heading, *_ in old_rows + new_rows:
+        if heading not in headings:
+            headings.append(heading)
+    for heading in headings:
+        old = {ident: (rank, line) for h, rank, ident, line in old_rows if h == heading}
+        new = {ident: (rank, line) for h, rank, ident, line in new_rows if h == heading}
+        lines = [f"- {old[k][1]}" for k in old if k not in new] + [f"+ {new[k][1]}" for k in new if k not in old]
+        for key in (k for k in new if k in old and old[k][0] != new[k][0]):
+            cells = key.split(" | ")
+            lines.append(f"~ {cells[0]} ({cells[1]}): rank {old[key][0]} -> {new[key][0]}")
+        if lines:
+            out.append(heading)
+            out.extend(lines)
+    return out
+
+
+def _disk_problems(entry: EntryFiles, subs: Path, leaderboard: Path, replace: bool,
+                   html_dir: Path | None) -> list[str]:
+    problems: list[str] = []
+    if not subs.is_dir():
+        return [f"{subs}: submissions directory not found"]
+    target = subs / entry.slug
+    if target.is_symlink() or (target.exists() and not target.is_dir()):
+        problems.append(f"{target}: exists and is not an entry folder")
+    elif target.exists() and not replace:
+        problems.append(f"{target}: an entry of this name exists; pass --replace to replace it, or choose another "
+                        "--slug")
+    try:
+        from occbench.io_utils import output_path_problems
+    except ImportError:  # older io_utils without the output-path checks
+        pass
+    else:
+        problems.extend(output_path_problems(leaderboard, input_dirs=[subs], label="--leaderboard"))
+    if html_dir is not None:
+        from occbench.leaderboard_html import site_dir_problems
+
+        problems.extend(site_dir_problems(html_dir, inputs=[subs, leaderboard]))
+    return problems
+
+
+def submit_entry(entry: EntryFiles, submissions_dir: str | Path, leaderboard: str | Path, *,
+                 replace: bool = False, html_dir: str | Path | None = None) -> SubmitOutcome:
+    """Write ``entry`` as ``<submissions_dir>/<slug>/``, re-render the leaderboard, and check it as CI does.
+
+    Steps: the folder is written in a temporary directory inside ``submissions_dir`` (nested one level
+    deeper, so that no reader takes it for an entry) and checked alone with the leaderboard's entry checks;
+    it is then renamed into place (with ``replace``, swapped with the old entry in one step); LEADERBOARD.md
+    (and ``html_dir``, when given) is re-rendered from all entries; finally
+    :func:`occbench.leaderboard.check_leaderboard` (``leaderboard render --check``) must report nothing.
+    Any failure restores the previous entry and LEADERBOARD.md.
+
+    Raises:
+        SubmissionError / UsageError / ResultError: every problem, one line each; nothing is changed then.
+    """
+    from occbench.io_utils import atomic_write_text, replace_dir
+    from occbench.leaderboard import check_leaderboard, collect_entries, render_leaderboard
+
+    subs, md = Path(submissions_dir), Path(leaderboard)
+    site_dir = Path(html_dir) if html_dir is not None else None
+    problems = _disk_problems(entry, subs, md, replace, site_dir)
+    if problems:
+        raise UsageError(problems)
+    target = subs / entry.slug
+    staging = Path(tempfile.mkdtemp(prefix=".occbench-submit-", dir=subs))
+    swapped = existed = False
+    old_md = md.read_text(encoding="utf-8") if md.is_file() else None
+    try:
+        folder = staging / entry.slug
+        folder.mkdir()
+        for name, data in entry.files.items():
+            (folder / name).write_bytes(data)
+        alone = collect_entries(staging)  # the same checks as --check, on the new entry alone
+        if alone.problems:
+            raise SubmissionError([p.replace(str(staging), str(subs)) for p in alone.problems])
+        existed = replace_dir(folder, target)
+        swapped = True
+        collected = collect_entries(subs)  # all entries with the new one: any problem refuses the submission
+        if collected.problems:
+            raise ResultError(collected.problems)
+        text = render_leaderboard(collected.rows, collected.comparisons)
+        site = None
+        if site_dir is not None:
+            from occbench.leaderboard_html import render_site
+
+            site = render_site(collected.rows, collected.comparisons)
+        atomic_write_text(md, text)
+        problems = check_leaderboard(subs, md)  # exactly what CI runs
+        if problems:
+            raise ResultError(problems)
+        pages = None
+        if site is not None and site_dir is not None:
+            from occbench.leaderboard_html import write_site
+
+            write_site(site, site_dir, inputs=[subs, md])
+            pages = len(site)
+    except BaseException:
+        if swapped:
+            if existed:
+                replace_dir(staging / entry.slug, target)  # the old entry back in place
+            else:
+                target.rename(staging / entry.slug)
+            if old_md is None:
+                md.unlink(missing_ok=True)
+            else:
+                atomic_write_text(md, old_md)
+            if site_dir is not None and site_dir.is_dir():
+                _rerender_site(subs, md, site_dir)
+        raise
+    finally:
+        shutil.rmtree(staging, ignore_errors=True)
+    return SubmitOutcome(slug=entry.slug, folder=target, replaced=existed,
+                         changed_rows=changed_rows(old_md or "", text), site_pages=pages)
+
+
+def _rerender_site(subs: Path, md: Path, site_dir: Path) -> None:
+    """After a rollback: the site rendered from the restored entries (best effort; --check reports the rest)."""
+    from occbench.leaderboard_html import build_site, write_site
+
+    try:
+        write_site(build_site(subs), site_dir, inputs=[subs, md])
+    except OccbenchError:
+        pass
