@@ -57,7 +57,7 @@ class PriorBaseline:
 
     def run(self, options: RunOptions) -> dict[str, Any]:
         """Count, predict, score; writes ``<out>/predictions`` and ``<out>/results.json``."""
-        from occbench.evaluate import evaluate
+        from occbench.evaluate import add_confidence_intervals, evaluate
         from occbench.results import write_result
         from occbench.submission import SubmissionWriter
         from occbench_baselines.common.runner import find_empty_frames, open_data, select_fraction
@@ -74,7 +74,8 @@ class PriorBaseline:
         train_ids = reader.frame_ids(protocol.resolve_split("train"))
         empty = set(find_empty_frames(reader, train_ids, None))
         usable = [f for f in train_ids if f not in empty]
-        chosen = select_fraction(usable, options.train_fraction, options.seed, reader.scene_of)
+        chosen = select_fraction(usable, options.train_fraction, options.seed, reader.scene_of,
+                                 getattr(options, "fraction_unit", "scene"))
         grid = tuple(reader.stored_grid)
         mode = voxel_mode((reader.load_target(f) for f in chosen), grid,  # type: ignore[arg-type]
                           unknown_as_empty=protocol.unknown_policy == "as_empty")
@@ -89,8 +90,11 @@ class PriorBaseline:
                 writer.add(fid, np.ascontiguousarray(pred))
         result = evaluate(pred_dir, split=eval_split.name, dataset=options.dataset, data_root=root,
                           protocols=protocol.name, partial=True)[0]
+        if len(set(result["per_frame"]["scene_ids"])) >= 2:  # scene-level intervals, as `occbench eval --ci`
+            add_confidence_intervals(result)
         result["extra"] = {"run": {"baseline": self.name, "dataset": options.dataset, "seed": options.seed,
-                                   "train_fraction": options.train_fraction},
+                                   "train_fraction": options.train_fraction,
+                                   "fraction_unit": getattr(options, "fraction_unit", "scene")},
                            "training": {"n_train_frames": len(chosen), "n_train_frames_available": len(train_ids),
                                         "empty_frames_skipped": len(empty)},
                            "data_root": str(root), "timings_s": {"total": round(time.perf_counter() - t0, 1)}}

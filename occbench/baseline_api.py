@@ -49,7 +49,7 @@ class RunOptions:
         dataset: dataset registry name (default ``synth-occscannet``, generated on first use).
         data_root: ground-truth root; None = the dataset's environment variable / synthetic default.
         preset: ``cpu`` (small, minutes on 2 cores) or ``paper`` (the published configuration).
-        train_fraction: fraction in (0, 1] of the training frames, a seeded deterministic subset.
+        train_fraction: fraction in (0, 1] of the training data, a seeded deterministic subset.
         epochs: number of training epochs; None = the preset's.
         weights: a checkpoint to load instead of training (``.ckpt`` with a ``state_dict``).
         out: output directory (``results.json``, ``predictions/``, ``checkpoints/``); None = the default
@@ -57,6 +57,10 @@ class RunOptions:
         device: ``cpu`` or ``cuda``.
         seed: the seed of every random choice (subset, initialisation, shuffling, augmentation).
         overrides: baseline-specific ``key -> value`` strings (``--set key=value``).
+        threads: intra-op threads (``--threads``); None = :mod:`occbench.threads` decides (environment
+            variables, else the cores actually free, re-evaluated during the run).
+        fraction_unit: what ``train_fraction`` counts: ``scene`` (a seeded subset of the training scenes,
+            all their frames) or ``frame`` (a seeded, scene-stratified subset of the frames).
     """
 
     dataset: str = "synth-occscannet"
@@ -69,6 +73,8 @@ class RunOptions:
     device: str = "cpu"
     seed: int = 0
     overrides: dict[str, str] = field(default_factory=dict)
+    threads: int | None = None
+    fraction_unit: str = "scene"
 
     def output_dir(self, baseline: str) -> Path:
         """``out`` if given, else ``runs/<baseline>-<dataset>-<preset>-seed<seed>`` (train fraction if < 1)."""
@@ -86,6 +92,10 @@ class RunOptions:
             problems.append(f"--epochs must be >= 0, got {self.epochs}")
         if self.device not in ("cpu", "cuda") and not self.device.startswith("cuda:"):
             problems.append(f"--device must be cpu or cuda, got {self.device!r}")
+        if self.fraction_unit not in ("scene", "frame"):
+            problems.append(f"--fraction-unit must be scene or frame, got {self.fraction_unit!r}")
+        if self.threads is not None and self.threads < 1:
+            problems.append(f"--threads must be >= 1, got {self.threads}")
         if self.weights is not None and not Path(self.weights).is_file():
             problems.append(f"{self.weights}: weights file not found")
         if problems:

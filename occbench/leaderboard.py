@@ -16,18 +16,23 @@ Rules (published-results.md §5-§6, protocols.md §4):
 * a reproduced row must come from a result whose numbers follow from its confusion matrix
   (:func:`occbench.results.verify_result`), whose protocol semantics hash equals the current protocol
   file's, which is complete (all expected frames, no shard) and, on a synthetic dataset, was scored on the
-  current generator version's default data; otherwise it is a problem, not a row.
+  current generator version's default data; otherwise it is a problem, not a row;
+* reproduced results of one dataset, protocol and frame list agree on their ground-truth digest
+  (``gt_digest``), which also matches the ground truth when it is here (:func:`ground_truth_problems`);
+* text from ``meta.json`` is escaped in the markdown (:func:`occbench.report.escape_markdown_cell`).
 """
 
 from __future__ import annotations
 
 from collections import defaultdict
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 from occbench.errors import OccbenchError, ResultError
 from occbench.protocol import Protocol, load_protocol
+from occbench.report import escape_markdown_cell
 from occbench.results import load_result, verify_result
 from occbench.submission_meta import (
     SEMANTIC_CLASSES,
@@ -74,6 +79,10 @@ class Collected:
 
     rows: list[Row] = field(default_factory=list)
     problems: list[str] = field(default_factory=list)
+    #: where the entries were read from (``comparisons.json`` lies there)
+    submissions_dir: Path | None = None
+    #: the paired comparisons of ``comparisons.json`` (:mod:`occbench.comparisons`), computed from the rows
+    comparisons: list[Any] = field(default_factory=list)
 
 
 def consistency_gap(reported: ReportedScores) -> tuple[float, float] | None:
@@ -112,12 +121,18 @@ def _reported_row(meta: SubmissionMeta, problems: list[str]) -> Row | None:
 def check_result(result: dict[str, Any], meta: SubmissionMeta, origin: str) -> list[str]:
     """Problems that keep a reproduced result off the leaderboard (empty list = fine).
 
-    Checks: numbers follow from the confusion matrix; protocol and dataset match the meta; the protocol
-    semantics hash equals the current protocol file's; the result is complete and not a shard.
+    Checks: numbers follow from the confusion matrix; the protocol is a registered one (not a
+    ``--protocol path.json`` file: ``protocol.registered`` is absent or true); protocol and dataset match the
+    meta; the protocol semantics hash equals the current protocol file's; the result is complete and not a
+    shard.
     """
     problems = list(verify_result(result, origin))
-    proto_info = result.get("protocol") or {}
+    proto_info = result.get("protocol") if isinstance(result.get("protocol"), dict) else {}
     name = proto_info.get("name")
+    if proto_info.get("registered", True) is not True:
+        # eval --protocol path.json: the rules came from a file, not from occbench's registry
+        problems.append(f"{origin}: scored with an unregistered protocol file; only registered protocols "
+                        "are ranked")
     if name != meta.protocol:
         problems.append(f"{origin}: protocol {name!r} differs from meta.json's {meta.protocol!r}")
     if result.get("dataset") != meta.dataset:
@@ -142,10 +157,11 @@ def check_result(result: dict[str, Any], meta: SubmissionMeta, origin: str) -> l
 def _synthetic_data_drift(result: dict[str, Any], origin: str) -> list[str]:
     """A problem when a result was scored on an older version of the default synthetic data.
 
-    The protocol fingerprint covers the scoring semantics and the frame ids, not the ground-truth content,
-    and a new synthetic generator version keeps the frame ids. ``run-baseline`` records the data root it
-    used (``extra.data_root``, ``<name>-v<version>-seed<seed>`` for the default data); it must be the
-    directory name the current generator uses. Results without that record are not checked here.
+    The protocol fingerprint covers the protocol and the frame ids, not the ground-truth content, and a new
+    synthetic generator version keeps the frame ids. ``run-baseline`` records the data root it used
+    (``extra.data_root``, ``<name>-v<version>-seed<seed>`` for the default data); it must be the directory
+    name the current generator uses. Results without that record are not checked here; schema-2 results
+    carry a ground-truth digest as well (:func:`ground_truth_problems`).
     """
     import re
 
@@ -183,9 +199,11 @@ def _reproduced_row(meta: SubmissionMeta, problems: list[str]) -> Row | None:
                miou_value=round(miou, 2), frames=result.get("n_frames"))
 
 
-def collect_entries(submissions_dir: str | Path) -> Collected:
-    """Read every entry under ``submissions_dir``; rows that pass their checks, and all problems found."""
-    out = Collected()
+def collect_entries(submissions_dir: str | Path, *, data_roots: Mapping[str, str | Path] | None = None) -> Collected:
+    """Read every entry under ``submissions_dir``; rows that pass their checks, and all problems found
+    (ground-truth identity: :func:`ground_truth_problems`, with ``data_roots`` as given there)."""
+    out = Collected(submissions_dir=Path(submissions_dir))
+    reproduced: list[tuple[SubmissionMeta, dict[str, Any]]] = []
     for folder in list_entries(submissions_dir):
         try:
             meta = load_meta(folder)
@@ -195,7 +213,60 @@ def collect_entries(submissions_dir: str | Path) -> Collected:
         row = (_reported_row if meta.source == "reported" else _reproduced_row)(meta, out.problems)
         if row is not None:
             out.rows.append(row)
+            if meta.source != "reported":
+                reproduced.append((meta, load_result(meta.result_path)))
+    out.problems.extend(ground_truth_problems(reproduced, data_roots))
+    from occbench.comparisons import collect_comparisons
+
+    out.comparisons, comparison_problems = collect_comparisons(out)
+    out.problems.extend(comparison_problems)
     return out
+
+
+def ground_truth_problems(entries: Sequence[tuple[SubmissionMeta, dict[str, Any]]],
+                          data_roots: Mapping[str, str | Path] | None = None) -> list[str]:
+    """Problems with the ground truth reproduced results were scored against (empty list = none found).
+
+    The frame ids of a protocol do not pin its ground truth (a regenerated or edited data set keeps them),
+    so results carry a ``gt_digest`` (schema 2). Here: (1) every result of one dataset, protocol and frame
+    list must carry the same digest; (2) when that dataset's ground truth is here (``data_roots[dataset]``,
+    else its root variable, else the generated synthetic default, never generated for this), the digest is
+    recomputed from it (:func:`occbench.evaluate.ground_truth_problems`, through the cache) and must match.
+    Schema-1 results carry no digest and are not checked here (``_synthetic_data_drift`` still applies).
+    """
+    from occbench.datasets import resolve_root
+    from occbench.evaluate import ground_truth_problems as check_against_data
+
+    groups: dict[tuple[str, str, str], list[tuple[SubmissionMeta, dict[str, Any]]]] = defaultdict(list)
+    for meta, result in entries:
+        if isinstance(result.get("gt_digest"), str):
+            key = (str(result.get("dataset")), str(result["protocol"].get("name")),
+                   str(result["protocol"].get("frames_hash")))
+            groups[key].append((meta, result))
+    problems: list[str] = []
+    roots = dict(data_roots or {})
+    for (dataset, protocol, _), members in sorted(groups.items()):
+        first_meta, first = members[0]
+        for meta, result in members[1:]:
+            if result["gt_digest"] != first["gt_digest"]:
+                problems.append(f"{meta.result_path}: scored against other ground truth than {first_meta.result_path} "
+                                f"(protocol {protocol}, same frames, gt_digest differs); re-run one of them on the "
+                                "current data")
+        try:
+            root = resolve_root(dataset, roots.get(dataset), generate=False)
+        except OccbenchError:
+            root = None
+        if root is None or not Path(root).is_dir():
+            continue
+        seen: set[str] = set()
+        for meta, result in members:  # one recomputation per distinct digest
+            if result["gt_digest"] not in seen:
+                seen.add(result["gt_digest"])
+                try:
+                    problems.extend(check_against_data(result, str(meta.result_path), root))
+                except OccbenchError as exc:
+                    problems.extend(f"{meta.result_path}: {p}" for p in exc.problems)
+    return problems
 
 
 # ----------------------------------------------------------------------------------------------- render
@@ -252,7 +323,8 @@ class _Notes:
         return f"[{self.lines.index(text) + 1}]"
 
     def render(self) -> str:
-        return "".join(f"{i}. {line}\n" for i, line in enumerate(self.lines, 1))
+        # the notes quote meta.json text (methods, flags): escaped like table cells
+        return "".join(f"{i}. {escape_markdown_cell(line)}\n" for i, line in enumerate(self.lines, 1))
 
 
 def _row_notes(row: Row, notes: _Notes) -> str:
@@ -304,7 +376,7 @@ def _main_table(rows: list[Row]) -> str:
         mark = " ⚠" if row.inconsistency else ""
         cells = [rank, row.meta.method, _source_cell(row), row.iou or "-", *per_class, f"{row.miou}{mark}",
                  _row_notes(row, notes)]
-        lines.append("| " + " | ".join(c.replace("|", "/") for c in cells) + " |")
+        lines.append("| " + " | ".join(escape_markdown_cell(c) for c in cells) + " |")
     text = "\n".join(lines) + "\n"
     if notes.lines:
         text += "\n" + notes.render()
@@ -330,17 +402,21 @@ def _scaling_table(rows: list[Row]) -> str:
     lines = ["| method | source | training data | IoU | mIoU | notes |", "|---|---|---|---|---|---|"]
     for r in rows:
         frac = f"{100.0 * r.meta.training_data_fraction:g} %"
-        lines.append(f"| {r.meta.method} | {_source_cell(r)} | {frac} | {r.iou or '-'} | {r.miou} | "
-                     f"{_row_notes(r, notes)} |")
+        cells = [r.meta.method, _source_cell(r), frac, r.iou or "-", r.miou, _row_notes(r, notes)]
+        lines.append("| " + " | ".join(escape_markdown_cell(c) for c in cells) + " |")
     text = "\n".join(lines) + "\n"
     if notes.lines:
         text += "\n" + notes.render()
     return text
 
 
-def render_leaderboard(rows: list[Row]) -> str:
-    """The markdown of LEADERBOARD.md for ``rows`` (deterministic: same rows -> same text)."""
-    # rows without a protocol are grouped by split as well, so that e.g. mini and full splits stay apart
+def grouped_rows(rows: list[Row]) -> list[tuple[tuple[str, str | None, str], list[Row]]]:
+    """The leaderboard's tables in page order: ``((dataset, protocol, split), rows)``, one per table.
+
+    ``split`` is ``""`` for rows with a protocol; rows without a protocol are grouped by split as well, so
+    that e.g. mini and full splits stay apart. Shared by the markdown and the HTML renderer
+    (:mod:`occbench.leaderboard_html`), so both show the same tables.
+    """
     groups: dict[tuple[str, str | None, str], list[Row]] = defaultdict(list)
     for r in rows:
         groups[(r.meta.dataset, r.meta.protocol, r.meta.split if r.meta.protocol is None else "")].append(r)
@@ -351,6 +427,14 @@ def render_leaderboard(rows: list[Row]) -> str:
         return (dataset_order.index(ds) if ds in dataset_order else len(dataset_order), ds,
                 1 if proto is None else 0, proto or "", split)
 
+    return [(key, groups[key]) for key in sorted(groups, key=gkey)]
+
+
+def render_leaderboard(rows: list[Row], comparisons: Sequence[Any] = ()) -> str:
+    """The markdown of LEADERBOARD.md for ``rows`` (deterministic: same rows -> same text); ``comparisons``
+    (:class:`occbench.comparisons.ComparisonRow`) go after their protocol's tables."""
+    from occbench.comparisons import render_comparisons
+
     parts = [HEADER, "# occbench leaderboard\n\n",
              "Scores in % (x100), 2 decimals as computed, or exactly as printed for reported rows. IoU = scene "
              "completion IoU; mIoU = mean IoU over the 11 semantic classes. One table per dataset and protocol: "
@@ -358,9 +442,7 @@ def render_leaderboard(rows: list[Row]) -> str:
              "computed by `occbench eval` from predictions (result files in `submissions/`, checked against their "
              "confusion matrices); *reported* rows are copied from the cited table. Rows with training data < 100 % "
              "appear only in the data-scaling tables. See docs/leaderboard.md.\n"]
-    for key in sorted(groups, key=gkey):
-        ds, proto, split = key
-        group = groups[key]
+    for (ds, proto, split), group in grouped_rows(rows):
         title = DATASET_TITLES.get(ds, ds)
         full = [r for r in group if r.meta.training_data_fraction == 1.0]
         if proto is None:
@@ -379,15 +461,20 @@ def render_leaderboard(rows: list[Row]) -> str:
             parts.append(f"\n### Data scaling: {title}, protocol `{proto}`\n\n")
             parts.append("Training fraction against IoU / mIoU (as the ISO paper's data-scaling table).\n\n")
             parts.append(_scaling_table(scaling))
+        claims = [c for c in comparisons if (c.dataset, c.protocol) == (ds, proto)]
+        if claims:
+            parts.append(f"\n### Paired comparisons: {title}, protocol `{proto}`\n\n")
+            parts.append(render_comparisons(claims))
     return "".join(parts)
 
 
-def check_leaderboard(submissions_dir: str | Path, leaderboard: str | Path) -> list[str]:
+def check_leaderboard(submissions_dir: str | Path, leaderboard: str | Path, *,
+                      data_roots: Mapping[str, str | Path] | None = None) -> list[str]:
     """Every problem ``occbench leaderboard render --check`` reports (empty list = up to date and valid)."""
-    collected = collect_entries(submissions_dir)
+    collected = collect_entries(submissions_dir, data_roots=data_roots)
     problems = list(collected.problems)
     path = Path(leaderboard)
-    expected = render_leaderboard(collected.rows)
+    expected = render_leaderboard(collected.rows, collected.comparisons)
     try:
         current = path.read_text(encoding="utf-8")
     except FileNotFoundError:
@@ -398,9 +485,9 @@ def check_leaderboard(submissions_dir: str | Path, leaderboard: str | Path) -> l
     return problems
 
 
-def build_leaderboard(submissions_dir: str | Path) -> str:
+def build_leaderboard(submissions_dir: str | Path, *, data_roots: Mapping[str, str | Path] | None = None) -> str:
     """Collect and render; refuses (ResultError, one line per problem) when any entry has a problem."""
-    collected = collect_entries(submissions_dir)
+    collected = collect_entries(submissions_dir, data_roots=data_roots)
     if collected.problems:
         raise ResultError(collected.problems)
-    return render_leaderboard(collected.rows)
+    return render_leaderboard(collected.rows, collected.comparisons)

@@ -1,45 +1,70 @@
 #!/usr/bin/env bash
 # Reproduce the baseline entries of submissions/ on the embedded synthetic benchmark, then re-render
-# LEADERBOARD.md. One command, from the repository root:
+# LEADERBOARD.md and the reproduced tables of README.md. One command, from the repository root:
 #
-#     scripts/reproduce_submissions.sh            # all entries: prior, MonoScene and ISO at 10 %, 50 % and 100 %
+#     scripts/reproduce_submissions.sh            # all entries: prior; MonoScene and ISO at 10 %, 50 %, 100 %
+#                                                 # of the training frames, and at 100 % with a second seed
 #     scripts/reproduce_submissions.sh prior      # only the entries whose slug contains "prior"
 #
-# Each entry runs `occbench run-baseline NAME [--train-fraction F] --out RUNS/<slug>` (the baseline trains,
-# predicts the synthetic evaluation split and scores it with `occbench eval`), then copies RUNS/<slug>/results.json
-# into submissions/<slug>/ next to a generated meta.json (source "reproduced"). Predictions stay in RUNS (out of
-# git); their digest is in the result. Result files are never edited by hand.
+# Each entry runs `occbench run-baseline NAME --train-fraction F --seed S --threads $THREADS --out RUNS/<slug>` (the
+# baseline trains for the cpu preset's fixed step budget, predicts the synthetic evaluation split and scores it
+# as `occbench eval --ci` does), then copies RUNS/<slug>/results.json into submissions/<slug>/ next to a
+# generated meta.json (source "reproduced"). Predictions stay in RUNS (out of git); their digest is in the
+# result. Result files are never edited by hand. The paired comparisons listed in submissions/comparisons.json
+# are computed by `occbench leaderboard render` from the result files.
 #
-# Environment: OCCBENCH (default: occbench on PATH, else /work/venv/bin/occbench), RUNS (default: runs/reproduce),
-# RUN_ARGS (extra run-baseline arguments, e.g. "--device cuda"), SUBMISSIONS (default: submissions) and
-# LEADERBOARD (default: LEADERBOARD.md). The synthetic data are generated on
-# first use into $OCCBENCH_CACHE (default ~/.cache/occbench). MonoScene and ISO need the baselines extra (torch).
+# Runs are single-threaded by default (THREADS=1): a single-threaded CPU run is bit-for-bit repeatable on the
+# same machine, a multi-threaded one is not (parallel reductions), and on 2 cores two single-threaded runs side
+# by side (JOBS=2) finish sooner than one 2-thread run after the other (a second thread speeds an ISO step up
+# ~1.6x, two runs side by side ~2x). Each run's log is RUNS/<slug>.log. Every run starts from scratch (its
+# RUNS/<slug> is removed first: a checkpoint left by older code would otherwise be resumed, since the settings
+# hash does not cover the code); FRESH=0 resumes interrupted runs instead.
+#
+# Environment: OCCBENCH (default: occbench on PATH, else .venv/bin/occbench), PYTHON (default: the python next
+# to OCCBENCH), RUNS (default: runs/reproduce), RUN_ARGS (extra run-baseline arguments, e.g. "--device cuda"),
+# THREADS (default 1), FRESH (default 1), JOBS (runs at once, default: 2 when THREADS=1 and the machine has >= 2 cores, else 1),
+# SUBMISSIONS (default: submissions), LEADERBOARD (default: LEADERBOARD.md), README (default: README.md; set
+# README= to leave it alone; only the shipped submissions/ rewrite it). The synthetic data are generated on first
+# use into $OCCBENCH_CACHE (default ~/.cache/occbench), once: a parallel run waits for the generating one's lock.
+# MonoScene and ISO need the baselines extra (torch).
 # The generated meta.json describes the default settings; if RUN_ARGS changes what a method uses (e.g.
 # --set depth_source=gt), edit the ENTRIES table below to say so.
 set -euo pipefail
 
 cd "$(dirname "$0")/.."
-OCCBENCH=${OCCBENCH:-$(command -v occbench || echo /work/venv/bin/occbench)}
+OCCBENCH=${OCCBENCH:-$(command -v occbench || echo .venv/bin/occbench)}
+PYTHON=${PYTHON:-$(dirname "$OCCBENCH")/python}
 RUNS=${RUNS:-runs/reproduce}
 RUN_ARGS=${RUN_ARGS:-}
+THREADS=${THREADS:-1}
+FRESH=${FRESH:-1}
+CORES=$(nproc 2>/dev/null || echo 1)
+if [[ "$THREADS" == "1" && "$CORES" -ge 2 ]]; then JOBS=${JOBS:-2}; else JOBS=${JOBS:-1}; fi
 SUBMISSIONS=${SUBMISSIONS:-submissions}
 LEADERBOARD=${LEADERBOARD:-LEADERBOARD.md}
+# the README tables describe the shipped entries: rewritten only when the shipped submissions/ are
+if [[ "$SUBMISSIONS" == "submissions" ]]; then README=${README-README.md}; else README=${README-}; fi
 ONLY=${1:-}
 DATASET=synth-occscannet
 PROTOCOL=synth-occscannet
 
-# slug | baseline | train fraction | method shown | input modality | depth prior (JSON) | extra data (JSON) | floor
+# slug | baseline | train fraction | seed | method shown | input modality | depth prior (JSON) | extra data (JSON) | floor
 # ISO's cpu preset on the synthetic data uses depth_source=simulated: GT depth corrupted like a monocular
 # estimate (occbench_baselines.iso.depth_prior.SimulatedPrior), no pretrained network; meta.json says so.
+# Every fraction trains for the same number of steps (the cpu preset's fixed budget). The seed-1 pair repeats
+# the ISO-vs-MonoScene comparison with another training seed (submissions/comparisons.json). All entries take
+# about the same time (same steps), so two parallel jobs end close together; the prior is seconds.
 SIM='["depth prior simulated from the ground-truth depth (depth_source=simulated)"]'
 ENTRIES=(
-  "synth-prior|prior|1.0|prior (non-learned)|none (no image; non-learned prior)|null|[]|true"
-  "synth-monoscene|monoscene|1.0|MonoScene (re-implemented)|rgb|null|[]|false"
-  "synth-monoscene-10pct|monoscene|0.1|MonoScene (re-implemented)|rgb|null|[]|false"
-  "synth-monoscene-50pct|monoscene|0.5|MonoScene (re-implemented)|rgb|null|[]|false"
-  "synth-iso|iso|1.0|ISO (re-implemented)|rgb+simulated-depth|null|$SIM|false"
-  "synth-iso-10pct|iso|0.1|ISO (re-implemented)|rgb+simulated-depth|null|$SIM|false"
-  "synth-iso-50pct|iso|0.5|ISO (re-implemented)|rgb+simulated-depth|null|$SIM|false"
+  "synth-iso|iso|1.0|0|ISO (re-implemented)|rgb+simulated-depth|null|$SIM|false"
+  "synth-monoscene|monoscene|1.0|0|MonoScene (re-implemented)|rgb|null|[]|false"
+  "synth-iso-50pct|iso|0.5|0|ISO (re-implemented)|rgb+simulated-depth|null|$SIM|false"
+  "synth-monoscene-50pct|monoscene|0.5|0|MonoScene (re-implemented)|rgb|null|[]|false"
+  "synth-iso-10pct|iso|0.1|0|ISO (re-implemented)|rgb+simulated-depth|null|$SIM|false"
+  "synth-monoscene-10pct|monoscene|0.1|0|MonoScene (re-implemented)|rgb|null|[]|false"
+  "synth-iso-seed1|iso|1.0|1|ISO (re-implemented), seed 1|rgb+simulated-depth|null|$SIM|false"
+  "synth-monoscene-seed1|monoscene|1.0|1|MonoScene (re-implemented), seed 1|rgb|null|[]|false"
+  "synth-prior|prior|1.0|0|prior (non-learned)|none (no image; non-learned prior)|null|[]|true"
 )
 
 write_meta() {  # slug method modality depth fraction floor extra
@@ -60,25 +85,56 @@ write_meta() {  # slug method modality depth fraction floor extra
   "split": "val",
   "source": "reproduced",
   "floor": $6,
-  "notes": ["written by scripts/reproduce_submissions.sh; baseline run settings are in results.json 'extra'"]
+  "notes": ["written by scripts/reproduce_submissions.sh; baseline run settings, step budget and threads are in results.json 'extra'"]
 }
 JSON
   mv "$SUBMISSIONS/$1/meta.json.tmp" "$SUBMISSIONS/$1/meta.json"
 }
 
-for entry in "${ENTRIES[@]}"; do
-  IFS='|' read -r slug baseline fraction method modality depth extra floor <<< "$entry"
-  if [[ -n "$ONLY" && "$slug" != *"$ONLY"* ]]; then continue; fi
-  echo "== $slug: occbench run-baseline $baseline --train-fraction $fraction $RUN_ARGS" >&2
+run_entry() {  # one entry: run, then copy the result and write meta.json (all or nothing)
+  local slug=$1 baseline=$2 fraction=$3 seed=$4 method=$5 modality=$6 depth=$7 extra=$8 floor=$9
+  local started=$SECONDS
+  if [[ "$FRESH" == "1" ]]; then rm -rf "${RUNS:?}/$slug"; fi
+  echo "== $slug: occbench run-baseline $baseline --train-fraction $fraction --seed $seed --threads $THREADS $RUN_ARGS" >&2
   # shellcheck disable=SC2086  # RUN_ARGS is a list of words on purpose
-  "$OCCBENCH" run-baseline "$baseline" --dataset "$DATASET" --train-fraction "$fraction" $RUN_ARGS \
-      --out "$RUNS/$slug"
+  if ! "$OCCBENCH" run-baseline "$baseline" --dataset "$DATASET" --train-fraction "$fraction" --seed "$seed" \
+      --threads "$THREADS" $RUN_ARGS --out "$RUNS/$slug" > "$RUNS/$slug.log" 2>&1; then
+    echo "== $slug: FAILED (log: $RUNS/$slug.log)" >&2
+    tail -n 5 "$RUNS/$slug.log" >&2
+    return 1
+  fi
   mkdir -p "$SUBMISSIONS/$slug"
   # copy then rename: never a half-written result in submissions/
   install -m 0644 "$RUNS/$slug/results.json" "$SUBMISSIONS/$slug/results.json.tmp"
   mv "$SUBMISSIONS/$slug/results.json.tmp" "$SUBMISSIONS/$slug/results.json"
   write_meta "$slug" "$method" "$modality" "$depth" "$fraction" "$floor" "$extra"
+  echo "== $slug: done in $((SECONDS - started)) s" >&2
+}
+
+mkdir -p "$RUNS"
+failed=0
+running=0
+for entry in "${ENTRIES[@]}"; do
+  IFS='|' read -r slug baseline fraction seed method modality depth extra floor <<< "$entry"
+  if [[ -n "$ONLY" && "$slug" != *"$ONLY"* ]]; then continue; fi
+  if (( running >= JOBS )); then
+    wait -n || failed=1
+    running=$((running - 1))
+  fi
+  run_entry "$slug" "$baseline" "$fraction" "$seed" "$method" "$modality" "$depth" "$extra" "$floor" &
+  running=$((running + 1))
 done
+while (( running > 0 )); do
+  wait -n || failed=1
+  running=$((running - 1))
+done
+if (( failed )); then
+  echo "some entries failed; LEADERBOARD.md not re-rendered" >&2
+  exit 1
+fi
 
 "$OCCBENCH" leaderboard render --submissions "$SUBMISSIONS" --out "$LEADERBOARD"
 "$OCCBENCH" leaderboard render --check --submissions "$SUBMISSIONS" --out "$LEADERBOARD"
+if [[ -n "$README" ]]; then
+  "$PYTHON" scripts/readme_tables.py --submissions "$SUBMISSIONS" --readme "$README"
+fi

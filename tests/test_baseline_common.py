@@ -127,12 +127,12 @@ def test_frame_cache_roundtrip(tmp_path: Path) -> None:
 def test_select_fraction_deterministic_and_stratified() -> None:
     ids = [f"scene{s:04d}_00/{v:05d}" for s in range(10) for v in range(10)]
     scene = lambda f: f.split("/")[0]  # noqa: E731
-    a = select_fraction(ids, 0.1, 3, scene)
-    assert a == select_fraction(ids, 0.1, 3, scene)
+    a = select_fraction(ids, 0.1, 3, scene, "frame")
+    assert a == select_fraction(ids, 0.1, 3, scene, "frame")
     assert len(a) == 10 and len({scene(f) for f in a}) == 10  # one frame from every scene
-    assert a != select_fraction(ids, 0.1, 4, scene)
-    assert select_fraction(ids, 1.0, 0, scene) == ids
-    assert len(select_fraction(ids, 0.001, 0, scene)) == 1
+    assert a != select_fraction(ids, 0.1, 4, scene, "frame")
+    assert select_fraction(ids, 1.0, 0, scene, "frame") == ids
+    assert len(select_fraction(ids, 0.001, 0, scene, "frame")) == 1
 
 
 def test_rank_batches_partition_without_duplicates() -> None:

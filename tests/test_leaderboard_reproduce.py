@@ -49,8 +49,8 @@ def test_reproduce_script_writes_entries_and_a_fresh_leaderboard(tmp_path: Path)
     proc = subprocess.run(["bash", str(SCRIPT)], env=env, capture_output=True, text=True, timeout=120)
     assert proc.returncode == 0, proc.stderr
     assert sorted(p.name for p in subs.iterdir()) == ["synth-iso", "synth-iso-10pct", "synth-iso-50pct",
-                                                      "synth-monoscene", "synth-monoscene-10pct",
-                                                      "synth-monoscene-50pct", "synth-prior"]
+                                                      "synth-iso-seed1", "synth-monoscene", "synth-monoscene-10pct",
+                                                      "synth-monoscene-50pct", "synth-monoscene-seed1", "synth-prior"]
     collected = collect_entries(subs)
     assert collected.problems == []
     meta = json.loads((subs / "synth-iso-10pct" / "meta.json").read_text())

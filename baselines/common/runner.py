@@ -6,8 +6,9 @@ a name, a dict of :class:`Preset` factories, and ``build_model(preset, grid_shap
 
 1. data: ``--data-root`` / the dataset's environment variable, or for a synthetic dataset
    ``occbench.synth.default_root`` (generated on first use); the protocol is the dataset's default one;
-2. frames: the protocol's ``train`` split minus empty frames (reported), then a seeded, scene-stratified
-   subset of ``--train-fraction``; the eval split is ``val`` (NYUv2: ``test``);
+2. frames: the protocol's ``train`` split minus empty frames (reported), then a seeded subset of
+   ``--train-fraction`` of its scenes (``--fraction-unit frame``: of its frames, scene-stratified;
+   :func:`select_fraction`); the eval split is ``val`` (NYUv2: ``test``);
 3. train (resuming from ``<out>/checkpoints/last.ckpt``) or load ``--weights`` strictly;
 4. predict the eval split into ``<out>/predictions`` (``occbench.submission.SubmissionWriter``);
 5. score it with ``occbench.evaluate`` and write ``<out>/results.json`` (the result schema), with the run
@@ -22,6 +23,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import os
 import time
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, fields, replace
@@ -34,6 +36,7 @@ from occbench.baseline_api import ExtraOption, RunOptions, check_overrides
 from occbench.datasets import dataset_info, open_dataset, resolve_root
 from occbench.errors import DataError, UsageError
 from occbench.protocol import Protocol, load_protocol
+from occbench.threads import CpuSampler, ThreadGovernor
 
 GENERIC_PREFIXES = ("model", "data", "train")
 
@@ -70,7 +73,9 @@ def parse_value(text: str, current: Any, where: str) -> Any:
             return float(text)
         if isinstance(current, tuple):
             parts = [p for p in text.replace("x", ",").split(",") if p.strip()]
-            elem = current[0] if current else 0
+            if not current:  # an empty default says nothing about the element type: numbers if they parse
+                return tuple(_guess(p.strip()) for p in parts)
+            elem = current[0]
             return tuple(type(elem)(p) for p in parts) if isinstance(elem, (int, float)) else tuple(parts)
         if current is None:
             return _guess(text)
@@ -151,22 +156,41 @@ def find_empty_frames(reader: Any, frame_ids: list[str], cache_dir: Path | None)
     return [f for f in frame_ids if frame_is_empty(np.asarray(reader.load_target(f)))]
 
 
-def select_fraction(frame_ids: list[str], fraction: float, seed: int, scene_of: Callable[[str], str]) -> list[str]:
-    """A deterministic ``fraction`` of the frames, stratified by scene, in the original order.
+#: how ``--train-fraction`` draws its subset (``RunOptions.fraction_unit``; :func:`select_fraction`)
+FRACTION_UNITS: tuple[str, ...] = ("scene", "frame")
 
-    Scenes and the frames within each scene are shuffled with ``seed``; frames are then taken round-robin
-    over the scenes (one per scene per round) until ``max(1, round(fraction * n))`` are chosen, so every
-    scene contributes before any contributes twice.
+
+def select_fraction(frame_ids: list[str], fraction: float, seed: int, scene_of: Callable[[str], str],
+                    unit: str = "scene") -> list[str]:
+    """A deterministic ``fraction`` of the training frames, in the original order.
+
+    ``unit="scene"`` (what ``--train-fraction`` uses by default): the scenes (rooms) are shuffled with
+    ``seed`` and the first ``max(1, round(fraction * S))`` of the S scenes are kept with all their frames.
+    A fraction of the data is then a fraction of the rooms, as a data set grows by scanning more rooms;
+    frames of one room are strongly correlated (the reason :mod:`occbench.stats` resamples scenes), so a
+    subset with one frame from every room is almost as informative as all of them.
+    ``unit="frame"``: scenes and the frames within each scene are shuffled with ``seed``; frames are taken
+    round-robin over the scenes (one per scene per round) until ``max(1, round(fraction * n))`` are chosen,
+    so every scene contributes before any contributes twice. For one seed, a smaller fraction's subset is
+    part of every larger one's, in both units.
+
+    Raises:
+        UsageError: an unknown ``unit``.
     """
+    if unit not in FRACTION_UNITS:
+        raise UsageError(f"--fraction-unit {unit}: must be one of {', '.join(FRACTION_UNITS)}")
     if fraction >= 1.0:
         return list(frame_ids)
-    k = max(1, round(fraction * len(frame_ids)))
     rng = np.random.default_rng(seed)
     scenes: dict[str, list[str]] = {}
     for f in frame_ids:
         scenes.setdefault(scene_of(f), []).append(f)
     names = sorted(scenes)
     rng.shuffle(names)
+    if unit == "scene":
+        kept = set(names[:max(1, round(fraction * len(names)))])
+        return [f for f in frame_ids if scene_of(f) in kept]
+    k = max(1, round(fraction * len(frame_ids)))
     pools = [list(rng.permutation(scenes[n])) for n in names]
     chosen: set[str] = set()
     rnd = 0
@@ -230,19 +254,20 @@ def run_torch_baseline(spec: TorchBaseline, options: RunOptions, *, show_progres
     """Run a torch baseline end to end (module docstring) and return its result dict."""
     import torch
 
-    from occbench.evaluate import evaluate
+    from occbench.evaluate import add_confidence_intervals, evaluate
     from occbench.results import write_result
     from occbench.submission import SubmissionWriter
     from occbench_baselines.common import trainer as T
     from occbench_baselines.common.data import SSCDataset, hash_seed
 
     t_start = time.perf_counter()
+    sampler = CpuSampler()  # the load of the other processes is measured over the setup below
     options.validate()
     check_overrides(spec, options.overrides)
     preset = apply_overrides(spec.preset(options.preset, options.dataset), options.overrides)
     extra = {k: v for k, v in options.overrides.items() if "." not in k}
-    if options.epochs is not None:
-        preset = replace(preset, train=replace(preset.train, epochs=options.epochs))
+    if options.epochs is not None:  # --epochs asks for an epoch budget, replacing a preset's fixed steps
+        preset = replace(preset, train=replace(preset.train, epochs=options.epochs, steps=None))
     out_dir = options.output_dir(spec.name)
     dist_info = T.init_distributed(options.device)
     device = T.resolve_device(options.device, dist_info)
@@ -268,19 +293,30 @@ def run_torch_baseline(spec: TorchBaseline, options: RunOptions, *, show_progres
         return np.ascontiguousarray(pred)
 
     settings = {"baseline": spec.name, "preset": settings_dict(preset), "dataset": options.dataset,
-                "train_fraction": options.train_fraction, "seed": options.seed, "extra": extra,
+                "train_fraction": options.train_fraction, "fraction_unit": options.fraction_unit,
+                "seed": options.seed, "extra": extra,
                 "weights": str(options.weights) if options.weights else None}
     report: dict[str, Any] = {}
+    # intra-op threads from the cores actually free, re-evaluated during the run (occbench.threads)
+    governor = ThreadGovernor(apply=torch.set_num_threads, requested=options.threads, env=os.environ,
+                              sampler=sampler, wait_policy=os.environ.get("OMP_WAIT_POLICY"))
+    governor.start()
     t_train = time.perf_counter()
     if options.weights is not None:
-        T.load_weights(model, Path(options.weights), spec.weights_key_map)
+        info = T.load_weights(model, Path(options.weights), spec.weights_key_map)
         report["weights"] = str(options.weights)
-    elif preset.train.epochs > 0:
+        report["checkpoint"] = {"layout": info.layout, **info.metadata}  # e.g. Lightning's epoch, global_step
+    elif preset.train.steps is not None or preset.train.epochs > 0:
+        # a part that must start from pretrained weights (ISO's official prior) refuses to train without them
+        untrained = getattr(model, "untrained_parts", None)
+        if callable(untrained) and untrained():
+            raise UsageError(untrained())
         all_train = reader.frame_ids(train_split)
         empty = find_empty_frames(reader, all_train, cache_dir)
         empty_set = set(empty)
         usable = [f for f in all_train if f not in empty_set]
-        chosen = select_fraction(usable, options.train_fraction, options.seed, reader.scene_of)
+        chosen = select_fraction(usable, options.train_fraction, options.seed, reader.scene_of,
+                                 options.fraction_unit)
         if not chosen:
             raise DataError(f"{root}: no non-empty training frame in split {train_split.name!r}")
         train_ds = SSCDataset(reader, chosen, preset.data, train=True, cache_dir=cache_dir, seed=options.seed)
@@ -291,12 +327,11 @@ def run_torch_baseline(spec: TorchBaseline, options: RunOptions, *, show_progres
                                 train=False, cache_dir=cache_dir, seed=options.seed)
 
             def validator(m: Any) -> float:
-                return T.validation_miou(m, val_ds, protocol.prepare_gt, to_eval_grid, device=device,
-                                         batch_size=preset.eval_batch_size, dist_info=dist_info,
-                                         miou_classes=protocol.miou_classes,
-                                         epsilon=protocol.class_iou_epsilon)
+                return T.validation_miou(m, val_ds, protocol, device=device, batch_size=preset.eval_batch_size,
+                                         dist_info=dist_info)
         rep = T.train(model, train_ds, preset.train, out_dir, device=device, seed=options.seed,
-                      dist_info=dist_info, meta=meta, show_progress=show_progress, validator=validator)
+                      dist_info=dist_info, meta=meta, show_progress=show_progress, validator=validator,
+                      on_step=governor.tick)
         best = out_dir / "checkpoints" / "best.ckpt"
         if rep.validation and best.is_file():
             # as the official ModelCheckpoint(monitor="val/mIoU"): predict with the best validated epoch
@@ -305,7 +340,7 @@ def run_torch_baseline(spec: TorchBaseline, options: RunOptions, *, show_progres
         report.update({"epochs": rep.epochs, "steps": rep.steps, "resumed_from_step": rep.resumed_from_step,
                        "final_losses": rep.final_losses, "n_train_frames": rep.n_train_frames,
                        "n_train_frames_available": len(all_train), "empty_frames_skipped": len(empty),
-                       "empty_frame_ids": empty[:20], "validation": rep.validation})
+                       "empty_frame_ids": empty[:20], "validation": rep.validation, "budget": rep.budget})
     else:
         report["note"] = "epochs = 0 and no --weights: an untrained model was evaluated"
     train_s = time.perf_counter() - t_train
@@ -324,7 +359,7 @@ def run_torch_baseline(spec: TorchBaseline, options: RunOptions, *, show_progres
         writer.add(frame_id, to_eval_grid(pred))
 
     T.predict(model, eval_ds, device=device, batch_size=preset.eval_batch_size, dist_info=dist_info,
-              show_progress=show_progress, sink=sink)
+              show_progress=show_progress, sink=sink, on_batch=governor.tick)
     if dist_info.world > 1:
         import torch.distributed as dist
 
@@ -336,8 +371,13 @@ def run_torch_baseline(spec: TorchBaseline, options: RunOptions, *, show_progres
     results = evaluate(pred_dir, split=eval_split.name, dataset=options.dataset, data_root=root,
                        protocols=protocol.name, partial=True)
     result = results[0]
+    # scene-level intervals, as `occbench eval --ci` (defaults: 10,000 resamples, seed 0); a scene bootstrap
+    # needs two scenes at least (a one-frame NYUv2 test set has one)
+    if len(set(result["per_frame"]["scene_ids"])) >= 2:
+        add_confidence_intervals(result)
     result["extra"] = _jsonable({"run": settings, "training": report, "data_root": str(root),
                                  "device": str(device), "world_size": dist_info.world,
+                                 "threads": governor.summary(),
                                  "timings_s": {"train": round(train_s, 1), "predict": round(pred_s, 1),
                                                "total": round(time.perf_counter() - t_start, 1)}})
     write_result(result, out_dir / "results.json")

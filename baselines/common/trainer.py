@@ -6,14 +6,20 @@ A model plugs in by fulfilling :class:`SSCModel` (MonoScene and ISO do):
 and ``param_groups(lr) -> list[dict]`` (ISO gives its DepthNet lr x 0.05).
 
 Schedule (models.md §6): AdamW(lr, wd) over ``param_groups``, MultiStepLR(milestones, gamma) stepped per
-epoch. Reproducibility: the data order of epoch e is ``randperm(n, seed(seed, e))`` and the augmentation of
-a frame a function of (seed, e, index), so a resumed run replays exactly what the uninterrupted run would
-have done: ``checkpoints/last.ckpt`` holds the model, optimiser, scheduler and the position
-(epoch, batches done), written atomically every ``checkpoint_every`` steps and at each epoch end.
+epoch. Budget (:func:`plan_budget`): either ``epochs`` passes over the data (the paper presets), or, with
+``TrainConfig.steps`` set, a fixed number of optimisation steps whatever the number of frames (the cpu
+presets: a data-scaling study compares fractions at equal compute), with the lr multiplied by ``gamma`` at
+the fractions ``decay_at`` of the budget (stepped per step). Reproducibility: the data order of epoch e is
+``randperm(n, seed(seed, e))`` and the augmentation of a frame a function of (seed, e, index), so a resumed
+run replays exactly what the uninterrupted run would have done: ``checkpoints/last.ckpt`` holds the model,
+optimiser, scheduler and the position (epoch, batches done), written atomically every ``checkpoint_every``
+steps, at each epoch end and where a fixed-step budget ends mid-epoch. On a CPU this is bit-exact with one
+intra-op thread only (parallel reductions reorder float sums).
 
 Distributed (``torchrun``): each rank trains on ``perm[rank::world]`` (equal lengths), gradients are
-averaged by DDP, BatchNorm is synchronised; evaluation shards the frames ``frame_ids[rank::world]`` with
-no padding duplicates and merges by all-reducing the int64 per-frame confusion matrices.
+averaged by DDP, BatchNorm is synchronised; prediction and validation shard the frames
+``frame_ids[rank::world]`` with no padding duplicates; validation sums the int64 confusion matrices of
+:class:`occbench.torchmetrics.SSCMetric` over ranks.
 """
 
 from __future__ import annotations
@@ -23,7 +29,7 @@ import math
 import os
 import sys
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Protocol
 
@@ -55,6 +61,9 @@ class TrainConfig:
     ``batch_size`` is the total over all ranks; ``checkpoint_every`` 0 = only at epoch ends;
     ``max_steps`` stops early (tests); ``grad_clip`` None = no clipping; ``validate_every`` N > 0 scores the
     validation set every N epochs and keeps ``best.ckpt`` by mIoU (the official ``ModelCheckpoint``), 0 = never.
+    ``steps`` (None = off) is a fixed budget of optimisation steps: ``epochs`` and ``milestones`` are then
+    unused, the epochs follow from the data size (:func:`plan_budget`) and the lr is multiplied by ``gamma``
+    at each fraction in ``decay_at`` of the budget.
     """
 
     epochs: int = 30
@@ -68,6 +77,57 @@ class TrainConfig:
     grad_clip: float | None = None
     num_workers: int = 0
     validate_every: int = 0
+    steps: int | None = None
+    decay_at: tuple[float, ...] = ()
+
+
+@dataclass(frozen=True)
+class Budget:
+    """How long a run trains (recorded in the result's ``extra.training.budget``).
+
+    ``rule`` is ``fixed-steps`` (``TrainConfig.steps``: the same number of optimisation steps for every
+    training-set size) or ``epochs`` (``epochs`` passes over the data); ``lr_milestones`` are in
+    ``milestone_unit`` (``step`` or ``epoch``), the unit the scheduler is stepped in.
+    """
+
+    rule: str
+    steps: int
+    epochs: int
+    steps_per_epoch: int
+    lr_milestones: tuple[int, ...]
+    milestone_unit: str
+
+    def as_dict(self) -> dict[str, Any]:
+        return {"rule": self.rule, "steps": self.steps, "epochs": self.epochs,
+                "steps_per_epoch": self.steps_per_epoch, "lr_milestones": list(self.lr_milestones),
+                "milestone_unit": self.milestone_unit}
+
+
+def plan_budget(config: TrainConfig, n_frames: int, world: int = 1) -> Budget:
+    """The budget of a run on ``n_frames`` training frames (see :class:`Budget`).
+
+    ``steps_per_epoch`` = the batches of one rank (:func:`rank_batches`, last incomplete batch dropped).
+    Fixed steps: ``steps = TrainConfig.steps``, ``epochs = ceil(steps / steps_per_epoch)``, milestones
+    ``round(f * steps)`` for ``f`` in ``decay_at`` (0 < f < 1). Epochs: ``steps = epochs * steps_per_epoch``,
+    milestones = ``TrainConfig.milestones``. ``max_steps`` caps ``steps`` in both.
+
+    Raises:
+        UsageError: no frame, or a non-positive ``steps``.
+    """
+    if n_frames < 1:
+        raise UsageError("no training frame: nothing to train on")
+    per_epoch = len(rank_batches(range(n_frames), config.batch_size, DistInfo(rank=0, world=world)))
+    if per_epoch < 1:
+        raise UsageError(f"{n_frames} training frames give no batch on each of {world} ranks")
+    cap = config.max_steps if config.max_steps is not None else None
+    if config.steps is not None:
+        if config.steps < 1:
+            raise UsageError(f"--set train.steps={config.steps}: the step budget must be a positive integer")
+        steps = config.steps if cap is None else min(config.steps, cap)
+        milestones = tuple(sorted({round(f * config.steps) for f in config.decay_at if 0.0 < f < 1.0}))
+        return Budget("fixed-steps", steps, math.ceil(steps / per_epoch), per_epoch, milestones, "step")
+    steps = config.epochs * per_epoch if cap is None else min(config.epochs * per_epoch, cap)
+    return Budget("epochs", steps, config.epochs, per_epoch, tuple(config.milestones), "epoch")
 
 
 @dataclass
@@ -145,44 +205,46 @@ def save_checkpoint(path: Path, model: nn.Module, optimizer: torch.optim.Optimiz
 
 
 def load_checkpoint(path: Path) -> dict[str, Any]:
-    """Load a checkpoint safely (``weights_only=True``: tensors and plain containers only).
+    """Load a checkpoint safely (:func:`occbench_baselines.common.checkpoints.read_checkpoint`: nothing is
+    executed; tensors, plain containers and inert stand-ins for Lightning's training state only).
 
     Raises:
         UsageError: unreadable, or without a ``state_dict`` (one line naming the file).
     """
-    try:
-        blob = torch.load(Path(path), map_location="cpu", weights_only=True)
-    except Exception as exc:  # noqa: BLE001 - any unpickling failure is a bad file
-        raise UsageError(f"{path}: not a loadable checkpoint ({type(exc).__name__}: {str(exc)[:200]})") from None
+    from occbench_baselines.common.checkpoints import read_checkpoint
+
+    blob = read_checkpoint(Path(path))
     if not isinstance(blob, dict) or "state_dict" not in blob:
         raise UsageError(f"{path}: not a checkpoint with a 'state_dict' entry")
     return blob
 
 
-def load_weights(model: nn.Module, path: Path, key_map: Callable[[str], str] | None = None) -> None:
-    """Load ``path``'s ``state_dict`` strictly into ``model`` (every key and shape must match).
+def load_weights(model: nn.Module, path: Path, key_map: Callable[[str], str] | None = None) -> Any:
+    """Load ``path``'s state dict strictly into ``model`` (every key and shape must match); returns its
+    :class:`~occbench_baselines.common.checkpoints.CheckpointInfo`.
+
+    ``path`` is an occbench or Lightning 1.x / 2.x checkpoint (its ``state_dict``) or a bare state dict.
+    A model whose module names differ from the released file's may define ``checkpoint_layout()`` (the
+    file's key -> shape, in order) and ``from_checkpoint_layout(state)`` (file layout -> its own); the file
+    is checked against the former, so errors name the file's keys.
 
     Raises:
-        UsageError: listing missing keys, unexpected keys and shape mismatches (first few of each).
+        UsageError: one line naming the first missing, unexpected and mis-shaped keys.
     """
-    state = load_checkpoint(path)["state_dict"]
+    from occbench_baselines.common.checkpoints import layout_problem, read_state_dict
+
+    state, info = read_state_dict(Path(path))
     if key_map is not None:
         state = {key_map(k): v for k, v in state.items()}
-    own = unwrap(model).state_dict()
-    missing = [k for k in own if k not in state]
-    unexpected = [k for k in state if k not in own]
-    shapes = [f"{k}: checkpoint {tuple(state[k].shape)} vs model {tuple(own[k].shape)}"
-              for k in own if k in state and tuple(state[k].shape) != tuple(own[k].shape)]
-    problems = []
-    if missing:
-        problems.append(f"{path}: {len(missing)} model keys missing from the checkpoint, e.g. {missing[:3]}")
-    if unexpected:
-        problems.append(f"{path}: {len(unexpected)} unexpected checkpoint keys, e.g. {unexpected[:3]}")
-    if shapes:
-        problems.append(f"{path}: {len(shapes)} shape mismatches, e.g. {shapes[:2]} (wrong --preset?)")
-    if problems:
-        raise UsageError(problems)
-    unwrap(model).load_state_dict(state, strict=True)
+    base = unwrap(model)
+    layout = getattr(base, "checkpoint_layout", None)
+    expected = layout() if callable(layout) else {k: tuple(v.shape) for k, v in base.state_dict().items()}
+    problem = layout_problem(expected, state, path, f"the {type(base).__name__} model (wrong --preset?)")
+    if problem:
+        raise UsageError(problem)
+    convert = getattr(base, "from_checkpoint_layout", None)
+    base.load_state_dict(convert(state) if callable(convert) else state, strict=True)
+    return info
 
 
 def unwrap(model: nn.Module) -> nn.Module:
@@ -208,21 +270,27 @@ class TrainReport:
     final_losses: dict[str, float]
     n_train_frames: int
     validation: list[dict[str, float]]
+    budget: dict[str, Any] = field(default_factory=dict)
 
 
 def train(model: nn.Module, dataset: SSCDataset, config: TrainConfig, out_dir: Path, *, device: torch.device,
           seed: int, dist_info: DistInfo, meta: dict[str, Any], show_progress: bool = True,
-          validator: Callable[[nn.Module], float] | None = None) -> TrainReport:
+          validator: Callable[[nn.Module], float] | None = None, on_step: Callable[[], None] | None = None
+          ) -> TrainReport:
     """Train ``model`` on ``dataset`` (see the module docstring); resumes from ``out_dir/checkpoints/last.ckpt``.
 
     ``meta`` (the run settings) is stored in every checkpoint; a checkpoint whose ``meta["config_hash"]``
     differs from this run's is refused rather than silently resumed. ``validator(model) -> mIoU`` (same value
-    on every rank) runs every ``validate_every`` epochs.
+    on every rank) runs every ``validate_every`` epochs. ``on_step()`` is called after every optimisation
+    step (the runner's thread governor re-evaluates the thread count there). The length of the run is
+    :func:`plan_budget`; a run whose checkpoint already holds the whole budget trains no further.
     """
     ckpt_path = out_dir / "checkpoints" / "last.ckpt"
     base = unwrap(model)
+    budget = plan_budget(config, len(dataset), dist_info.world)
+    per_step = budget.milestone_unit == "step"
     optimizer = torch.optim.AdamW(base.param_groups(config.lr), lr=config.lr, weight_decay=config.weight_decay)
-    scheduler = torch.optim.lr_scheduler.MultiStepLR(optimizer, milestones=list(config.milestones),
+    scheduler = torch.optim.lr_scheduler.MultiStepLR(optimizer, milestones=list(budget.lr_milestones),
                                                      gamma=config.gamma)
     position = {"epoch": 0, "batch": 0, "step": 0}
     resumed_from = 0
@@ -246,15 +314,21 @@ def train(model: nn.Module, dataset: SSCDataset, config: TrainConfig, out_dir: P
     history: list[dict[str, float]] = []
     best = -1.0
     step = position["step"]
-    done = False
-    for epoch in range(position["epoch"], config.epochs):
+    done = step >= budget.steps
+    # one bar over the whole budget (one line, also when a small fraction of the data makes many short epochs)
+    bar = progress(None, budget.steps, f"epoch {position['epoch'] + 1}/{budget.epochs}",
+                   show_progress and dist_info.is_main and not done)
+    bar.update(min(step, budget.steps))
+    for epoch in range(position["epoch"], budget.epochs):
+        if done:
+            break
         dataset.set_epoch(epoch)
         batches = rank_batches(epoch_order(len(dataset), seed, epoch), config.batch_size, dist_info)
         start = position["batch"] if epoch == position["epoch"] else 0
         model.train()
-        bar = progress(range(start, len(batches)), len(batches) - start, f"epoch {epoch + 1}/{config.epochs}",
-                       show_progress and dist_info.is_main)
-        for b in bar:
+        bar.set_description(f"epoch {epoch + 1}/{budget.epochs}", refresh=False)
+        mid_epoch = False
+        for b in range(start, len(batches)):
             batch = to_device(collate([dataset[i] for i in batches[b]]), device)
             outputs = model(batch)
             terms = base.losses(outputs, batch, training=True)
@@ -268,18 +342,26 @@ def train(model: nn.Module, dataset: SSCDataset, config: TrainConfig, out_dir: P
                 torch.nn.utils.clip_grad_norm_(base.parameters(), config.grad_clip)
             optimizer.step()
             step += 1
+            if per_step:
+                scheduler.step()
             last_losses = {k: float(v.detach()) for k, v in terms.items()}
-            bar.set_postfix(loss=f"{last_losses['total']:.3f}")
-            if config.checkpoint_every and step % config.checkpoint_every == 0 and dist_info.is_main:
+            bar.set_postfix(loss=f"{last_losses['total']:.3f}", refresh=False)
+            bar.update(1)
+            if on_step is not None:
+                on_step()
+            done = step >= budget.steps
+            mid_epoch = done and b + 1 < len(batches)
+            if dist_info.is_main and ((config.checkpoint_every and step % config.checkpoint_every == 0)
+                                      or (mid_epoch and per_step)):
+                # a fixed-step budget can end mid-epoch: keep that end too, so a rerun does not train again
                 save_checkpoint(ckpt_path, base, optimizer, scheduler,
                                 {"epoch": epoch, "batch": b + 1, "step": step}, meta)
-            if config.max_steps is not None and step >= config.max_steps:
-                done = True
+            if mid_epoch:
                 break
-        bar.close()
-        if done:
+        if mid_epoch:
             break
-        scheduler.step()
+        if not per_step:
+            scheduler.step()
         if dist_info.is_main:
             save_checkpoint(ckpt_path, base, optimizer, scheduler, {"epoch": epoch + 1, "batch": 0, "step": step},
                             meta)
@@ -290,21 +372,25 @@ def train(model: nn.Module, dataset: SSCDataset, config: TrainConfig, out_dir: P
                 best = miou
                 save_checkpoint(ckpt_path.with_name("best.ckpt"), base, None, None,
                                 {"epoch": epoch + 1, "batch": 0, "step": step}, {**meta, "val_miou": miou})
+    bar.close()
     if dist_info.world > 1:
         import torch.distributed as dist
 
         dist.barrier()
-    return TrainReport(epochs=config.epochs, steps=step, resumed_from_step=resumed_from,
-                       final_losses=last_losses, n_train_frames=len(dataset), validation=history)
+    return TrainReport(epochs=budget.epochs, steps=step, resumed_from_step=resumed_from,
+                       final_losses=last_losses, n_train_frames=len(dataset), validation=history,
+                       budget=budget.as_dict())
 
 
 @torch.no_grad()
 def predict(model: nn.Module, dataset: SSCDataset, *, device: torch.device, batch_size: int,
             dist_info: DistInfo, show_progress: bool = True,
-            sink: Callable[[str, np.ndarray], None] | None = None) -> dict[str, np.ndarray]:
+            sink: Callable[[str, np.ndarray], None] | None = None,
+            on_batch: Callable[[], None] | None = None) -> dict[str, np.ndarray]:
     """Predictions (stored grid, uint8) of this rank's shard ``range(rank, n, world)`` of ``dataset``.
 
-    With ``sink``, each prediction is handed to ``sink(frame_id, pred)`` and not kept in memory.
+    With ``sink``, each prediction is handed to ``sink(frame_id, pred)`` and not kept in memory;
+    ``on_batch()`` is called after each batch (the runner's thread governor).
     """
     base = unwrap(model)
     base.eval()
@@ -320,40 +406,45 @@ def predict(model: nn.Module, dataset: SSCDataset, *, device: torch.device, batc
                 sink(fid, p)
             else:
                 out[fid] = p
+        if on_batch is not None:
+            on_batch()
     return out
 
 
-def validation_miou(model: nn.Module, dataset: SSCDataset, prepare_gt: Callable[[np.ndarray], np.ndarray],
-                    to_eval_grid: Callable[[np.ndarray], np.ndarray], *, device: torch.device, batch_size: int,
-                    dist_info: DistInfo, **score_kwargs: Any) -> float:
-    """mIoU of ``dataset`` with occbench's metric: per-rank int64 confusion, all-reduced, then scored.
+@torch.no_grad()
+def validation_miou(model: nn.Module, dataset: SSCDataset, protocol: Any, *, device: torch.device,
+                    batch_size: int, dist_info: DistInfo) -> float:
+    """mIoU of ``dataset`` under ``protocol`` with :class:`occbench.torchmetrics.SSCMetric`: the number
+    ``occbench eval`` gives on the same predictions.
 
-    ``prepare_gt`` is the protocol's stored -> evaluation transform, ``to_eval_grid`` maps a stored-grid
-    prediction into it (both as :class:`occbench.protocol.Protocol` defines them).
+    Each rank counts its shard ``range(rank, n, world)`` (no padding duplicates) on ``device``: predictions
+    (stored grid, as the models make them) go into the protocol's grid with
+    :func:`occbench.torchmetrics.to_protocol_grid`, targets go in as stored (read with the dataset's reader);
+    ``compute()`` sums the int64 confusion matrices over ranks, a collective, so every rank calls this.
+    ``protocol`` is a :class:`occbench.protocol.Protocol` or a protocol name.
     """
-    from occbench.metrics import confusion_matrix, scores_from_confusion
+    from occbench.torchmetrics import SSCMetric, to_protocol_grid
 
-    cm = np.zeros((12, 12), dtype=np.int64)
+    metric = SSCMetric(protocol).to(device)
+    base = unwrap(model)
+    if dist_info.world > 1:
+        # calling the unwrapped module skips DDP's buffer broadcast, and each rank's BatchNorm running stats
+        # moved with its own last batch: score every shard with rank 0's buffers, as DDP's next forward and
+        # the checkpoints (written by rank 0) would
+        import torch.distributed as dist
 
-    def add(frame_id: str, pred: np.ndarray) -> None:
-        nonlocal cm
-        gt = prepare_gt(np.asarray(dataset.reader.load_target(frame_id)))
-        cm += confusion_matrix(to_eval_grid(pred), gt)
-
-    predict(model, dataset, device=device, batch_size=batch_size, dist_info=dist_info, show_progress=False, sink=add)
-    unwrap(model).train()
-    return scores_from_confusion(all_reduce_sum(cm, dist_info, device), **score_kwargs).miou
-
-
-def all_reduce_sum(array: np.ndarray, dist_info: DistInfo, device: torch.device) -> np.ndarray:
-    """Sum an int64 array over ranks (identity when not distributed). Used for confusion matrices."""
-    if dist_info.world <= 1:
-        return array
-    import torch.distributed as dist
-
-    t = torch.from_numpy(np.ascontiguousarray(array, dtype=np.int64)).to(device)
-    dist.all_reduce(t, op=dist.ReduceOp.SUM)
-    return t.cpu().numpy()
+        for buffer in base.buffers():
+            dist.broadcast(buffer, src=0)
+    base.eval()
+    mine = list(range(dist_info.rank, len(dataset), dist_info.world))
+    step = max(1, batch_size)
+    for start in range(0, len(mine), step):
+        batch = to_device(collate([dataset[i] for i in mine[start:start + step]]), device)
+        labels = base.predict(base(batch))
+        stored = np.stack([np.asarray(dataset.reader.load_target(fid)) for fid in batch["frame_id"]])
+        metric.update(to_protocol_grid(labels, metric.protocol), torch.from_numpy(stored).to(device))
+    base.train()
+    return float(metric.compute()["miou"])
 
 
 def config_hash(settings: dict[str, Any]) -> str:
@@ -364,6 +455,6 @@ def config_hash(settings: dict[str, Any]) -> str:
     return hashlib.sha256(json.dumps(settings, sort_keys=True, default=str).encode()).hexdigest()[:16]
 
 
-__all__ = ["DistInfo", "SSCModel", "TrainConfig", "TrainReport", "all_reduce_sum", "config_hash",
-           "epoch_order", "init_distributed", "load_checkpoint", "load_weights", "predict", "rank_batches",
-           "resolve_device", "save_checkpoint", "train", "unwrap", "validation_miou"]
+__all__ = ["Budget", "DistInfo", "SSCModel", "TrainConfig", "TrainReport", "config_hash",
+           "epoch_order", "init_distributed", "load_checkpoint", "load_weights", "plan_budget", "predict",
+           "rank_batches", "resolve_device", "save_checkpoint", "train", "unwrap", "validation_miou"]

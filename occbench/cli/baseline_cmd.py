@@ -38,8 +38,11 @@ def register(cli: click.Group, data: click.Group) -> None:
                   help="Ground-truth root (default: the dataset's environment variable / synthetic default).")
     @click.option("--preset", default=None, help="cpu (default) or paper.")
     @click.option("--train-fraction", type=float, default=1.0, show_default=True,
-                  help="Seeded, scene-stratified fraction of the training frames.")
-    @click.option("--epochs", type=int, default=None, help="Training epochs (default: the preset's).")
+                  help="Seeded fraction of the training data (of its scenes, all their frames; see --fraction-unit).")
+    @click.option("--fraction-unit", type=click.Choice(["scene", "frame"]), default="scene", show_default=True,
+                  help="What --train-fraction counts: scenes (rooms, all their frames) or frames (scene-stratified).")
+    @click.option("--epochs", type=int, default=None,
+                  help="Train this many epochs instead of the preset's budget (epochs, or a fixed number of steps).")
     @click.option("--weights", type=click.Path(path_type=Path), default=None,
                   help="Checkpoint to load instead of training (e.g. the released monoscene_nyu.ckpt).")
     @click.option("--out", type=click.Path(path_type=Path), default=None,
@@ -49,10 +52,18 @@ def register(cli: click.Group, data: click.Group) -> None:
     @click.option("--set", "set_pairs", multiple=True, metavar="KEY=VALUE",
                   help="Baseline option or preset field (model.*, data.*, train.*); repeatable.")
     @click.option("--show-options", is_flag=True, help="List the --set keys of NAME and exit.")
+    @click.option("--threads", type=int, default=None,
+                  help="Intra-op threads (default: OCCBENCH_THREADS / OMP_NUM_THREADS / MKL_NUM_THREADS, else "
+                       "the cores not busy with other processes, re-checked during the run). --threads 1 gives "
+                       "bit-identical reruns.")
     def run_baseline(name: str | None, list_only: bool, dataset: str, data_root: Path | None, preset: str | None,
                      train_fraction: float, epochs: int | None, weights: Path | None, out: Path | None,
-                     device: str, seed: int, set_pairs: tuple[str, ...], show_options: bool) -> None:
+                     device: str, seed: int, set_pairs: tuple[str, ...], show_options: bool,
+                     threads: int | None, fraction_unit: str = "scene") -> None:
         """Run baseline NAME end to end: data -> train (or --weights) -> predict -> DIR/results.json."""
+        import os
+
+        from occbench.threads import explicit_threads
         if list_only or name is None:
             eps = available_baselines()
             if not eps:
@@ -60,6 +71,7 @@ def register(cli: click.Group, data: click.Group) -> None:
             for ep_name in sorted(eps):
                 click.echo(f"{ep_name}\t{eps[ep_name].value}")
             return
+        explicit_threads(threads, os.environ)  # a bad --threads / OMP_NUM_THREADS fails before any work
         spec = load_baseline(name)
         if show_options:
             for key, opt in sorted(spec.options.items()):
@@ -68,9 +80,16 @@ def register(cli: click.Group, data: click.Group) -> None:
             return
         options = RunOptions(dataset=dataset, data_root=data_root, preset=preset or spec.presets[0],
                              train_fraction=train_fraction, epochs=epochs, weights=weights, out=out,
-                             device=device, seed=seed, overrides=parse_overrides(list(set_pairs)))
+                             device=device, seed=seed, overrides=parse_overrides(list(set_pairs)),
+                             threads=threads, fraction_unit=fraction_unit)
         if options.preset not in spec.presets:
             raise UsageError(f"unknown preset {options.preset!r} for {name}; known: {', '.join(spec.presets)}")
+        from occbench.datasets import resolve_root
+        from occbench.io_utils import check_output_dir
+
+        # before any training: the run folder must be writable and outside the ground truth it reads
+        gt_root = resolve_root(dataset, data_root, generate=False)
+        check_output_dir(options.output_dir(spec.name), input_dirs=[gt_root] if gt_root is not None else [])
         result = spec.run(options)
         if not result:  # a non-main rank of a distributed run
             return
