@@ -51,7 +51,8 @@ class RunOptions:
         preset: ``cpu`` (small, minutes on 2 cores) or ``paper`` (the published configuration).
         train_fraction: fraction in (0, 1] of the training data, a seeded deterministic subset.
         epochs: number of training epochs; None = the preset's.
-        weights: a checkpoint to load instead of training (``.ckpt`` with a ``state_dict``).
+        weights: a checkpoint to load instead of training: the official release (a Lightning 1.x/2.x
+            ``.ckpt``, read by a restricted unpickler, keys strictly matched) or one this package wrote.
         out: output directory (``results.json``, ``predictions/``, ``checkpoints/``); None = the default
             ``runs/<name>-<dataset>-<preset>-seed<seed>``.
         device: ``cpu`` or ``cuda``.

@@ -96,6 +96,19 @@ def _blue(fraction: float) -> str:
     return hex_colour(tuple(round(a + (b - a) * f) for a, b in zip(low, high, strict=True)))  # type: ignore[arg-type]
 
 
+def _colour_scale(x: float, y: float, width: float, steps: int = 10) -> list[str]:
+    """The heatmap's legend: ``steps`` swatches from 0 % to 100 % of a ground-truth row, labelled."""
+    swatch = width / steps
+    parts = [_text(x - 6, y + 11, "share of row", size=10, anchor="end")]
+    for i in range(steps):
+        centre = (i + 0.5) / steps
+        parts.append(f'<rect class="scale" x="{_f(x + i * swatch)}" y="{_f(y)}" width="{_f(swatch)}" height="14" '
+                     f'fill="{_blue(centre)}" stroke="#999" stroke-width="0.5"/>')
+    for value in (0, 50, 100):
+        parts.append(_text(x + width * value / 100, y + 27, f"{value} %", size=10))
+    return parts
+
+
 def confusion_heatmap_svg(cm: np.ndarray | Sequence[Sequence[int]], class_names: Sequence[str], *,
                           title: str) -> str:
     """Row-normalised confusion matrix: cell (g, p) = % of the voxels of ground-truth class g predicted as p.
@@ -107,7 +120,8 @@ def confusion_heatmap_svg(cm: np.ndarray | Sequence[Sequence[int]], class_names:
     n = m.shape[0]
     cell = 34
     left, top = 96, 40
-    size_w, size_h = left + n * cell + 16, top + n * cell + 92
+    legend_h = 34  # the colour scale under the class labels
+    size_w, size_h = left + n * cell + 16, top + n * cell + 62 + legend_h
     parts = [f'<svg xmlns="http://www.w3.org/2000/svg" class="chart" viewBox="0 0 {size_w} {size_h}" '
              f'width="{size_w}" height="{size_h}" role="img" aria-label="{escape(title)}">',
              _text(size_w / 2, 16, title, size=13, extra=' font-weight="bold"'),
@@ -138,6 +152,7 @@ def confusion_heatmap_svg(cm: np.ndarray | Sequence[Sequence[int]], class_names:
                            extra=f' transform="rotate(-50 {_f(lx)} {_f(ly)})"'))
     parts.append(_text(10, top + n * cell / 2, "ground truth (rows)", size=10,
                        extra=f' transform="rotate(-90 10 {_f(top + n * cell / 2)})"'))
+    parts.extend(_colour_scale(left, top + n * cell + 62, n * cell))
     parts.append("</svg>")
     return "\n".join(parts)
 

@@ -297,6 +297,17 @@ def test_heatmap_cells_are_row_normalised_counts() -> None:
     assert svg == confusion_heatmap_svg(cm, ["empty", "ceiling", "floor", *[f"c{i}" for i in range(3, 12)]], title="t")
 
 
+def test_heatmap_has_a_colour_scale_from_white_to_the_full_row_colour() -> None:
+    cm = np.eye(12, dtype=np.int64)
+    svg = confusion_heatmap_svg(cm, [f"c{i}" for i in range(12)], title="t")
+    swatches = re.findall(r'<rect class="scale"[^>]*fill="(#[0-9a-f]{6})"', svg)
+    assert len(swatches) == 10
+    # lightest first, darkest last, every swatch distinct
+    brightness = [sum(int(c[i:i + 2], 16) for i in (1, 3, 5)) for c in swatches]
+    assert brightness == sorted(brightness, reverse=True) and len(set(brightness)) == 10
+    assert ">0 %</text>" in svg and ">100 %</text>" in svg and "share of row" in svg
+
+
 def test_bar_heights_follow_the_values() -> None:
     svg = per_class_bars_svg({"ceiling": 50.0, "floor": 100.0, "wall": 0.0}, title="t", miou=25.0)
     heights = [float(h) for h in re.findall(r'<rect [^>]*height="([\d.]+)" fill="#', svg)]
