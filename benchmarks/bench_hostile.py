@@ -12,8 +12,9 @@ clean run's figures come from the same fresh-process setup, measured first.
 
 The memory attacks are sized to hurt: a 3 GB sparse ``.npy``, a 1.5 GB declared ``.npy`` and HDF5
 dataset, an ``.npz`` member inflating to 1 GB (its zip entry declaring one grid), an HDF5 chunk inflating to
-256 MB, a 60-byte pickle of
-``list(range(10**8))`` (3.8 GB when built), a result file whose per-frame blob inflates to 1 GB.
+256 MB, a 200 MB variable-length manifest string in an HDF5 file (1.1 GB resident when HDF5 reads it), a
+60-byte pickle of ``list(range(10**8))`` (3.8 GB when built), a result file whose per-frame blob inflates to
+1 GB.
 """
 
 from __future__ import annotations
@@ -137,6 +138,11 @@ def case_list(args_eval: Callable[[Path], list[str]], grid: tuple[int, int, int]
         # 256 kB: small enough to pass the stored-chunk bound, so the bounded inflate is what refuses it
         dset.id.write_direct_chunk((0, 0, 0), deflate(1 << 28, b"\x00", level=9), filter_mask=0)
 
+    def huge_manifest_h5(fh: object, fid: str) -> None:
+        fh[fid] = np.zeros(grid, np.uint8)  # type: ignore[index]
+        # a 200 MB variable-length string: HDF5 loads its whole heap collection to read it
+        fh.attrs["submission.json"] = '{"method": "' + "m" * (200 << 20) + '"}'  # type: ignore[attr-defined]
+
     def symlink_out(pred: Path, work: Path) -> None:
         target = first_frame(pred)
         shutil.copy(target, work / "outside.npy")
@@ -232,6 +238,7 @@ def case_list(args_eval: Callable[[Path], list[str]], grid: tuple[int, int, int]
         Case("memory", ".npz member inflating to 1 GB", npz_bomb),
         Case("memory", "HDF5 dataset declaring 1.5 GB", lambda p, w: to_h5(p, w, big_h5)),
         Case("memory", "HDF5 chunk inflating to 256 MB", lambda p, w: to_h5(p, w, bomb_h5)),
+        Case("memory", "HDF5 manifest string of 200 MB", lambda p, w: to_h5(p, w, huge_manifest_h5)),
         Case("memory", "pickle of list(range(10**8))", range_pickle),
         Case("memory", "pickle BYTEARRAY8 declaring 1 TB", bytearray_pickle),
         Case("memory", "result blob inflating to 1 GB (compare)", result_bomb),

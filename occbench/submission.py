@@ -47,6 +47,7 @@ from typing import Any, Literal
 import numpy as np
 
 from occbench.errors import SubmissionError, UnsafePickleError, printable
+from occbench.hdf5_extent import ExtentUnknown, root_vlen_attribute_extent
 from occbench.io_utils import atomic_write_bytes, atomic_write_text
 from occbench.safe_io import file_kind, open_regular, os_reason, read_fd, require_regular
 from occbench.safe_json import load_json_file, loads_json
@@ -880,6 +881,32 @@ def _scan_hdf5(path: Path, sub: Submission) -> None:
         raise SubmissionError(sub.problems)
 
 
+def _vlen_manifest_bounded(fh: Any, where: str, problems: list[str]) -> bool:
+    """Whether a variable-length ``submission.json`` attribute may be read: HDF5 keeps its bytes in a
+    global heap collection and loads the whole collection to read it, so its declared length and the
+    collection's size are read from the file (:mod:`occbench.hdf5_extent`) and bounded first."""
+    import h5py
+
+    try:
+        sizeof_addr, sizeof_size = fh.id.get_create_plist().get_sizes()
+        extent = root_vlen_attribute_extent(fh.filename, MANIFEST_FILE, userblock=fh.userblock_size,
+                                            root_addr=h5py.h5o.get_info(fh.id).addr,
+                                            sizeof_addr=sizeof_addr, sizeof_size=sizeof_size)
+        reason = "it is not in the root group's object header (dense or shared attribute storage)"
+    except (ExtentUnknown, OSError) as exc:
+        extent, reason = None, str(exc)
+    if extent is None:
+        problems.append(f"{where}: cannot bound this variable-length string before reading it ({reason}); "
+                        "store the manifest as a fixed-length string (h5py: "
+                        "attrs['submission.json'] = np.bytes_(text))")
+        return False
+    if extent.length > MAX_MANIFEST_BYTES or extent.collection_size > MAX_MANIFEST_BYTES + MAX_NPY_HEADER:
+        problems.append(f"{where}: a manifest is one JSON string of at most {MAX_MANIFEST_BYTES} bytes (this "
+                        f"one declares {extent.length} bytes in a heap collection of {extent.collection_size})")
+        return False
+    return True
+
+
 def _read_h5_manifest(fh: Any, where: str, problems: list[str]) -> dict[str, Any] | None:
     """The ``submission.json`` root attribute: a (fixed or variable length) string of at most
     :data:`MAX_MANIFEST_BYTES`, checked as a manifest file is."""
@@ -887,8 +914,12 @@ def _read_h5_manifest(fh: Any, where: str, problems: list[str]) -> dict[str, Any
 
     try:
         aid = h5py.h5a.open(fh.id, MANIFEST_FILE.encode())
-        if aid.get_storage_size() > MAX_MANIFEST_BYTES or aid.shape not in ((), (1,)):
+        atype = aid.get_type()
+        if (aid.get_storage_size() > MAX_MANIFEST_BYTES or aid.shape not in ((), (1,))
+                or atype.get_class() != h5py.h5t.STRING):
             problems.append(f"{where}: a manifest is one JSON string of at most {MAX_MANIFEST_BYTES} bytes")
+            return None
+        if atype.is_variable_str() and not _vlen_manifest_bounded(fh, where, problems):
             return None
         raw = fh.attrs[MANIFEST_FILE]
     except (OSError, KeyError, TypeError, ValueError) as exc:

@@ -353,6 +353,17 @@ def _h5_deflate_bomb(d: Path) -> None:
         dset.id.write_direct_chunk((0, 0, 0), bomb, filter_mask=0)
 
 
+def _h5_huge_manifest(d: Path) -> None:
+    """A 64 MB variable-length manifest string: HDF5 would load its whole heap collection (~5x its size in
+    resident memory) to read it; its declared length is read from the file's bytes first."""
+    for f in d.glob("*.npy"):
+        f.unlink()
+    (d / "submission.json").unlink()
+    with h5py.File(d / "p.h5", "w") as fh:
+        fh[FRAME] = np.zeros(NYU, np.uint8)
+        fh.attrs["submission.json"] = '{"method": "' + "m" * (64 << 20) + '"}'
+
+
 def _range_pickle(d: Path) -> None:
     (d / f"{FRAME}.npy").unlink()
     # {"y_pred": list(range(10**8))} in 60 bytes
@@ -366,6 +377,7 @@ MEMORY_CASES: dict[str, tuple[Callable[[Path], None], str]] = {
     ".npz member inflating to 256 MB": (_npz_bomb, f"{FRAME}.npz: not a readable .npz file"),
     "HDF5 declaring 1.5 GB": (_h5_big_declared, "shape (1000, 1000, 1500), expected (60, 36, 60)"),
     "HDF5 chunk inflating to 256 MB": (_h5_deflate_bomb, "decompression bomb"),
+    "HDF5 manifest string of 64 MB": (_h5_huge_manifest, "p.h5:@submission.json: a manifest is one JSON string"),
     "pickle of list(range(10**8))": (_range_pickle, "it tries to build builtins.range"),
 }
 
