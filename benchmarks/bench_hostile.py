@@ -12,7 +12,8 @@ clean run's figures come from the same fresh-process setup, measured first.
 
 The memory attacks are sized to hurt: a 3 GB sparse ``.npy``, a 1.5 GB declared ``.npy`` and HDF5
 dataset, an ``.npz`` member inflating to 1 GB (its zip entry declaring one grid), an HDF5 chunk inflating to
-256 MB, a 200 MB variable-length manifest string in an HDF5 file (1.1 GB resident when HDF5 reads it), a
+256 MB, a 200 MB variable-length manifest string in an HDF5 file (1.1 GB resident when HDF5 reads it) and
+a 200 MB group name (a 50 MB one took 600-700 MB to list), a
 60-byte pickle of ``list(range(10**8))`` (3.8 GB when built), a result file whose per-frame blob inflates to
 1 GB.
 """
@@ -143,6 +144,10 @@ def case_list(args_eval: Callable[[Path], list[str]], grid: tuple[int, int, int]
         # a 200 MB variable-length string: HDF5 loads its whole heap collection to read it
         fh.attrs["submission.json"] = '{"method": "' + "m" * (200 << 20) + '"}'  # type: ignore[attr-defined]
 
+    def huge_name_h5(fh: object, fid: str) -> None:
+        fh[fid] = np.zeros(grid, np.uint8)  # type: ignore[index]
+        fh.create_group("g" + "n" * (200 << 20))  # type: ignore[attr-defined]  # names live in one heap
+
     def symlink_out(pred: Path, work: Path) -> None:
         target = first_frame(pred)
         shutil.copy(target, work / "outside.npy")
@@ -239,6 +244,7 @@ def case_list(args_eval: Callable[[Path], list[str]], grid: tuple[int, int, int]
         Case("memory", "HDF5 dataset declaring 1.5 GB", lambda p, w: to_h5(p, w, big_h5)),
         Case("memory", "HDF5 chunk inflating to 256 MB", lambda p, w: to_h5(p, w, bomb_h5)),
         Case("memory", "HDF5 manifest string of 200 MB", lambda p, w: to_h5(p, w, huge_manifest_h5)),
+        Case("memory", "HDF5 group name of 200 MB", lambda p, w: to_h5(p, w, huge_name_h5)),
         Case("memory", "pickle of list(range(10**8))", range_pickle),
         Case("memory", "pickle BYTEARRAY8 declaring 1 TB", bytearray_pickle),
         Case("memory", "result blob inflating to 1 GB (compare)", result_bomb),

@@ -16,6 +16,14 @@ versions 1-3; datatype class 9 (variable-length); a variable-length datum
 on disk = 4-byte sequence length + global heap ID (collection address, 4-byte object index); global heap
 collection = ``GCOL``, version 1, 3 reserved bytes, collection size. All integers little-endian.
 Pure Python over ``os.pread``; reads at most :data:`MAX_HEADER_BYTES` of header.
+
+The same walk bounds every object's metadata before HDF5 loads it (:func:`read_layout`,
+:func:`object_problems`): link names live in a group's local heap (symbol-table groups: message 0x0011,
+``HEAP``: data segment size) or fractal heap (dense links, message 0x0002; dense attributes, 0x0015;
+``FRHP``: managed space and huge objects), and HDF5 loads a whole local heap, or a whole huge heap object,
+to read one name: a 52 MB file with one 50 MB group name took 600-700 MB of resident memory to list.
+Superblock versions 0-3 (``\x89HDF\r\n\x1a\n`` at 0, 512, 1024, ...) give the offset and length sizes and
+the root object header's address.
 """
 
 from __future__ import annotations
@@ -30,8 +38,18 @@ MAX_HEADER_BYTES = 16 << 20
 #: most continuation blocks followed
 MAX_CONTINUATIONS = 1024
 
+#: most bytes of one object's header outside the root (a dataset's header is ~1 KiB)
+MAX_OBJECT_HEADER_BYTES = 4 << 20
+#: most bytes of one group's name storage (local heap data segment, or fractal heap managed + huge space),
+#: and of one object's dense attribute storage: 100,000 names of 80 bytes
+MAX_NAME_HEAP_BYTES = 8 << 20
+
+_MSG_LINK_INFO = 0x0002
 _MSG_CONTINUATION = 0x0010
+_MSG_SYMBOL_TABLE = 0x0011
 _MSG_ATTRIBUTE = 0x000C
+_MSG_ATTRIBUTE_INFO = 0x0015
+_SIGNATURE = b"\x89HDF\r\n\x1a\n"
 _CLASS_VLEN = 9
 _WIDTHS = (2, 4, 8)
 
@@ -50,10 +68,11 @@ class VlenExtent:
 
 
 class _Reader:
-    def __init__(self, fd: int, file_size: int, base: int, sizeof_addr: int, sizeof_size: int) -> None:
+    def __init__(self, fd: int, file_size: int, base: int, sizeof_addr: int, sizeof_size: int,
+                 max_header_bytes: int = MAX_HEADER_BYTES) -> None:
         self.fd, self.file_size, self.base = fd, file_size, base
         self.sizeof_addr, self.sizeof_size = sizeof_addr, sizeof_size
-        self.header_bytes = 0
+        self.header_bytes, self.max_header_bytes = 0, max_header_bytes
 
     def read(self, addr: int, n: int, *, header: bool = True) -> bytes:
         """``n`` bytes at base-relative ``addr``, refused when outside the file."""
@@ -62,8 +81,8 @@ class _Reader:
             raise ExtentUnknown(f"address {addr} + {n} bytes lies outside the file")
         if header:
             self.header_bytes += n
-            if self.header_bytes > MAX_HEADER_BYTES:
-                raise ExtentUnknown(f"object header larger than {MAX_HEADER_BYTES} bytes")
+            if self.header_bytes > self.max_header_bytes:
+                raise ExtentUnknown(f"object header larger than {self.max_header_bytes} bytes")
         data = os.pread(self.fd, n, start)
         if len(data) != n:
             raise ExtentUnknown("short read")
@@ -194,17 +213,21 @@ def root_vlen_attribute_extent(path: str | os.PathLike[str], name: str, *, userb
         os.close(fd)
 
 
+def _messages(r: _Reader, addr: int) -> list[Message]:
+    """Every message of the object header at ``addr``, either version."""
+    first = r.read(addr, 4)
+    if first == b"OHDR":
+        return _messages_v2(r, addr)
+    if first[0] == 1:
+        return _messages_v1(r, addr)
+    raise ExtentUnknown(f"object header version {first[0]}")
+
+
 def _walk(fd: int, name: str, userblock: int, root_addr: int, sizeof_addr: int,
           sizeof_size: int) -> VlenExtent | None:
     """Walk the root group's object header for the attribute message ``name`` (see the module docstring)."""
     r = _Reader(fd, os.fstat(fd).st_size, userblock, sizeof_addr, sizeof_size)
-    first = r.read(root_addr, 4)
-    if first == b"OHDR":
-        messages = _messages_v2(r, root_addr)
-    elif first[0] == 1:
-        messages = _messages_v1(r, root_addr)
-    else:
-        raise ExtentUnknown(f"object header version {first[0]}")
+    messages = _messages(r, root_addr)
     # every message of that name is bounded (HDF5 reads one; a crafted header could hold two)
     found: list[VlenExtent] = []
     for mtype, mflags, data in messages:
@@ -226,3 +249,100 @@ def _walk(fd: int, name: str, userblock: int, root_addr: int, sizeof_addr: int,
     if not found:
         return None
     return VlenExtent(max(e.length for e in found), max(e.collection_size for e in found))
+
+
+@dataclass(frozen=True)
+class FileLayout:
+    """What the superblock says: ``base`` (absolute offset every address is relative to), the widths of
+    offsets and lengths, and the root group's object header address."""
+
+    base: int
+    sizeof_addr: int
+    sizeof_size: int
+    root_addr: int
+    #: the superblock extension's object header (versions 2-3), which HDF5 reads at open; None if absent
+    extension_addr: int | None = None
+    #: the file's size when the superblock was read: no address beyond it is followed
+    file_size: int = 0
+
+
+def read_layout(fd: int) -> FileLayout:
+    """Parse the superblock (versions 0-3), found at 0 or a power of two from 512 on."""
+    file_size = os.fstat(fd).st_size
+    at = 0
+    while at + 48 <= file_size:
+        if os.pread(fd, 8, at) == _SIGNATURE:
+            break
+        at = 512 if at == 0 else at * 2
+    else:
+        raise ExtentUnknown("no HDF5 superblock found")
+    head = os.pread(fd, 128, at)
+    version = head[8]
+    if version in (0, 1):
+        sizeof_addr, sizeof_size, fixed = head[13], head[14], 24 if version == 0 else 28
+        fields = fixed, fixed + 5 * sizeof_addr  # base address; the root symbol table entry's header address
+    elif version in (2, 3):
+        sizeof_addr, sizeof_size = head[9], head[10]
+        fields = 12, 12 + 3 * sizeof_addr
+    else:
+        raise ExtentUnknown(f"superblock version {version}")
+    if sizeof_addr not in _WIDTHS or sizeof_size not in _WIDTHS:
+        raise ExtentUnknown(f"offset size {sizeof_addr} / length size {sizeof_size}")
+    base = _u(head, fields[0], sizeof_addr)
+    if base != at:
+        raise ExtentUnknown(f"base address {base} is not the superblock's offset {at}")
+    extension = _u(head, 12 + sizeof_addr, sizeof_addr) if version >= 2 else None
+    if extension == (1 << (8 * sizeof_addr)) - 1:
+        extension = None
+    return FileLayout(base, sizeof_addr, sizeof_size, _u(head, fields[1], sizeof_addr), extension, file_size)
+
+
+def _defined(r: _Reader, addr: int) -> bool:
+    return addr != (1 << (8 * r.sizeof_addr)) - 1
+
+
+def _fractal_heap_bytes(r: _Reader, addr: int) -> int:
+    """Managed space (the larger of its two counters) plus huge objects of the fractal heap at ``addr``
+    (``FRHP`` version 0; HDF5 File Format Specification III.G)."""
+    o, s = r.sizeof_addr, r.sizeof_size
+    head = r.read(addr, 14 + 8 * s + 2 * o, header=False)
+    if head[:4] != b"FRHP" or head[4] != 0:
+        raise ExtentUnknown("dense storage does not point at a fractal heap")
+    managed = max(r.size(head, 14 + 2 * s + 2 * o), r.size(head, 14 + 3 * s + 2 * o))
+    huge = r.size(head, 14 + 6 * s + 2 * o)
+    return managed + huge
+
+
+def object_problems(fd: int, layout: FileLayout, addr: int, where: str, *,
+                    max_header_bytes: int = MAX_OBJECT_HEADER_BYTES) -> list[str]:
+    """Problems with the metadata HDF5 would load to open the object at ``addr`` and list its links and
+    attributes: its header over ``max_header_bytes``, or name / dense-attribute storage over
+    :data:`MAX_NAME_HEAP_BYTES` (one line each, naming ``where``). A layout the walk cannot follow is a
+    problem too: a referee reads only what it can bound."""
+    r = _Reader(fd, layout.file_size, layout.base, layout.sizeof_addr, layout.sizeof_size, max_header_bytes)
+    o = layout.sizeof_addr
+    try:
+        messages = _messages(r, addr)
+        problems = []
+        for mtype, _flags, data in messages:
+            if mtype == _MSG_SYMBOL_TABLE:
+                heap = r.read(r.addr(data, o), 8 + 2 * layout.sizeof_size + o, header=False)
+                if heap[:4] != b"HEAP":
+                    raise ExtentUnknown("symbol table does not point at a local heap")
+                size, what = r.size(heap, 8), "link names (local heap)"
+            elif mtype in (_MSG_LINK_INFO, _MSG_ATTRIBUTE_INFO):
+                wide = (8 if mtype == _MSG_LINK_INFO else 2) if data[1] & 0x01 else 0
+                heap_addr = r.addr(data, 2 + wide)
+                if not _defined(r, heap_addr):
+                    continue
+                size = _fractal_heap_bytes(r, heap_addr)
+                what = "link names (dense storage)" if mtype == _MSG_LINK_INFO else "dense attribute storage"
+            else:
+                continue
+            if size > MAX_NAME_HEAP_BYTES:
+                problems.append(f"{where}: {size} bytes of {what}, more than the {MAX_NAME_HEAP_BYTES} a "
+                                "submission's names and attributes need")
+        return problems
+    except (ExtentUnknown, IndexError, ValueError, OverflowError) as exc:
+        reason = str(exc) if isinstance(exc, ExtentUnknown) else f"malformed ({type(exc).__name__})"
+        return [f"{where}: HDF5 metadata that cannot be bounded before it is read ({reason})"]

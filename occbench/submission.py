@@ -47,7 +47,8 @@ from typing import Any, Literal
 import numpy as np
 
 from occbench.errors import SubmissionError, UnsafePickleError, printable
-from occbench.hdf5_extent import ExtentUnknown, root_vlen_attribute_extent
+from occbench.hdf5_extent import (MAX_HEADER_BYTES, ExtentUnknown, FileLayout, object_problems, read_layout,
+                                  root_vlen_attribute_extent)
 from occbench.io_utils import atomic_write_bytes, atomic_write_text
 from occbench.safe_io import file_kind, open_regular, os_reason, read_fd, require_regular
 from occbench.safe_json import load_json_file, loads_json
@@ -828,57 +829,91 @@ def _scan_hdf5(path: Path, sub: Submission) -> None:
     names: list[str] = []  # datasets
     bad_manifest = False
     try:
+        fd = os.open(path, os.O_RDONLY)
+    except OSError as exc:
+        sub.problems.append(f"{path}: cannot read ({os_reason(exc)})")
+        return
+    try:
+        # every object's metadata is bounded from the file's bytes before HDF5 loads it (names, attributes,
+        # headers: occbench.hdf5_extent); the root group and superblock extension before the file is opened
+        # (a file refused here is refused whole: nothing in it, the manifest included, can be read)
+        try:
+            layout = read_layout(fd)
+        except (ExtentUnknown, OSError) as exc:
+            raise SubmissionError([*sub.problems, f"{path}: not a readable HDF5 file ({exc})"]) from None
+        before_open = object_problems(fd, layout, layout.root_addr, f"{path}:/", max_header_bytes=MAX_HEADER_BYTES)
+        if layout.extension_addr is not None:
+            before_open += object_problems(fd, layout, layout.extension_addr, f"{path}: superblock extension")
+        if before_open:
+            raise SubmissionError([*sub.problems, *before_open])
         with h5py.File(path, "r") as fh:
             if sub.manifest is None and MANIFEST_FILE in fh.attrs:
                 before = len(sub.problems)
                 sub.manifest = _read_h5_manifest(fh, f"{path}:@{MANIFEST_FILE}", sub.problems)
                 bad_manifest = len(sub.problems) > before
-            state = {"objects": 0}
-
-            def check_links(group: Any, prefix: str) -> None:
-                for name in group:
-                    link = group.get(name, getlink=True)
-                    full = f"{prefix}{name}"
-                    if not isinstance(link, h5py.HardLink):
-                        sub.refused.add(full)
-                    if isinstance(link, h5py.SoftLink):
-                        sub.problems.append(f"{path}:/{full}: soft link; store the dataset itself (links are "
-                                            "not followed)")
-                    elif isinstance(link, h5py.ExternalLink):
-                        sub.problems.append(f"{path}:/{full}: external link to another file; a submission may "
-                                            "not reach outside itself")
-                    elif not isinstance(link, h5py.HardLink):
-                        sub.problems.append(f"{path}:/{full}: unsupported HDF5 link type")
-
-            def visit(name: str, obj: Any) -> Any:
-                state["objects"] += 1
-                if state["objects"] > MAX_SUBMISSION_ENTRIES:
-                    sub.problems.append(f"{path}: more than {MAX_SUBMISSION_ENTRIES} HDF5 objects; a "
-                                        "submission holds one dataset per frame")
-                    return True  # stops the visit
-                if isinstance(obj, h5py.Dataset):
-                    problems = _h5_dataset_problems(obj, f"{path}:/{name}")
-                    if problems:
-                        sub.problems.extend(problems)
-                        sub.refused.add(name)
-                    else:
-                        names.append(name)
-                else:
-                    check_links(obj, name + "/")
-                    if name.count("/") >= 1:
-                        sub.problems.append(f"{path}:/{name}: nested group; frames are /<frame> or "
-                                            "/<scene>/<frame>")
-                return None
-
-            check_links(fh, "")
-            fh.visititems(visit)
+            _walk_h5_group(fh, "", path, fd, layout, sub, names, {"objects": 0}, set())
     except (OSError, RuntimeError, ValueError, KeyError, TypeError) as exc:
         sub.problems.append(f"{path}: not a readable HDF5 file, truncated or corrupt ({str(exc)[:120]})")
         return
+    finally:
+        os.close(fd)
     for name in sorted(names):
         _add_source(sub, FrameSource(frame_id=name, kind="hdf5", path=path, dataset=name))
     if bad_manifest:
         raise SubmissionError(sub.problems)
+
+
+def _walk_h5_group(group: Any, prefix: str, path: Path, fd: int, layout: FileLayout, sub: Submission,
+                   names: list[str], state: dict[str, int], seen: set[int]) -> bool:
+    """List ``group``'s frames into ``names``: only hard links are followed (soft and external links are
+    refused by name), each object's header and name storage is bounded (:func:`object_problems`) before
+    h5py opens it, and each dataset's storage, type, filters and chunking are checked before any data is
+    read (:func:`_h5_dataset_problems`). Frames are ``/<frame>`` or ``/<scene>/<frame>``: a deeper group is
+    a problem and is not entered. Returns False once more than :data:`MAX_SUBMISSION_ENTRIES` objects were
+    seen (the walk stops)."""
+    import h5py
+
+    for name in group:  # names are bounded: this group's name storage was checked before it was opened
+        full = f"{prefix}{name}"
+        link = group.get(name, getlink=True)
+        if not isinstance(link, h5py.HardLink):
+            sub.refused.add(full)
+            if isinstance(link, h5py.SoftLink):
+                sub.problems.append(f"{path}:/{full}: soft link; store the dataset itself (links are not followed)")
+            elif isinstance(link, h5py.ExternalLink):
+                sub.problems.append(f"{path}:/{full}: external link to another file; a submission may not reach "
+                                    "outside itself")
+            else:
+                sub.problems.append(f"{path}:/{full}: unsupported HDF5 link type")
+            continue
+        state["objects"] += 1
+        if state["objects"] > MAX_SUBMISSION_ENTRIES:
+            sub.problems.append(f"{path}: more than {MAX_SUBMISSION_ENTRIES} HDF5 objects; a submission holds "
+                                "one dataset per frame")
+            return False
+        addr = group.id.links.get_info(name.encode()).u
+        metadata = object_problems(fd, layout, addr, f"{path}:/{full}")
+        if metadata:
+            sub.problems.extend(metadata)
+            sub.refused.add(full)
+            continue
+        obj = group[name]
+        if isinstance(obj, h5py.Dataset):
+            problems = _h5_dataset_problems(obj, f"{path}:/{full}")
+            if problems:
+                sub.problems.extend(problems)
+                sub.refused.add(full)
+            else:
+                names.append(full)
+        elif prefix:
+            sub.problems.append(f"{path}:/{full}: nested group; frames are /<frame> or /<scene>/<frame>")
+        elif addr in seen:
+            sub.problems.append(f"{path}:/{full}: a group linked twice; store each scene once")
+        else:
+            seen.add(addr)
+            if not _walk_h5_group(obj, f"{full}/", path, fd, layout, sub, names, state, seen):
+                return False
+    return True
 
 
 def _vlen_manifest_bounded(fh: Any, where: str, problems: list[str]) -> bool:

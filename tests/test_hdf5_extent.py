@@ -4,6 +4,7 @@ reads it (occbench.hdf5_extent), and the evaluator refuses what it cannot bound.
 from __future__ import annotations
 
 import json
+import os
 import struct
 from collections.abc import Iterator
 from pathlib import Path
@@ -16,7 +17,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from occbench.cli import cli
-from occbench.hdf5_extent import ExtentUnknown, VlenExtent, root_vlen_attribute_extent
+from occbench.hdf5_extent import (ExtentUnknown, FileLayout, VlenExtent, object_problems, read_layout,
+                                  root_vlen_attribute_extent)
 from occbench.mocks import MockBenchmark, make_mock_benchmark, mock_dataset_registered, mock_predictions
 
 NAME = "submission.json"
@@ -173,3 +175,90 @@ def test_dense_storage_is_refused_unless_fixed_length(bench: MockBenchmark, tmp_
     assert _eval(bench, fixed, tmp_path / "q.json").exit_code == 0  # type: ignore[attr-defined]
     plain = _h5_submission(bench, tmp_path / "s.h5", text)
     assert _eval(bench, plain, tmp_path / "s.json").exit_code == 0  # type: ignore[attr-defined]
+
+
+# ------------------------------------------------------------------- every object's metadata, before HDF5 loads it
+
+
+def _layout_and_problems(path: Path, addr: int | None = None) -> tuple[FileLayout, list[str]]:
+    fd = os.open(path, os.O_RDONLY)
+    try:
+        layout = read_layout(fd)
+        return layout, object_problems(fd, layout, layout.root_addr if addr is None else addr, "where")
+    finally:
+        os.close(fd)
+
+
+@pytest.mark.parametrize("libver", ["earliest", "v108", "v110", "latest"])
+@pytest.mark.parametrize("userblock", [0, 1024])
+def test_superblock_gives_the_root_that_h5py_opens(tmp_path: Path, libver: str, userblock: int) -> None:
+    path = tmp_path / "f.h5"
+    with h5py.File(path, "w", libver=libver, userblock_size=userblock) as fh:
+        for scene in range(12):  # more than 8 links: dense storage in the newer formats
+            group = fh.create_group(f"scene{scene:04d}_00")
+            for frame in range(3):
+                group[f"{frame:05d}"] = np.zeros((6, 6, 4), np.uint8)
+    layout, problems = _layout_and_problems(path)
+    with h5py.File(path, "r") as fh:
+        assert layout.root_addr == h5py.h5o.get_info(fh.id).addr
+        assert (layout.sizeof_addr, layout.sizeof_size) == fh.id.get_create_plist().get_sizes()
+        assert layout.base == userblock
+        scene = fh.id.links.get_info(b"scene0003_00").u
+    assert problems == []
+    assert _layout_and_problems(path, scene)[1] == []
+
+
+@pytest.mark.parametrize("libver", ["earliest", "latest"])
+def test_an_oversized_group_name_is_found_in_either_name_storage(tmp_path: Path, libver: str) -> None:
+    path = tmp_path / "f.h5"
+    with h5py.File(path, "w", libver=libver) as fh:
+        for i in range(10):
+            fh[f"d{i}"] = np.zeros(3, np.uint8)
+        fh.create_group("g" + "n" * (9 << 20))
+    problems = _layout_and_problems(path)[1]
+    storage = "local heap" if libver == "earliest" else "dense storage"
+    assert len(problems) == 1 and f"bytes of link names ({storage}), more than the 8388608" in problems[0]
+
+
+def test_oversized_dense_attributes_and_headers_are_problems(tmp_path: Path) -> None:
+    dense = tmp_path / "dense.h5"
+    with h5py.File(dense, "w", libver="latest") as fh:
+        for i in range(9):
+            fh.attrs[f"a{i}"] = np.zeros(2 << 20, np.uint8)  # 18 MB of attributes in a fractal heap
+    assert "bytes of dense attribute storage" in _layout_and_problems(dense)[1][0]
+    header = tmp_path / "header.h5"
+    with h5py.File(header, "w") as fh:
+        dset = fh.create_dataset("x", data=np.zeros(3, np.uint8))
+        for i in range(80):  # 80 compact attributes of 60 kB: a 4.8 MB object header
+            dset.attrs[f"a{i}"] = np.zeros(60_000, np.uint8)
+        addr = fh.id.links.get_info(b"x").u
+    assert "object header larger than 4194304 bytes" in _layout_and_problems(header, addr)[1][0]
+
+
+def test_files_that_are_not_hdf5_or_are_cut_short_are_problems_not_crashes(tmp_path: Path) -> None:
+    path = write(tmp_path / "f.h5", '{"a": 1}', after=3)
+    data = path.read_bytes()
+    (tmp_path / "none.h5").write_bytes(b"\0" * 4096)
+    with pytest.raises(ExtentUnknown, match="no HDF5 superblock"):
+        _layout_and_problems(tmp_path / "none.h5")
+    layout = _layout_and_problems(path)[0]
+    (tmp_path / "cut.h5").write_bytes(data[:layout.root_addr + 20])
+    assert "cannot be bounded before it is read" in _layout_and_problems(tmp_path / "cut.h5")[1][0]
+
+
+def test_the_cli_refuses_oversized_names_before_opening_and_linked_twice_groups(bench: MockBenchmark,
+                                                                              tmp_path: Path) -> None:
+    big = _h5_submission(bench, tmp_path / "p.h5", json.dumps({"dataset": bench.name}))
+    with h5py.File(big, "a") as fh:
+        fh.create_group("g" + "n" * (9 << 20))
+    res = _eval(bench, big, tmp_path / "r.json")
+    assert res.exit_code == 2  # type: ignore[attr-defined]
+    assert "p.h5:/: " in res.stderr and "bytes of link names (local heap)" in res.stderr  # type: ignore[attr-defined]
+    assert len(res.stderr) < 2000  # type: ignore[attr-defined]  # the name itself is never printed
+    twice = tmp_path / "t.h5"
+    with h5py.File(twice, "w") as fh:
+        fh.create_group("a")["x"] = np.zeros(3, np.uint8)
+        fh["b"] = fh["a"]  # a second hard link to the same group
+        fh.attrs["submission.json"] = json.dumps({"dataset": bench.name})
+    res = _eval(bench, twice, tmp_path / "t.json")
+    assert res.exit_code == 2 and "t.h5:/b: a group linked twice" in res.stderr  # type: ignore[attr-defined]

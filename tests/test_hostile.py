@@ -332,18 +332,21 @@ def _npz_bomb(d: Path) -> None:
     (d / f"{FRAME}.npz").write_bytes(bytes(new))
 
 
-def _h5_big_declared(d: Path) -> None:
+def _clear_for_h5(d: Path) -> None:
+    """Empty the submission folder of its .npy frames and manifest, for a case that writes p.h5 there."""
     for f in d.glob("*.npy"):
         f.unlink()
     (d / "submission.json").unlink()
+
+
+def _h5_big_declared(d: Path) -> None:
+    _clear_for_h5(d)
     with h5py.File(d / "p.h5", "w") as fh:
         fh.create_dataset(FRAME, shape=(1000, 1000, 1500), dtype="u1", chunks=(100, 100, 100))
 
 
 def _h5_deflate_bomb(d: Path) -> None:
-    for f in d.glob("*.npy"):
-        f.unlink()
-    (d / "submission.json").unlink()
+    _clear_for_h5(d)
     zeros = bytes(1 << 24)
     deflate = zlib.compressobj(9)
     bomb = b"".join(deflate.compress(zeros) for _ in range(16)) + deflate.flush()  # 256 MB in ~250 kB
@@ -356,12 +359,19 @@ def _h5_deflate_bomb(d: Path) -> None:
 def _h5_huge_manifest(d: Path) -> None:
     """A 64 MB variable-length manifest string: HDF5 would load its whole heap collection (~5x its size in
     resident memory) to read it; its declared length is read from the file's bytes first."""
-    for f in d.glob("*.npy"):
-        f.unlink()
-    (d / "submission.json").unlink()
+    _clear_for_h5(d)
     with h5py.File(d / "p.h5", "w") as fh:
         fh[FRAME] = np.zeros(NYU, np.uint8)
         fh.attrs["submission.json"] = '{"method": "' + "m" * (64 << 20) + '"}'
+
+
+def _h5_huge_name(d: Path) -> None:
+    """A 64 MB group name: HDF5 loads a group's whole name heap to list it (~14x its size resident)."""
+    _clear_for_h5(d)
+    with h5py.File(d / "p.h5", "w") as fh:
+        fh[FRAME] = np.zeros(NYU, np.uint8)
+        fh.attrs["submission.json"] = json.dumps({"dataset": "mock-nyuv2"})
+        fh.create_group("g" + "n" * (64 << 20))
 
 
 def _range_pickle(d: Path) -> None:
@@ -378,6 +388,7 @@ MEMORY_CASES: dict[str, tuple[Callable[[Path], None], str]] = {
     "HDF5 declaring 1.5 GB": (_h5_big_declared, "shape (1000, 1000, 1500), expected (60, 36, 60)"),
     "HDF5 chunk inflating to 256 MB": (_h5_deflate_bomb, "decompression bomb"),
     "HDF5 manifest string of 64 MB": (_h5_huge_manifest, "p.h5:@submission.json: a manifest is one JSON string"),
+    "HDF5 group name of 64 MB": (_h5_huge_name, "bytes of link names (local heap), more than the 8388608"),
     "pickle of list(range(10**8))": (_range_pickle, "it tries to build builtins.range"),
 }
 
