@@ -224,7 +224,7 @@ def test_oversized_dense_attributes_and_headers_are_problems(tmp_path: Path) -> 
     dense = tmp_path / "dense.h5"
     with h5py.File(dense, "w", libver="latest") as fh:
         for i in range(9):
-            fh.attrs[f"a{i}"] = np.zeros(2 << 20, np.uint8)  # 18 MB of attributes in a fractal heap
+            fh.attrs[f"a{i}"] = np.zeros(1 << 20, np.uint8)  # 9.4 MB of attributes in a fractal heap
     assert "bytes of dense attribute storage" in _layout_and_problems(dense)[1][0]
     header = tmp_path / "header.h5"
     with h5py.File(header, "w") as fh:

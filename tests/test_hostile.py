@@ -357,21 +357,23 @@ def _h5_deflate_bomb(d: Path) -> None:
 
 
 def _h5_huge_manifest(d: Path) -> None:
-    """A 64 MB variable-length manifest string: HDF5 would load its whole heap collection (~5x its size in
-    resident memory) to read it; its declared length is read from the file's bytes first."""
+    """A 10 MB variable-length manifest string: HDF5 would load its whole heap collection (~5x its size in
+    resident memory) to read it; its declared length is read from the file's bytes first (bench_hostile.py
+    tries 200 MB)."""
     _clear_for_h5(d)
     with h5py.File(d / "p.h5", "w") as fh:
         fh[FRAME] = np.zeros(NYU, np.uint8)
-        fh.attrs["submission.json"] = '{"method": "' + "m" * (64 << 20) + '"}'
+        fh.attrs["submission.json"] = '{"method": "' + "m" * (10 << 20) + '"}'
 
 
 def _h5_huge_name(d: Path) -> None:
-    """A 64 MB group name: HDF5 loads a group's whole name heap to list it (~14x its size resident)."""
+    """A 10 MB group name: HDF5 loads a group's whole name heap to list it (~14x its size resident; bench_hostile.py
+    tries 200 MB)."""
     _clear_for_h5(d)
     with h5py.File(d / "p.h5", "w") as fh:
         fh[FRAME] = np.zeros(NYU, np.uint8)
         fh.attrs["submission.json"] = json.dumps({"dataset": "mock-nyuv2"})
-        fh.create_group("g" + "n" * (64 << 20))
+        fh.create_group("g" + "n" * (10 << 20))
 
 
 def _range_pickle(d: Path) -> None:
@@ -387,8 +389,9 @@ MEMORY_CASES: dict[str, tuple[Callable[[Path], None], str]] = {
     ".npz member inflating to 256 MB": (_npz_bomb, f"{FRAME}.npz: not a readable .npz file"),
     "HDF5 declaring 1.5 GB": (_h5_big_declared, "shape (1000, 1000, 1500), expected (60, 36, 60)"),
     "HDF5 chunk inflating to 256 MB": (_h5_deflate_bomb, "decompression bomb"),
-    "HDF5 manifest string of 64 MB": (_h5_huge_manifest, "p.h5:@submission.json: a manifest is one JSON string"),
-    "HDF5 group name of 64 MB": (_h5_huge_name, "bytes of link names (local heap), more than the 8388608"),
+    "HDF5 manifest string of 10 MB": (_h5_huge_manifest, "p.h5:@submission.json: a manifest is one JSON string of "
+                                      "at most 1048576 bytes (this one declares 10485774 bytes"),
+    "HDF5 group name of 10 MB": (_h5_huge_name, "bytes of link names (local heap), more than the 8388608"),
     "pickle of list(range(10**8))": (_range_pickle, "it tries to build builtins.range"),
 }
 
