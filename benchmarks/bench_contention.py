@@ -29,6 +29,7 @@ import statistics
 import subprocess
 import sys
 import time
+from typing import Any
 from pathlib import Path
 
 GOALS = {1: 1.5, 3: 3.5}
@@ -54,17 +55,11 @@ def child(steps: int, warmup: int, policy: str, n_frames: int) -> dict:
     import torch
 
     from occbench_baselines.common import trainer as T
-    from occbench_baselines.common.data import SSCDataset
-    from occbench_baselines.common.runner import open_data
     from occbench_baselines.iso import SPEC
 
-    reader, root, protocol = open_data("synth-occscannet", None)
-    preset = SPEC.preset("cpu", "synth-occscannet")
-    preset = replace(preset, data=replace(preset.data, unknown_as_empty=True))
+    reader, preset, dataset = train_dataset(n_frames)
     torch.manual_seed(0)
     model = SPEC.build_model(preset, tuple(reader.stored_grid), {})
-    frames = reader.frame_ids(protocol.resolve_split("train"))[:n_frames]
-    dataset = SSCDataset(reader, frames, preset.data, train=True, cache_dir=Path(root) / ".occbench-cache", seed=0)
     if POLICIES[policy][0] == "auto":
         governor = ThreadGovernor(apply=torch.set_num_threads, env=os.environ, sampler=sampler,
                                   wait_policy=os.environ.get("OMP_WAIT_POLICY"))
@@ -121,8 +116,9 @@ def measure(policy: str, competitors: int, args: argparse.Namespace) -> dict:
     return json.loads(proc.stdout.strip().splitlines()[-1])
 
 
-def warm_cache(n_frames: int) -> None:
-    """Generate the default data if needed and fill the derived-tensor cache of the frames used."""
+def train_dataset(n_frames: int) -> tuple[Any, Any, Any]:
+    """(reader, ISO cpu preset, training dataset of the first ``n_frames`` train frames) of the default data,
+    as ``run-baseline iso`` builds them; generates the data on first use."""
     from dataclasses import replace
 
     from occbench_baselines.common.data import SSCDataset
@@ -131,9 +127,15 @@ def warm_cache(n_frames: int) -> None:
 
     reader, root, protocol = open_data("synth-occscannet", None)
     preset = SPEC.preset("cpu", "synth-occscannet")
+    preset = replace(preset, data=replace(preset.data, unknown_as_empty=True))
     frames = reader.frame_ids(protocol.resolve_split("train"))[:n_frames]
-    dataset = SSCDataset(reader, frames, replace(preset.data, unknown_as_empty=True), train=True,
-                         cache_dir=Path(root) / ".occbench-cache", seed=0)
+    dataset = SSCDataset(reader, frames, preset.data, train=True, cache_dir=Path(root) / ".occbench-cache", seed=0)
+    return reader, preset, dataset
+
+
+def warm_cache(n_frames: int) -> None:
+    """Generate the default data if needed and fill the derived-tensor cache of the frames used."""
+    dataset = train_dataset(n_frames)[2]
     for i in range(len(dataset)):
         dataset[i]
 
@@ -190,10 +192,9 @@ def main() -> None:
     for policy in policies:
         if base_old and (policy, 0) in results and policy != "old":
             print(f"idle: {policy} / old step time = {results[(policy, 0)]['median_s'] / base_old:.2f}")
-    one = {p: results[(p, 1)]["median_s"] for p in policies if (p, 1) in results}
     if base_new and ("new", 1) in results and results[("new", 1)]["threads"]["steps_at"].keys() == {"1"}:
         print(f"fair-share bound with 1 competitor: one thread on its own core, "
-              f"{one['new'] / base_new:.2f}x the 2-thread idle step (= the single-thread / 2-thread ratio)")
+              f"{results[('new', 1)]['median_s'] / base_new:.2f}x the 2-thread idle step (= the single-thread / 2-thread ratio)")
     load = os.getloadavg()
     print(f"load average after: {load[0]:.2f} {load[1]:.2f} {load[2]:.2f}")
 

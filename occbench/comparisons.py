@@ -32,7 +32,6 @@ markdown section of one protocol.
 
 from __future__ import annotations
 
-import json
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -144,10 +143,10 @@ def load_comparisons(path: str | Path) -> ComparisonsFile | None:
     path = Path(path)
     if not path.is_file():
         return None
-    try:
-        data = json.loads(path.read_text(encoding="utf-8"))
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise ResultError(f"{path}: not readable JSON ({exc})") from None
+    from occbench.safe_json import load_json_file
+
+    data = load_json_file(path, ResultError, problem="not readable JSON", what="comparisons file",
+                          max_bytes=1 << 20)
     if not isinstance(data, dict):
         raise ResultError(f"{path}: expected a JSON object with a 'comparisons' list")
     known = ", ".join(sorted(_TOP_KEYS))
@@ -240,7 +239,7 @@ def collect_comparisons(collected: Collected, submissions_dir: str | Path | None
         try:
             for slug, row in ((spec.a, ra), (spec.b, rb)):
                 if slug not in loaded:
-                    loaded[slug] = load_result(row.meta.result_path)
+                    loaded[slug] = row.result if row.result is not None else load_result(row.meta.result_path)
             out = compare_results(loaded[spec.a], loaded[spec.b], n_resamples=config.n_resamples, seed=config.seed,
                                   method=config.method, level=config.level, names=(spec.a, spec.b))
         except OccbenchError as exc:
@@ -275,39 +274,56 @@ def _signed(x: float) -> str:
     return f"{100.0 * x:+.2f}"
 
 
+def comparisons_intro(rows: Sequence[ComparisonRow]) -> str:
+    """The explanation above one protocol's comparison table (markdown inline syntax; ``rows`` not empty)."""
+    first = rows[0]
+    test = ("paired scene bootstrap" if first.method == "bootstrap"
+            else "paired sign-flip permutation test (bootstrap interval)")
+    units = sorted({(r.n_scenes, r.n_frames) for r in rows})
+    where = "; ".join(f"{s} scenes, {f} frames" for s, f in units)
+    return (f"Each claim as a paired comparison of two reproduced entries on the same frames, computed at render "
+            f"time by `occbench compare` ({test}, {first.n_resamples:,} resamples, seed {first.seed}; {where}): "
+            f"delta = A - B in points, its {100.0 * first.level:g} % interval and two-sided p-value. *supported* "
+            f"when the interval of the claim's score excludes 0. The intervals cover the choice of evaluation "
+            f"scenes, not training randomness (each entry is one training run). Pairs: "
+            f"`submissions/{COMPARISONS_FILE}`.")
+
+
+def comparison_head(rows: Sequence[ComparisonRow]) -> list[str]:
+    """The table's column names (``rows`` not empty)."""
+    return ["claim", "A", "B", "score", "A", "B", "delta", f"{100.0 * rows[0].level:g} % interval", "p", "verdict"]
+
+
+def score_lines(row: ComparisonRow) -> list[tuple[bool, str, list[str]]]:
+    """One table line per shown score of a claim, the claim's own score first: (own score?, score name,
+    [A, B, delta, interval, p, verdict] as text; the verdict only on the own score's line)."""
+    out = []
+    for name in dict.fromkeys((row.spec.score, *SHOWN_SCORES)):
+        s = row.scores[name]
+        own = name == row.spec.score
+        verdict = ("supported" if row.verdict == "A > B" else
+                   "contradicted (A < B)" if row.verdict == "A < B" else "not separated") if own else ""
+        out.append((own, name, [_pct(s.a), _pct(s.b), _signed(s.delta), f"[{_signed(s.ci_low)}, {_signed(s.ci_high)}]",
+                                f"{s.p_value:.4f}", verdict]))
+    return out
+
+
 def render_comparisons(rows: Sequence[ComparisonRow]) -> str:
     """The markdown of one protocol's comparisons: a short explanation and one table row per (claim, score)."""
     from occbench.report import escape_markdown_cell
 
     if not rows:
         return ""
-    first = rows[0]
-    level = f"{100.0 * first.level:g} %"
-    test = ("paired scene bootstrap" if first.method == "bootstrap"
-            else "paired sign-flip permutation test (bootstrap interval)")
-    units = sorted({(r.n_scenes, r.n_frames) for r in rows})
-    where = "; ".join(f"{s} scenes, {f} frames" for s, f in units)
-    text = (f"Each claim as a paired comparison of two reproduced entries on the same frames, computed at render "
-            f"time by `occbench compare` ({test}, {first.n_resamples:,} resamples, seed {first.seed}; {where}): "
-            f"delta = A - B in points, its {level} interval and two-sided p-value. *supported* when the "
-            f"interval of the claim's score excludes 0. The intervals cover the choice of evaluation scenes, "
-            f"not training randomness (each entry is one training run). Pairs: `submissions/{COMPARISONS_FILE}`."
-            f"\n\n")
-    head = ["claim", "A", "B", "score", "A", "B", "delta", f"{level} interval", "p", "verdict"]
+    head = comparison_head(rows)
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for row in rows:
-        for name in dict.fromkeys((row.spec.score, *SHOWN_SCORES)):
-            s = row.scores[name]
-            own = name == row.spec.score
-            verdict = ("supported" if row.verdict == "A > B" else
-                       "contradicted (A < B)" if row.verdict == "A < B" else "not separated") if own else ""
+        for own, name, numbers in score_lines(row):
             cells = [row.spec.claim if own else "", f"`{row.spec.a}`" if own else "", f"`{row.spec.b}`" if own else "",
-                     SCORE_LABELS[name], _pct(s.a), _pct(s.b), _signed(s.delta),
-                     f"[{_signed(s.ci_low)}, {_signed(s.ci_high)}]", f"{s.p_value:.4f}", verdict]
+                     SCORE_LABELS[name], *numbers]
             lines.append("| " + " | ".join(escape_markdown_cell(c) for c in cells) + " |")
-    return text + "\n".join(lines) + "\n"
+    return comparisons_intro(rows) + "\n\n" + "\n".join(lines) + "\n"
 
 
 __all__ = ["CLAIM_SCORES", "COMPARISONS_FILE", "SHOWN_SCORES", "ComparisonRow", "ComparisonSpec", "ComparisonsFile",
-           "ScoreDelta", "collect_comparisons", "comparison_rows", "entry_label", "load_comparisons",
-           "render_comparisons"]
+           "ScoreDelta", "collect_comparisons", "comparison_head", "comparison_rows", "comparisons_intro", "entry_label",
+           "load_comparisons", "render_comparisons", "score_lines"]

@@ -252,8 +252,6 @@ class _Loaded:
     pred: np.ndarray | None
     digest: bytes
     problems: list[str]
-    target: np.ndarray | None
-    target_digest: bytes = b""
 
 
 def _load_prediction(sub: Submission, frame_id: str, grid: tuple[int, int, int]) -> tuple[np.ndarray | None,
@@ -385,7 +383,7 @@ def evaluate(
 
     def load(fid: str) -> _Loaded:
         p, d, probs = _load_prediction(sub, fid, grid)
-        return _Loaded(fid, p, d, probs, None)
+        return _Loaded(fid, p, d, probs)
 
     total = len(present)
     try:
@@ -410,14 +408,13 @@ def _score_all(loaded: Iterator[_Loaded], targets: Iterator[tuple[str, np.ndarra
                total: int) -> None:
     """Consume the loaded frames in order: score valid ones, collect problems, report progress."""
     for done, item in enumerate(loaded, start=1):
-        tid, item.target, item.target_digest = next(targets)
+        tid, target, target_digest = next(targets)
         if tid != item.frame_id:
             raise DataError(f"{root}: ground-truth cache returned frame {tid} for {item.frame_id}")
         if item.problems:
             problems.extend(item.problems)
         elif not problems:  # once the submission is known invalid, only validation continues
-            _score_frame(runs, item, item.target, root)
-        item.target = None  # the consumer must not keep every target alive
+            _score_frame(runs, item, target, target_digest, root)
         if progress is not None:
             progress(done, total)
     # run the iterator to its end: the cache publishes its entry after the last frame
@@ -475,7 +472,8 @@ def _plan_runs(protos: list[Protocol], split: str, reader: DatasetReader, root: 
     return runs
 
 
-def _score_frame(runs: list[_ProtocolRun], item: _Loaded, target: np.ndarray | None, root: Path) -> None:
+def _score_frame(runs: list[_ProtocolRun], item: _Loaded, target: np.ndarray, target_digest: bytes,
+                 root: Path) -> None:
     assert item.pred is not None and target is not None  # noqa: S101 - internal invariant
     for run in runs:
         pos = run.position.get(item.frame_id)
@@ -509,7 +507,7 @@ def _score_frame(runs: list[_ProtocolRun], item: _Loaded, target: np.ndarray | N
         assert run.cms is not None  # noqa: S101
         run.cms[pos] = cm
         run.digests[pos] = item.digest
-        run.gt_digests[pos] = item.target_digest
+        run.gt_digests[pos] = target_digest
         if gt is not None and run.breakdown is not None:
             run.breakdown.add(item.frame_id, item.pred, gt)
         if gt is not None and run.axis_check is not None and run.axis_frames < AXIS_CHECK_FRAMES:
@@ -714,7 +712,7 @@ def ground_truth_problems(result: dict[str, Any], origin: str, data_root: str | 
     shard, frame by frame, naming the frames that differ). A result without a digest (schema 1) is one
     problem line.
     """
-    from occbench.datasets.cache import iter_targets_with_digests
+    from occbench.datasets.cache import target_digests
 
     recorded = result.get("gt_digest")
     if not isinstance(recorded, str):
@@ -724,7 +722,7 @@ def ground_truth_problems(result: dict[str, Any], origin: str, data_root: str | 
     root = Path(data_root)
     reader, _ = _open_reader(str(result.get("dataset")), root)
     try:
-        current = [d for _, _, d in iter_targets_with_digests(reader, frame_ids)]
+        current = target_digests(reader, frame_ids)
     except DataError as exc:
         return [f"{origin}: its frames cannot be read from the ground truth at {root} ({exc.problems[0]})"]
     if gt_digest(current) == recorded:

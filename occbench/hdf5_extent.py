@@ -198,19 +198,26 @@ def _attribute_vlen_datum(data: bytes, name: bytes) -> bytes | None:
 
 def root_vlen_attribute_extent(path: str | os.PathLike[str], name: str, *, userblock: int, root_addr: int,
                                sizeof_addr: int, sizeof_size: int) -> VlenExtent | None:
-    """The extent of the variable-length root-group attribute ``name``; None when the root header has no
-    such message (the caller then refuses: it was found by HDF5, so it lives where this walk cannot bound
-    it). ``userblock``, ``root_addr`` and the two sizes come from the open file (h5py: ``userblock_size``,
-    ``h5o.get_info(...).addr``, ``get_create_plist().get_sizes()``). Raises :class:`ExtentUnknown`."""
-    if sizeof_addr not in _WIDTHS or sizeof_size not in _WIDTHS:
-        raise ExtentUnknown(f"offset size {sizeof_addr} / length size {sizeof_size}")
+    """:func:`vlen_attribute_extent` of the file at ``path``, its layout given as h5py reports it
+    (``userblock_size``, ``h5o.get_info(...).addr``, ``get_create_plist().get_sizes()``)."""
     fd = os.open(path, os.O_RDONLY)
     try:
-        return _walk(fd, name, userblock, root_addr, sizeof_addr, sizeof_size)
-    except (IndexError, ValueError, OverflowError) as exc:  # a field the checks above did not anticipate
-        raise ExtentUnknown(f"malformed object header ({type(exc).__name__})") from None
+        layout = FileLayout(userblock, sizeof_addr, sizeof_size, root_addr, file_size=os.fstat(fd).st_size)
+        return vlen_attribute_extent(fd, layout, name)
     finally:
         os.close(fd)
+
+
+def vlen_attribute_extent(fd: int, layout: FileLayout, name: str) -> VlenExtent | None:
+    """The extent of the variable-length root-group attribute ``name`` of the open file ``fd`` (superblock
+    parsed by :func:`read_layout`); None when the root header has no such message (the caller then refuses:
+    it was found by HDF5, so it lives where this walk cannot bound it). Raises :class:`ExtentUnknown`."""
+    if layout.sizeof_addr not in _WIDTHS or layout.sizeof_size not in _WIDTHS:
+        raise ExtentUnknown(f"offset size {layout.sizeof_addr} / length size {layout.sizeof_size}")
+    try:
+        return _walk(fd, layout, name)
+    except (IndexError, ValueError, OverflowError) as exc:  # a field the checks above did not anticipate
+        raise ExtentUnknown(f"malformed object header ({type(exc).__name__})") from None
 
 
 def _messages(r: _Reader, addr: int) -> list[Message]:
@@ -223,11 +230,11 @@ def _messages(r: _Reader, addr: int) -> list[Message]:
     raise ExtentUnknown(f"object header version {first[0]}")
 
 
-def _walk(fd: int, name: str, userblock: int, root_addr: int, sizeof_addr: int,
-          sizeof_size: int) -> VlenExtent | None:
+def _walk(fd: int, layout: FileLayout, name: str) -> VlenExtent | None:
     """Walk the root group's object header for the attribute message ``name`` (see the module docstring)."""
-    r = _Reader(fd, os.fstat(fd).st_size, userblock, sizeof_addr, sizeof_size)
-    messages = _messages(r, root_addr)
+    r = _Reader(fd, layout.file_size, layout.base, layout.sizeof_addr, layout.sizeof_size)
+    sizeof_addr, sizeof_size = layout.sizeof_addr, layout.sizeof_size
+    messages = _messages(r, layout.root_addr)
     # every message of that name is bounded (HDF5 reads one; a crafted header could hold two)
     found: list[VlenExtent] = []
     for mtype, mflags, data in messages:

@@ -41,6 +41,11 @@ def default_file_mode() -> int:
     return 0o666 & ~_current_umask()
 
 
+def default_dir_mode() -> int:
+    """The mode a plain ``os.mkdir(path)`` gives a new directory: ``0o777 & ~umask``."""
+    return 0o777 & ~_current_umask()
+
+
 def atomic_write_text(path: Path, text: str) -> None:
     """Text version of :func:`atomic_write_bytes` (UTF-8)."""
     atomic_write_bytes(path, text.encode("utf-8"))
@@ -49,7 +54,7 @@ def atomic_write_text(path: Path, text: str) -> None:
 # ------------------------------------------------------------------------------------------ output paths
 
 
-def _inside(path: str, folder: str) -> bool:
+def is_inside(path: str, folder: str) -> bool:
     """True when the resolved ``path`` is ``folder`` or lies below it (both already ``realpath``-ed)."""
     return path == folder or path.startswith(folder.rstrip(os.sep) + os.sep)
 
@@ -117,7 +122,7 @@ def output_path_problems(out: str | Path, *, inputs: Iterable[str | Path] = (),
     if target in real_inputs:
         problems.append(f"{label} {shown}: is the input {real_inputs[target]}; it would be overwritten")
     for folder, given in real_dirs.items():
-        if _inside(target, folder):
+        if is_inside(target, folder):
             problems.append(f"{label} {shown}: lies inside the input folder {given}; write it elsewhere")
     try:
         st = os.stat(target)
@@ -193,7 +198,7 @@ def check_output_dir(out: str | Path, *, inputs: Iterable[str | Path] = (),
         if os.path.realpath(path) == target:
             problems.append(f"{label} {shown}: is the input {path}")
     for folder in input_dirs:
-        if _inside(target, os.path.realpath(folder)):
+        if is_inside(target, os.path.realpath(folder)):
             problems.append(f"{label} {shown}: lies inside the input folder {folder}; write it elsewhere")
     if os.path.lexists(target) and not os.path.isdir(target):
         problems.append(f"{label} {shown}: exists and is not a directory")

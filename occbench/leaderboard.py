@@ -71,6 +71,8 @@ class Row:
     #: set when the printed mIoU is not the mean of the printed per-class values
     inconsistency: str | None = None
     frames: int | None = None
+    #: the loaded, checked result of a reproduced row (read once by collect_entries)
+    result: dict[str, Any] | None = field(default=None, compare=False, repr=False)
 
 
 @dataclass
@@ -196,7 +198,7 @@ def _reproduced_row(meta: SubmissionMeta, problems: list[str]) -> Row | None:
     per_class = {c: f"{100.0 * float(result['per_class_iou'][c]):.2f}" for c in SEMANTIC_CLASSES}
     miou = 100.0 * float(result["miou"])
     return Row(meta=meta, iou=f"{100.0 * float(result['iou']):.2f}", miou=f"{miou:.2f}", per_class=per_class,
-               miou_value=round(miou, 2), frames=result.get("n_frames"))
+               miou_value=round(miou, 2), frames=result.get("n_frames"), result=result)
 
 
 def collect_entries(submissions_dir: str | Path, *, data_roots: Mapping[str, str | Path] | None = None) -> Collected:
@@ -213,8 +215,8 @@ def collect_entries(submissions_dir: str | Path, *, data_roots: Mapping[str, str
         row = (_reported_row if meta.source == "reported" else _reproduced_row)(meta, out.problems)
         if row is not None:
             out.rows.append(row)
-            if meta.source != "reported":
-                reproduced.append((meta, load_result(meta.result_path)))
+            if row.result is not None:
+                reproduced.append((meta, row.result))
     out.problems.extend(ground_truth_problems(reproduced, data_roots))
     from occbench.comparisons import collect_comparisons
 
@@ -469,9 +471,12 @@ def render_leaderboard(rows: list[Row], comparisons: Sequence[Any] = ()) -> str:
 
 
 def check_leaderboard(submissions_dir: str | Path, leaderboard: str | Path, *,
-                      data_roots: Mapping[str, str | Path] | None = None) -> list[str]:
-    """Every problem ``occbench leaderboard render --check`` reports (empty list = up to date and valid)."""
-    collected = collect_entries(submissions_dir, data_roots=data_roots)
+                      data_roots: Mapping[str, str | Path] | None = None,
+                      collected: Collected | None = None) -> list[str]:
+    """Every problem ``occbench leaderboard render --check`` reports (empty list = up to date and valid);
+    ``collected``: the entries when the caller already collected them (else collected here)."""
+    if collected is None:
+        collected = collect_entries(submissions_dir, data_roots=data_roots)
     problems = list(collected.problems)
     path = Path(leaderboard)
     expected = render_leaderboard(collected.rows, collected.comparisons)

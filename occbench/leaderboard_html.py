@@ -31,8 +31,9 @@ from urllib.parse import quote
 
 from occbench import leaderboard as lb
 from occbench.errors import OccbenchError, ResultError, UsageError
+from occbench.io_utils import default_dir_mode, is_inside
 from occbench.labels import CLASS_NAMES
-from occbench.leaderboard import CLASS_HEADERS, DATASET_TITLES, Row, collect_entries, grouped_rows
+from occbench.leaderboard import CLASS_HEADERS, DATASET_TITLES, Collected, Row, collect_entries, grouped_rows
 from occbench.leaderboard_svg import confusion_heatmap_svg, data_scaling_svg, per_class_bars_svg
 from occbench.results import load_result
 from occbench.submission_meta import SEMANTIC_CLASSES
@@ -271,21 +272,16 @@ def _comparisons_html(claims: Sequence[Any]) -> str:
 
     if not claims:
         return ""
-    intro = cmp.render_comparisons(claims).split("\n\n| ", 1)[0]
-    head = ["claim", "A", "B", "score", "A", "B", "delta", f"{100.0 * claims[0].level:g} % interval", "p", "verdict"]
-    lines = [f'<p class="lead">{_md_inline(intro)}</p>', '<div class="scroll"><table class="comparisons">',
-             "<thead><tr>" + "".join(f'<th scope="col">{escape(h)}</th>' for h in head) + "</tr></thead>", "<tbody>"]
+    lines = [f'<p class="lead">{_md_inline(cmp.comparisons_intro(claims))}</p>',
+             '<div class="scroll"><table class="comparisons">',
+             "<thead><tr>" + "".join(f'<th scope="col">{escape(h)}</th>' for h in cmp.comparison_head(claims))
+             + "</tr></thead>", "<tbody>"]
     for row in claims:
-        for name in dict.fromkeys((row.spec.score, *cmp.SHOWN_SCORES)):
-            d = row.scores[name]
-            own = name == row.spec.score
-            verdict = ("supported" if row.verdict == "A > B" else
-                       "contradicted (A < B)" if row.verdict == "A < B" else "not separated") if own else ""
+        for own, name, numbers in cmp.score_lines(row):
             links = [f'<a href="{quote(entry_page_path(slug))}"><code>{escape(slug)}</code></a>' if own else ""
                      for slug in (row.spec.a, row.spec.b)]
             cells = [escape(row.spec.claim) if own else "", *links, escape(cmp.SCORE_LABELS[name]),
-                     cmp._pct(d.a), cmp._pct(d.b), cmp._signed(d.delta),
-                     f"[{cmp._signed(d.ci_low)}, {cmp._signed(d.ci_high)}]", f"{d.p_value:.4f}", escape(verdict)]
+                     *(escape(c) for c in numbers)]
             numeric = {4, 5, 6, 7, 8}
             lines.append(("<tr class=\"claim\">" if own else "<tr>") + "".join(
                 f'<td class="num">{c}</td>' if i in numeric else f"<td>{c}</td>" for i, c in enumerate(cells))
@@ -418,7 +414,7 @@ def render_site(rows: list[Row], comparisons: Sequence[Any] = ()) -> dict[str, b
                             "(letters, digits, '.', '_', '-')")
             continue
         try:
-            result = load_result(row.meta.result_path)
+            result = row.result if row.result is not None else load_result(row.meta.result_path)
         except OccbenchError as exc:
             problems.extend(exc.problems)
             continue
@@ -442,14 +438,16 @@ def _files_in(site_dir: Path) -> set[str]:
 
 
 def check_site(submissions_dir: str | Path, site_dir: str | Path, *,
-               data_roots: Mapping[str, str | Path] | None = None) -> list[str]:
-    """Every problem ``leaderboard render --html DIR --check`` reports about the site (empty list = fresh).
+               data_roots: Mapping[str, str | Path] | None = None, collected: Collected | None = None) -> list[str]:
+    """Every problem ``leaderboard render --html DIR --check`` reports about the site (empty list = fresh);
+    ``collected``: the entries when the caller already collected them (else collected here).
 
     Entry problems are left to :func:`occbench.leaderboard.check_leaderboard` (the same list); this adds a
     missing directory, missing, stale (differing in any byte, e.g. hand-edited) and unexpected pages.
     """
     site = Path(site_dir)
-    collected = collect_entries(submissions_dir, data_roots=data_roots)
+    if collected is None:
+        collected = collect_entries(submissions_dir, data_roots=data_roots)
     if collected.problems:
         return []  # reported by check_leaderboard; a site cannot be rendered from invalid entries
     try:
@@ -485,8 +483,7 @@ def site_dir_problems(site_dir: str | Path, *, inputs: Sequence[str | Path] = ()
     problems: list[str] = []
     for given in inputs:
         other = os.path.realpath(given)
-        if real == other or other.startswith(real.rstrip(os.sep) + os.sep) or real.startswith(
-                other.rstrip(os.sep) + os.sep):
+        if is_inside(other, real) or is_inside(real, other):
             problems.append(f"--html {site}: overlaps the input {given}; write the site elsewhere")
     if os.path.lexists(site):
         if site.is_symlink() or not site.is_dir():
@@ -521,7 +518,7 @@ def write_site(files: dict[str, bytes], site_dir: str | Path, *, inputs: Sequenc
     site.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=f".{site.name}.", suffix=".tmp", dir=site.parent))
     try:
-        os.chmod(tmp, 0o777 & ~_umask())
+        os.chmod(tmp, default_dir_mode())  # mkdtemp makes 0700; a site is as readable as a plain mkdir
         for name, data in files.items():
             path = tmp / name
             path.parent.mkdir(parents=True, exist_ok=True)
@@ -531,9 +528,3 @@ def write_site(files: dict[str, bytes], site_dir: str | Path, *, inputs: Sequenc
         replace_dir(tmp, site)  # the old site, if any, is now at tmp
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
-
-
-def _umask() -> int:
-    mask = os.umask(0)
-    os.umask(mask)
-    return mask

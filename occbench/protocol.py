@@ -102,11 +102,6 @@ class Protocol:
         blob = json.dumps(semantic, sort_keys=True, separators=(",", ":")).encode()
         return hashlib.sha256(blob).hexdigest()[:16]
 
-    def identity_hash(self) -> str:
-        """SHA-256 (hex, first 16) of what the protocol is: its ``id``, ``dataset`` and semantics hash
-        (:func:`protocol_identity_hash`)."""
-        return protocol_identity_hash(self.id, self.dataset, self.semantics_hash())
-
     def fingerprint(self, frame_ids: list[str] | tuple[str, ...]) -> str:
         """Fingerprint of this protocol applied to one frame list: ``<identity hash>-<frames hash>``.
 
@@ -115,7 +110,7 @@ class Protocol:
         Two results are comparable only when their fingerprints are equal. (Result schema 1 used
         ``<semantics hash>-<frames hash>``: :func:`fingerprint_v1`.)
         """
-        return f"{self.identity_hash()}-{frame_list_hash(frame_ids)}"
+        return fingerprint_from_fields(self.id, self.dataset, self.semantics_hash(), frame_list_hash(frame_ids))
 
     def prepare_gt(self, stored: np.ndarray) -> np.ndarray:
         """Turn a stored ground-truth grid into the evaluation grid of this protocol.

@@ -44,7 +44,6 @@ from __future__ import annotations
 
 import base64
 import binascii
-import hashlib
 import json
 import zlib
 from collections.abc import Callable, Sequence
@@ -156,10 +155,9 @@ def load_result(path: str | Path) -> dict[str, Any]:
 
 def gt_digest(frame_digests: Sequence[bytes]) -> str:
     """``sha256:<hex>`` over the per-frame ground-truth digests in frame order (as ``predictions_digest``)."""
-    h = hashlib.sha256()
-    for d in frame_digests:
-        h.update(d)
-    return "sha256:" + h.hexdigest()
+    from occbench.submission import predictions_digest
+
+    return predictions_digest(frame_digests)
 
 
 def encode_digests(digests: Sequence[bytes]) -> str:

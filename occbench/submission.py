@@ -35,6 +35,7 @@ from __future__ import annotations
 import errno
 import hashlib
 import json
+import math
 import os
 import re
 import stat
@@ -48,8 +49,8 @@ import numpy as np
 
 from occbench.errors import SubmissionError, UnsafePickleError, printable
 from occbench.hdf5_extent import (MAX_HEADER_BYTES, ExtentUnknown, FileLayout, object_problems, read_layout,
-                                  root_vlen_attribute_extent)
-from occbench.io_utils import atomic_write_bytes, atomic_write_text
+                                  vlen_attribute_extent)
+from occbench.io_utils import atomic_write_bytes, atomic_write_text, is_inside
 from occbench.safe_io import file_kind, open_regular, os_reason, read_fd, require_regular
 from occbench.safe_json import load_json_file, loads_json
 
@@ -279,7 +280,7 @@ def _declared_problems(dtype: np.dtype, shape: tuple[int, ...], grid: tuple[int,
                        where: str) -> list[str]:
     """Problems visible from a declared dtype and shape alone, when the body will not be read (its element
     count does not fit the grid); the same lines :func:`check_prediction` gives for such an array."""
-    want = grid if grid is not None else None
+    want = grid
     if len(shape) == 0:
         return [f"{where}: 0-d array (a single value)" + (f", expected shape {want}" if want else "")]
     problems: list[str] = []
@@ -297,10 +298,7 @@ def _declared_problems(dtype: np.dtype, shape: tuple[int, ...], grid: tuple[int,
 
 
 def _count(shape: tuple[int, ...]) -> int:
-    n = 1
-    for s in shape:
-        n *= s  # Python ints: no overflow, however large the declared dimensions
-    return n
+    return math.prod(shape)  # Python ints: no overflow, however large the declared dimensions
 
 
 def _checked_layout(dtype: np.dtype, shape: tuple[int, ...], grid: tuple[int, ...] | None,
@@ -309,7 +307,7 @@ def _checked_layout(dtype: np.dtype, shape: tuple[int, ...], grid: tuple[int, ..
     problem = _element_type_problem(dtype)
     if problem is not None:
         problems = [f"{where}: {problem}"]
-        if grid is not None and tuple(shape) != grid and len(shape) > 0:
+        if not dtype.hasobject and grid is not None and tuple(shape) != grid and len(shape) > 0:
             problems.append(f"{where}: {_shape_problem(tuple(shape), grid)}")
         raise SubmissionError(problems)
     count = _count(shape)
@@ -328,14 +326,11 @@ def _load_npy(fd: int, size: int, where: str, grid: tuple[int, ...] | None) -> n
     """A ``.npy`` read as ``np.load(allow_pickle=False)`` reads it: one read of the whole file when it is no
     larger than a grid can need, else only its header (then refused by its declared shape and size)."""
     cap = MAX_NPY_HEADER + 16 + _body_limit(grid)
-    data = read_fd(fd, min(size, cap), where, SubmissionError, ".npy file") if size <= cap else \
+    data = read_fd(fd, size, where, SubmissionError, ".npy file") if size <= cap else \
         os.read(fd, MAX_NPY_HEADER + 16)
     header, offset = _split_npy_header(data, where)
     dtype, shape, fortran = _parse_npy_header(header, where)
-    problem = _element_type_problem(dtype)
-    if problem is not None and dtype.hasobject:
-        raise SubmissionError(f"{where}: {problem}")
-    if problem is None:
+    if _element_type_problem(dtype) is None:
         nbytes = _count(shape) * dtype.itemsize
         if size - offset < nbytes:
             raise SubmissionError(f"{where}: not a readable .npy file, truncated or corrupt ({size - offset} of "
@@ -381,17 +376,12 @@ def _load_npz(fd: int, size: int, where: str, grid: tuple[int, ...] | None) -> n
                                       "(np.savez and np.savez_compressed write stored or deflate members)")
             if info.flag_bits & 0x1:
                 raise SubmissionError(f"{member}: encrypted .npz member")
-            if info.file_size > MAX_NPY_HEADER + 16 + _body_limit(grid):
-                limited = True  # read only the header: the declared shape will say what is wrong
-            else:
-                limited = False
+            # larger than a grid can need: read only the header, the declared shape will say what is wrong
+            limited = info.file_size > MAX_NPY_HEADER + 16 + _body_limit(grid)
             with zf.open(info) as stream:
                 prefix = stream.read(min(info.file_size, MAX_NPY_HEADER + 16))
                 header, offset = _split_npy_header(prefix, where, ".npz file")
                 dtype, shape, fortran = _parse_npy_header(header, where, ".npz file")
-                if dtype.hasobject:
-                    raise SubmissionError(f"{where}: object array (pickled Python objects are refused); "
-                                          "store an integer array")
                 nbytes = _checked_layout(dtype, shape, grid, where)
                 if limited or info.file_size != offset + nbytes:
                     raise SubmissionError(f"{member}: not a readable .npz file, corrupt (the member declares "
@@ -662,11 +652,8 @@ def open_submission(path: str | Path) -> Submission:
                 sub.problems.append(f"{full}: unexpected file; a submission holds <frame_id>.npy / .npz / .pkl "
                                     f"files (or one .h5) and an optional {MANIFEST_FILE}")
             continue
-        frame_id = stem
-        if suffix == ".pkl" and frame_id.startswith(OFFICIAL_PKL_FOLDER + "/"):
-            frame_id = frame_id[len(OFFICIAL_PKL_FOLDER) + 1:]
         kind: SourceKind = suffix[1:]  # type: ignore[assignment]
-        _add_source(sub, FrameSource(frame_id=frame_id, kind=kind, path=full, listed_regular=plain))
+        _add_source(sub, FrameSource(frame_id=_frame_id_of(rel), kind=kind, path=full, listed_regular=plain))
     if unexpected > MAX_LISTED_FRAMES:
         sub.problems.append(f"{root}: ... and {unexpected - MAX_LISTED_FRAMES} more unexpected files "
                             f"({unexpected} in all)")
@@ -779,7 +766,7 @@ def _symlink_target(link: str, resolved_root: str, problems: list[str]) -> int |
     """The ``st_mode`` of what a symlink inside the submission points to, or None (problem appended) when it
     leaves the submission, loops or dangles."""
     target = os.path.realpath(link)
-    if not _inside(target, resolved_root):
+    if not is_inside(target, resolved_root):
         problems.append(f"{link}: symlink pointing outside the submission (-> {target})")
         return None
     try:
@@ -790,17 +777,18 @@ def _symlink_target(link: str, resolved_root: str, problems: list[str]) -> int |
         return None
 
 
-def _refuse(sub: Submission, rel: str) -> None:
-    """Note the frame a refused entry would have been (``scene/00000.npy`` -> ``scene/00000``)."""
+def _frame_id_of(rel: str) -> str:
+    """The frame a data file's relative name gives (``scene/00000.npy`` -> ``scene/00000``)."""
     stem, suffix = os.path.splitext(rel)
-    if suffix.lower() in ARRAY_SUFFIXES:
-        if suffix.lower() == ".pkl" and stem.startswith(OFFICIAL_PKL_FOLDER + "/"):
-            stem = stem[len(OFFICIAL_PKL_FOLDER) + 1:]
-        sub.refused.add(stem)
+    if suffix.lower() == ".pkl" and stem.startswith(OFFICIAL_PKL_FOLDER + "/"):
+        return stem[len(OFFICIAL_PKL_FOLDER) + 1:]
+    return stem
 
 
-def _inside(target: str, root: str) -> bool:
-    return target == root or target.startswith(root.rstrip(os.sep) + os.sep)
+def _refuse(sub: Submission, rel: str) -> None:
+    """Note the frame a refused entry would have been."""
+    if os.path.splitext(rel)[1].lower() in ARRAY_SUFFIXES:
+        sub.refused.add(_frame_id_of(rel))
 
 
 def _add_source(sub: Submission, source: FrameSource) -> None:
@@ -818,22 +806,16 @@ def _scan_hdf5(path: Path, sub: Submission) -> None:
     import h5py
 
     try:
-        require_regular(path, str(path), SubmissionError)
-        size = path.stat().st_size
+        fd, st = open_regular(path, str(path), SubmissionError)
     except SubmissionError as exc:
         sub.problems.extend(exc.problems)
-        return
-    if size == 0:
-        sub.problems.append(f"{path}: empty file")
         return
     names: list[str] = []  # datasets
     bad_manifest = False
     try:
-        fd = os.open(path, os.O_RDONLY)
-    except OSError as exc:
-        sub.problems.append(f"{path}: cannot read ({os_reason(exc)})")
-        return
-    try:
+        if st.st_size == 0:
+            sub.problems.append(f"{path}: empty file")
+            return
         # every object's metadata is bounded from the file's bytes before HDF5 loads it (names, attributes,
         # headers: occbench.hdf5_extent); the root group and superblock extension before the file is opened
         # (a file refused here is refused whole: nothing in it, the manifest included, can be read)
@@ -849,7 +831,7 @@ def _scan_hdf5(path: Path, sub: Submission) -> None:
         with h5py.File(path, "r") as fh:
             if sub.manifest is None and MANIFEST_FILE in fh.attrs:
                 before = len(sub.problems)
-                sub.manifest = _read_h5_manifest(fh, f"{path}:@{MANIFEST_FILE}", sub.problems)
+                sub.manifest = _read_h5_manifest(fh, fd, layout, f"{path}:@{MANIFEST_FILE}", sub.problems)
                 bad_manifest = len(sub.problems) > before
             _walk_h5_group(fh, "", path, fd, layout, sub, names, {"objects": 0}, set())
     except (OSError, RuntimeError, ValueError, KeyError, TypeError) as exc:
@@ -916,17 +898,10 @@ def _walk_h5_group(group: Any, prefix: str, path: Path, fd: int, layout: FileLay
     return True
 
 
-def _vlen_manifest_bounded(fh: Any, where: str, problems: list[str]) -> bool:
-    """Whether a variable-length ``submission.json`` attribute may be read: HDF5 keeps its bytes in a
-    global heap collection and loads the whole collection to read it, so its declared length and the
-    collection's size are read from the file (:mod:`occbench.hdf5_extent`) and bounded first."""
-    import h5py
-
+def _vlen_manifest_bounded(fd: int, layout: FileLayout, where: str, problems: list[str]) -> bool:
+    """Whether a variable-length ``submission.json`` attribute may be read (see hdf5_extent)."""
     try:
-        sizeof_addr, sizeof_size = fh.id.get_create_plist().get_sizes()
-        extent = root_vlen_attribute_extent(fh.filename, MANIFEST_FILE, userblock=fh.userblock_size,
-                                            root_addr=h5py.h5o.get_info(fh.id).addr,
-                                            sizeof_addr=sizeof_addr, sizeof_size=sizeof_size)
+        extent = vlen_attribute_extent(fd, layout, MANIFEST_FILE)
         reason = "it is not in the root group's object header (dense or shared attribute storage)"
     except (ExtentUnknown, OSError) as exc:
         extent, reason = None, str(exc)
@@ -942,7 +917,7 @@ def _vlen_manifest_bounded(fh: Any, where: str, problems: list[str]) -> bool:
     return True
 
 
-def _read_h5_manifest(fh: Any, where: str, problems: list[str]) -> dict[str, Any] | None:
+def _read_h5_manifest(fh: Any, fd: int, layout: FileLayout, where: str, problems: list[str]) -> dict[str, Any] | None:
     """The ``submission.json`` root attribute: a (fixed or variable length) string of at most
     :data:`MAX_MANIFEST_BYTES`, checked as a manifest file is."""
     import h5py
@@ -954,7 +929,7 @@ def _read_h5_manifest(fh: Any, where: str, problems: list[str]) -> dict[str, Any
                 or atype.get_class() != h5py.h5t.STRING):
             problems.append(f"{where}: a manifest is one JSON string of at most {MAX_MANIFEST_BYTES} bytes")
             return None
-        if atype.is_variable_str() and not _vlen_manifest_bounded(fh, where, problems):
+        if atype.is_variable_str() and not _vlen_manifest_bounded(fd, layout, where, problems):
             return None
         raw = fh.attrs[MANIFEST_FILE]
     except (OSError, KeyError, TypeError, ValueError) as exc:

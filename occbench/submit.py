@@ -384,8 +384,7 @@ def prepare_reported(scores: dict[str, Any], given: Mapping[str, Any], *, slug: 
                 problems.append(f"--protocol {protocol!r} scores dataset {shipped.dataset!r}, not {dataset!r}")
             if split:
                 try:
-                    split = shipped.split_aliases.get(split, split)
-                    shipped.resolve_split(split)
+                    split = shipped.resolve_split(split).name
                 except OccbenchError as exc:
                     problems.extend(exc.problems)
     verified = bool(given.get("protocol_verified", True)) and protocol is not None
@@ -479,12 +478,9 @@ def _disk_problems(entry: EntryFiles, subs: Path, leaderboard: Path, replace: bo
     elif target.exists() and not replace:
         problems.append(f"{target}: an entry of this name exists; pass --replace to replace it, or choose another "
                         "--slug")
-    try:
-        from occbench.io_utils import output_path_problems
-    except ImportError:  # older io_utils without the output-path checks
-        pass
-    else:
-        problems.extend(output_path_problems(leaderboard, input_dirs=[subs], label="--leaderboard"))
+    from occbench.io_utils import output_path_problems
+
+    problems.extend(output_path_problems(leaderboard, input_dirs=[subs], label="--leaderboard"))
     if html_dir is not None:
         from occbench.leaderboard_html import site_dir_problems
 
@@ -498,16 +494,16 @@ def submit_entry(entry: EntryFiles, submissions_dir: str | Path, leaderboard: st
 
     Steps: the folder is written in a temporary directory inside ``submissions_dir`` (nested one level
     deeper, so that no reader takes it for an entry) and checked alone with the leaderboard's entry checks;
-    it is then renamed into place (with ``replace``, swapped with the old entry in one step); LEADERBOARD.md
-    (and ``html_dir``, when given) is re-rendered from all entries; finally
-    :func:`occbench.leaderboard.check_leaderboard` (``leaderboard render --check``) must report nothing.
-    Any failure restores the previous entry and LEADERBOARD.md.
+    it is then renamed into place (with ``replace``, swapped with the old entry in one step); all entries
+    are collected with the checks of ``leaderboard render --check`` and LEADERBOARD.md (and ``html_dir``,
+    when given) is rendered from them, so the result passes that check. Any failure restores the previous
+    entry and LEADERBOARD.md (the site is written last, and only on success).
 
     Raises:
         SubmissionError / UsageError / ResultError: every problem, one line each; nothing is changed then.
     """
     from occbench.io_utils import atomic_write_text, replace_dir
-    from occbench.leaderboard import check_leaderboard, collect_entries, render_leaderboard
+    from occbench.leaderboard import collect_entries, render_leaderboard
 
     subs, md = Path(submissions_dir), Path(leaderboard)
     site_dir = Path(html_dir) if html_dir is not None else None
@@ -538,9 +534,6 @@ def submit_entry(entry: EntryFiles, submissions_dir: str | Path, leaderboard: st
 
             site = render_site(collected.rows, collected.comparisons)
         atomic_write_text(md, text)
-        problems = check_leaderboard(subs, md)  # exactly what CI runs
-        if problems:
-            raise ResultError(problems)
         pages = None
         if site is not None and site_dir is not None:
             from occbench.leaderboard_html import write_site
@@ -557,20 +550,8 @@ def submit_entry(entry: EntryFiles, submissions_dir: str | Path, leaderboard: st
                 md.unlink(missing_ok=True)
             else:
                 atomic_write_text(md, old_md)
-            if site_dir is not None and site_dir.is_dir():
-                _rerender_site(subs, md, site_dir)
         raise
     finally:
         shutil.rmtree(staging, ignore_errors=True)
     return SubmitOutcome(slug=entry.slug, folder=target, replaced=existed,
                          changed_rows=changed_rows(old_md or "", text), site_pages=pages)
-
-
-def _rerender_site(subs: Path, md: Path, site_dir: Path) -> None:
-    """After a rollback: the site rendered from the restored entries (best effort; --check reports the rest)."""
-    from occbench.leaderboard_html import build_site, write_site
-
-    try:
-        write_site(build_site(subs), site_dir, inputs=[subs, md])
-    except OccbenchError:
-        pass

@@ -96,6 +96,17 @@ def _as_tensor(x: Any, name: str, where: str) -> torch.Tensor:
     raise MetricInputError(f"{where}: {name} must be a torch.Tensor or numpy.ndarray, got {type(x).__name__}")
 
 
+def _pred_and_target(pred: Any, target: Any, names: tuple[str, str], where: str) -> tuple[torch.Tensor, torch.Tensor]:
+    """Both inputs as tensors (:func:`_as_tensor`), the target of an integer type, both on one device;
+    ``names``: the two arguments' names in messages."""
+    pred, target = _as_tensor(pred, names[0], where), _as_tensor(target, names[1], where)
+    if not _is_integer(target):
+        raise MetricInputError(f"{where}: {names[1]} must hold integer labels, got {target.dtype}")
+    if pred.device != target.device:
+        raise MetricInputError(f"{where}: {names[0]} on {pred.device} but {names[1]} on {target.device}")
+    return pred, target
+
+
 def _is_integer(t: torch.Tensor) -> bool:
     return not (t.is_floating_point() or t.is_complex() or t.dtype == torch.bool)
 
@@ -279,12 +290,7 @@ class SSCMetric(_torchmetrics.Metric):
         """Add a batch: ``preds`` labels or logits in the protocol's grid, ``target`` as ``target_grid`` says."""
         proto = self.protocol
         where = f"SSCMetric.update (protocol {proto.name})"
-        preds = _as_tensor(preds, "preds", where)
-        target = _as_tensor(target, "target", where)
-        if not _is_integer(target):
-            raise MetricInputError(f"{where}: target must hold integer labels, got {target.dtype}")
-        if preds.device != target.device:
-            raise MetricInputError(f"{where}: preds on {preds.device} but target on {target.device}")
+        preds, target = _pred_and_target(preds, target, ("preds", "target"), where)
         if target.ndim < 3 or tuple(target.shape[-3:]) != self._target_grid_shape:
             raise MetricInputError(f"{where}: target of shape {tuple(target.shape)}; its last three axes must be "
                                    f"the {self.target_grid} grid {self._target_grid_shape}")
@@ -371,12 +377,7 @@ class SSCMetrics:
         """Add a batch of integer labels ``y_pred`` (or logits, class axis before the 3 grid axes) and targets
         ``y_true`` of the same shape (numpy arrays or tensors, any batch shape); masks broadcast to it."""
         where = "SSCMetrics.add_batch"
-        true = _as_tensor(y_true, "y_true", where)
-        pred = _as_tensor(y_pred, "y_pred", where)
-        if not _is_integer(true):
-            raise MetricInputError(f"{where}: y_true must hold integer labels, got {true.dtype}")
-        if pred.device != true.device:
-            raise MetricInputError(f"{where}: y_pred on {pred.device} but y_true on {true.device}")
+        pred, true = _pred_and_target(y_pred, y_true, ("y_pred", "y_true"), where)
         labels = _labels_of(pred, true.shape, self.n_classes, where)
         if true.dtype == torch.int8 and (nonempty is not None or nonsurface is not None):
             true = true.to(torch.int16)  # room for the ignore id on masked-out voxels

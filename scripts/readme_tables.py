@@ -27,7 +27,6 @@ from occbench.submission_meta import SEMANTIC_CLASSES
 BEGIN = "<!-- reproduced-tables:begin (scripts/readme_tables.py writes this block; do not edit by hand) -->"
 END = "<!-- reproduced-tables:end -->"
 DATASET = "synth-occscannet"
-COMMANDS = {"prior": "prior", "monoscene": "monoscene", "iso": "iso"}
 
 
 def _pct(x: float) -> str:
@@ -52,7 +51,7 @@ def baseline_table(submissions: Path) -> tuple[str, object]:
         baseline = run.get("baseline") or ("prior" if r.meta.floor else r.meta.slug)
         frac = r.meta.training_data_fraction
         seed = run.get("seed", 0)
-        command = (f"`occbench run-baseline {COMMANDS.get(baseline, baseline)}"
+        command = (f"`occbench run-baseline {baseline}"
                    + (f" --train-fraction {frac:g}" if frac < 1.0 else "")
                    + (f" --seed {seed}" if seed else "") + "`")
         training = extra.get("training") or {}

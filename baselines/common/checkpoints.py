@@ -358,14 +358,28 @@ def read_state_dict(path: str | Path) -> tuple[dict[str, torch.Tensor], Checkpoi
     return state_dict_from(read_checkpoint(path), path)
 
 
+def shape_of(value: Any) -> tuple[int, ...] | str:
+    """A tensor's shape; anything else as ``<type, not a tensor>`` (never equal to a shape)."""
+    return tuple(value.shape) if isinstance(value, torch.Tensor) else f"<{type(value).__name__}, not a tensor>"
+
+
+def layout_diff(expected: Mapping[str, tuple[int, ...]], state: Mapping[str, Any],
+                ) -> tuple[list[str], list[str], list[tuple[str, tuple[int, ...] | str, tuple[int, ...]]]]:
+    """(keys of ``expected`` missing from ``state``, keys of ``state`` not expected, ``(key, shape in state,
+    expected shape)`` where they differ), each in order (``expected``: key -> shape, in the model's order)."""
+    missing = [k for k in expected if k not in state]
+    unexpected = [k for k in state if k not in expected]
+    mis_shaped = [(k, shape_of(state[k]), tuple(expected[k])) for k in expected
+                  if k in state and shape_of(state[k]) != tuple(expected[k])]
+    return missing, unexpected, mis_shaped
+
+
 def layout_problem(expected: Mapping[str, tuple[int, ...]], state: Mapping[str, torch.Tensor], path: str | Path,
                    what: str = "the model") -> str | None:
     """One line naming the first missing, unexpected and mis-shaped keys of ``state`` against ``expected``
     (key -> shape, in the model's order), or None when they match exactly."""
-    missing = [k for k in expected if k not in state]
-    unexpected = [k for k in state if k not in expected]
-    shapes = [f"{k} {tuple(state[k].shape)} vs {tuple(expected[k])}" for k in expected
-              if k in state and tuple(state[k].shape) != tuple(expected[k])]
+    missing, unexpected, mis_shaped = layout_diff(expected, state)
+    shapes = [f"{k} {got} vs {want}" for k, got, want in mis_shaped]
     parts = []
     if missing:
         parts.append(f"{len(missing)} keys missing (first: {', '.join(missing[:3])})")
@@ -379,5 +393,5 @@ def layout_problem(expected: Mapping[str, tuple[int, ...]], state: Mapping[str, 
         "; ".join(parts)
 
 
-__all__ = ["CheckpointInfo", "OPAQUE_MODULES", "RefusedGlobal", "is_opaque", "layout_problem", "read_checkpoint",
-           "read_state_dict", "state_dict_from"]
+__all__ = ["CheckpointInfo", "OPAQUE_MODULES", "RefusedGlobal", "is_opaque", "layout_diff", "layout_problem",
+           "read_checkpoint", "read_state_dict", "shape_of", "state_dict_from"]

@@ -40,10 +40,10 @@ from pathlib import Path
 
 import numpy as np
 import torch
-from PIL import Image
+from PIL import Image, ImageEnhance
 
 from occbench.datasets.base import DatasetReader
-from occbench.errors import DataError
+from occbench.errors import DataError, UsageError
 from occbench_baselines.common.pipeline import (FrameCache, compute_frame_tensors, input_digest,
                                                 scale_intrinsics)
 
@@ -99,8 +99,6 @@ class SSCDataset(torch.utils.data.Dataset):
         self.seed = seed
         self.epoch = 0
         if config.color_jitter_mode not in JITTER_MODES:
-            from occbench.errors import UsageError
-
             raise UsageError(f"data.color_jitter_mode={config.color_jitter_mode!r}: choose one of "
                              f"{', '.join(JITTER_MODES)}")
 
@@ -201,36 +199,31 @@ JITTER_MODES = ("torchvision", "float")
 
 
 def pil_luma(rgb: np.ndarray) -> np.ndarray:
-    """PIL's ``convert("L")`` of (..., 3) uint8: ``(19595 R + 38470 G + 7471 B + 0x8000) >> 16`` (ITU-R 601-2
+    """PIL's ``convert("L")`` of (H, W, 3) uint8: ``(19595 R + 38470 G + 7471 B + 0x8000) >> 16`` (ITU-R 601-2
     weights in 16-bit fixed point, rounded; Pillow ``Convert.c`` ``rgb2l``)."""
-    r, g, b = (rgb[..., i].astype(np.int32) for i in range(3))
-    return ((r * 19595 + g * 38470 + b * 7471 + 0x8000) >> 16).astype(np.uint8)
+    return np.asarray(Image.fromarray(rgb).convert("L"))
 
 
-def pil_blend(degenerate: np.ndarray, image: np.ndarray, factor: float) -> np.ndarray:
-    """PIL's ``Image.blend(degenerate, image, factor)`` on uint8: ``trunc(clip(d + f (i - d), 0, 255))`` in
-    float32 arithmetic (``factor`` cast to float32; Pillow ``Blend.c``), which ``ImageEnhance`` uses."""
-    alpha = np.float32(factor)
-    d = np.asarray(degenerate).astype(np.float32)
-    out = d + alpha * (np.asarray(image).astype(np.float32) - d)
-    return np.clip(out, 0.0, 255.0).astype(np.uint8)
+def _enhance(enhancer: type, image: np.ndarray, factor: float) -> np.ndarray:
+    """What torchvision's ``adjust_*`` runs on a PIL image: ``ImageEnhance.<op>(img).enhance(factor)``, i.e.
+    ``Image.blend(degenerate, img, factor)`` = ``trunc(clip(d + f (i - d), 0, 255))`` in float32 (Pillow
+    ``Blend.c``). Pillow itself is called, so the result is the official one for the installed Pillow."""
+    return np.array(enhancer(Image.fromarray(image)).enhance(factor))  # np.array: a writable copy
 
 
 def adjust_brightness_uint8(image: np.ndarray, factor: float) -> np.ndarray:
     """``ImageEnhance.Brightness``: blend with black."""
-    return pil_blend(np.zeros_like(image), image, factor)
+    return _enhance(ImageEnhance.Brightness, image, factor)
 
 
 def adjust_contrast_uint8(image: np.ndarray, factor: float) -> np.ndarray:
     """``ImageEnhance.Contrast``: blend with the grey level ``int(mean(L) + 0.5)`` of the whole image."""
-    luma = pil_luma(image)
-    mean = int(luma.sum(dtype=np.int64) / luma.size + 0.5)  # ImageStat's mean, then PIL's rounding
-    return pil_blend(np.full_like(image, mean), image, factor)
+    return _enhance(ImageEnhance.Contrast, image, factor)
 
 
 def adjust_saturation_uint8(image: np.ndarray, factor: float) -> np.ndarray:
     """``ImageEnhance.Color``: blend with the image's own grey version (L, repeated over the channels)."""
-    return pil_blend(np.repeat(pil_luma(image)[..., None], 3, axis=-1), image, factor)
+    return _enhance(ImageEnhance.Color, image, factor)
 
 
 #: torchvision ``ColorJitter``'s op indices: 0 brightness, 1 contrast, 2 saturation (3, hue, is off at 0)

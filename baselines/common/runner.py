@@ -309,8 +309,9 @@ def run_torch_baseline(spec: TorchBaseline, options: RunOptions, *, show_progres
     elif preset.train.steps is not None or preset.train.epochs > 0:
         # a part that must start from pretrained weights (ISO's official prior) refuses to train without them
         untrained = getattr(model, "untrained_parts", None)
-        if callable(untrained) and untrained():
-            raise UsageError(untrained())
+        problems = untrained() if callable(untrained) else []
+        if problems:
+            raise UsageError(problems)
         all_train = reader.frame_ids(train_split)
         empty = find_empty_frames(reader, all_train, cache_dir)
         empty_set = set(empty)

@@ -119,7 +119,7 @@ def plan_budget(config: TrainConfig, n_frames: int, world: int = 1) -> Budget:
     per_epoch = len(rank_batches(range(n_frames), config.batch_size, DistInfo(rank=0, world=world)))
     if per_epoch < 1:
         raise UsageError(f"{n_frames} training frames give no batch on each of {world} ranks")
-    cap = config.max_steps if config.max_steps is not None else None
+    cap = config.max_steps
     if config.steps is not None:
         if config.steps < 1:
             raise UsageError(f"--set train.steps={config.steps}: the step budget must be a positive integer")

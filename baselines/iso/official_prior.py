@@ -61,6 +61,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from occbench.errors import DataError, UsageError
+from occbench_baselines.common.checkpoints import layout_diff
 
 IMAGENET_MEAN = (0.485, 0.456, 0.406)
 IMAGENET_STD = (0.229, 0.224, 0.225)
@@ -707,17 +708,11 @@ def module_to_official(state: Mapping[str, T]) -> dict[str, T]:
     return {names[k]: v for k, v in state.items()}
 
 
-def _shape_of(value: Any) -> tuple[int, ...] | str:
-    return tuple(value.shape) if isinstance(value, torch.Tensor) else f"<{type(value).__name__}, not a tensor>"
-
-
 def check_state_dict(module: nn.Module, state: Mapping[str, torch.Tensor], source: str) -> None:
     """Raise :class:`DataError` (one line) unless ``state`` has exactly ``module``'s keys and shapes."""
-    own = module.state_dict()
-    missing = [k for k in own if k not in state]
-    unexpected = [k for k in state if k not in own]
-    shapes = [f"{k} {_shape_of(state[k])} (expected {tuple(own[k].shape)})" for k in own
-              if k in state and _shape_of(state[k]) != tuple(own[k].shape)]
+    own = {k: tuple(v.shape) for k, v in module.state_dict().items()}
+    missing, unexpected, mis_shaped = layout_diff(own, state)
+    shapes = [f"{k} {got} (expected {want})" for k, got, want in mis_shaped]
     parts = []
     for label, items in (("missing", missing), ("unexpected", unexpected), ("mis-shaped", shapes)):
         if items:

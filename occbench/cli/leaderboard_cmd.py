@@ -57,28 +57,31 @@ def register(cli: click.Group, data: click.Group) -> None:
           occbench leaderboard render --html build/site   # and the static site
           occbench leaderboard render --check     # in CI
         """
-        from occbench.leaderboard import build_leaderboard, check_leaderboard
+        from occbench.io_utils import check_output_path
+        from occbench.leaderboard import check_leaderboard, collect_entries, render_leaderboard
 
         roots = _parse_data_roots(data_roots)
+        if not check:
+            check_output_path(out, input_dirs=[submissions_dir])  # before any work
+        collected = collect_entries(submissions_dir, data_roots=roots)  # once: it runs the paired bootstraps
         if check:
-            problems = check_leaderboard(submissions_dir, out, data_roots=roots)
+            problems = check_leaderboard(submissions_dir, out, collected=collected)
             if html_dir is not None:
                 from occbench.leaderboard_html import check_site
 
-                problems += check_site(submissions_dir, html_dir, data_roots=roots)
+                problems += check_site(submissions_dir, html_dir, collected=collected)
             if problems:
                 raise ResultError(problems)
             click.echo(f"{out}: up to date" + (f"; {html_dir}: up to date" if html_dir is not None else ""))
             return
-        from occbench.io_utils import check_output_path
-
-        check_output_path(out, input_dirs=[submissions_dir])
-        text = build_leaderboard(submissions_dir, data_roots=roots)
+        if collected.problems:
+            raise ResultError(collected.problems)
+        text = render_leaderboard(collected.rows, collected.comparisons)
         site = None
         if html_dir is not None:
-            from occbench.leaderboard_html import build_site, check_site_dir, write_site
+            from occbench.leaderboard_html import check_site_dir, render_site, write_site
 
-            site = build_site(submissions_dir, data_roots=roots)  # all rendered, folder checked, before any write
+            site = render_site(collected.rows, collected.comparisons)  # all rendered, folder checked, before any write
             check_site_dir(html_dir, inputs=[submissions_dir, out])
         atomic_write_text(out, text)
         click.echo(f"wrote {out}")

@@ -41,10 +41,7 @@ def register(cli: click.Group, data: click.Group) -> None:
         config = SynthConfig(fmt, scenes if scenes is not None else base.scenes,
                              views_per_scene if views_per_scene is not None else base.views_per_scene, seed)
         config.validate()  # before the progress bar starts: errors come alone
-        check_output_dir(out)
-        from occbench.io_utils import check_output_dir as check_writable_dir
-
-        check_writable_dir(out)  # not a file, and a place where files can be created
+        check_output_dir(out)  # empty or absent, not a file, and a place where files can be created
         with click.progressbar(length=config.scenes * config.views_per_scene, label="rendering",
                                file=sys.stderr) as bar:
             last = [0]

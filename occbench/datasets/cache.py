@@ -201,15 +201,21 @@ def iter_targets_with_digests(reader: DatasetReader, frame_ids: Sequence[str], *
     yield from _iter(reader, frame_ids, cache_dir, with_digests=True)
 
 
+def _entry_paths(reader: DatasetReader, frame_ids: list[str],
+                 cache_dir: str | Path | None) -> tuple[Path, str, Path, Path]:
+    """(folder, key, packed .npy, index .json) of the cache entry of ``frame_ids``; refuses non-files there."""
+    folder = (Path(cache_dir) if cache_dir is not None else default_cache_root()) / "gt"
+    key = cache_key(reader, frame_ids)
+    npy, index = folder / f"{key}.npy", folder / f"{key}.json"
+    _refuse_non_files(npy, index)
+    return folder, key, npy, index
+
+
 def _iter(reader: DatasetReader, frame_ids: Sequence[str], cache_dir: str | Path | None, *,
           with_digests: bool) -> Iterator[tuple[str, np.ndarray, bytes]]:
     frame_ids = list(frame_ids)
     grid = tuple(reader.stored_grid)
-    folder = Path(cache_dir) if cache_dir is not None else default_cache_root()
-    folder = folder / "gt"
-    key = cache_key(reader, frame_ids)
-    npy, index = folder / f"{key}.npy", folder / f"{key}.json"
-    _refuse_non_files(npy, index)
+    folder, key, npy, index = _entry_paths(reader, frame_ids, cache_dir)
 
     def from_source(fid: str) -> tuple[str, np.ndarray, bytes]:
         target = _checked(reader, fid, grid)
@@ -252,6 +258,19 @@ def _iter(reader: DatasetReader, frame_ids: Sequence[str], cache_dir: str | Path
         return
 
     yield from _build(reader, frame_ids, grid, folder, npy, index, key, with_digests)
+
+
+def target_digests(reader: DatasetReader, frame_ids: Sequence[str], *,
+                   cache_dir: str | Path | None = None) -> list[bytes]:
+    """The :func:`target_digest` of each frame: from a valid cache entry's index without reading the packed
+    targets, else through :func:`iter_targets_with_digests` (which builds the entry)."""
+    frame_ids = list(frame_ids)
+    if frame_ids and reader.source_files(frame_ids[0]):
+        _, _, npy, index = _entry_paths(reader, frame_ids, cache_dir)
+        cached = _open_cached(npy, index, frame_ids, tuple(reader.stored_grid)) if index.is_file() else None
+        if cached is not None:
+            return cached[2]
+    return [d for _, _, d in iter_targets_with_digests(reader, frame_ids, cache_dir=cache_dir)]
 
 
 def _checked(reader: DatasetReader, frame_id: str, grid: tuple[int, ...]) -> np.ndarray:
@@ -319,6 +338,7 @@ def verify_cache_sources(reader: DatasetReader, *, cache_dir: str | Path | None 
     grid = tuple(reader.stored_grid)
     entries = frames = 0
     problems: list[str] = []
+    current: dict[str, bytes | DataError] = {}  # a frame held by several entries is read once
     if not folder.is_dir():
         return 0, 0, []
     for index in sorted(folder.glob("*.json")):
@@ -338,13 +358,17 @@ def verify_cache_sources(reader: DatasetReader, *, cache_dir: str | Path | None 
             frames += 1
             if on_frame is not None:
                 on_frame()
-            try:
-                target = _checked(reader, fid, grid)
-            except DataError as exc:
-                problems.append(f"frame {fid}: its source cannot be read any more ({exc.problems[0]})")
+            if fid not in current:
+                try:
+                    current[fid] = target_digest(fid, _checked(reader, fid, grid))
+                except DataError as exc:
+                    current[fid] = exc
+            got = current[fid]
+            if isinstance(got, DataError):
+                problems.append(f"frame {fid}: its source cannot be read any more ({got.problems[0]})")
                 changed = True
                 continue
-            if target_digest(fid, target).hex() != want:
+            if got.hex() != want:
                 problems.append(f"frame {fid}: ground truth differs from the cache entry {index.stem} built from "
                                 "it although size and mtime are unchanged; entry removed (rebuilt on the next "
                                 "evaluation)")
