@@ -1,23 +1,28 @@
 """Training-step time of the default ISO run on a busy machine: idle and with competing CPU-bound processes.
 
-    nice python benchmarks/bench_contention.py [--steps 6] [--warmup 2] [--competitors 0,1,3] [--policies new,old]
+    nice python benchmarks/bench_contention.py [--steps 6] [--warmup 2] [--competitors 0,1,3] [--policies new,ranks,old]
 
 Each configuration is a fresh Python process (the OpenMP wait policy is read once, when torch loads) that
-builds the default ISO cpu preset on the default ``synth-occscannet`` data (derived-tensor cache warmed
-first, so no step computes projections) and runs ``warmup + steps`` optimisation steps through the real
-trainer (``occbench_baselines.common.trainer.train``); the step time is the median of the timed steps'
-wall-clock durations. Competitors are ``python -c "while True: pass"`` processes started a second before
-the measured process and killed after it. Policies:
+builds an ISO cpu preset on the default ``synth-occscannet`` data (derived-tensor cache warmed first, so no
+step computes projections) and runs ``warmup + steps`` optimisation steps through the real trainer
+(``occbench_baselines.common.trainer.train``); the step time is the median of the timed steps' wall-clock
+durations. Competitors are ``python -c "while True: pass"`` processes started a second before the measured
+process and killed after it. Policies:
 
-* ``new``: what ``occbench run-baseline`` does now (:mod:`occbench.threads`): intra-op threads from the
-  cores not busy with other processes, re-evaluated every 5 s; the OpenMP runtime's default wait policy;
+* ``new``: what ``occbench run-baseline iso`` does by default (``cpu`` preset, batch 2, one process): intra-op
+  threads from the cores not busy with other processes, re-evaluated every 5 s (:mod:`occbench.threads`);
+  the OpenMP runtime's default wait policy;
 * ``new-passive``: the same with ``OMP_WAIT_POLICY=PASSIVE`` (idle workers sleep at once), for contrast;
-* ``old``: the behaviour before issue 11: as many intra-op threads as cores (torch's default, 2 here) and
-  OpenMP's default wait policy (workers spin a while before they sleep);
+* ``ranks``: ``run-baseline iso --preset cpu-ranks``: batch 4 in one-frame passes, one single-threaded rank per
+  frame (4 processes, started as run-baseline starts them, ``occbench_baselines.common.ranks``; threads per
+  rank from the free cores shared among the ranks: 1 each here);
+* ``old``: the behaviour before issue 11: the ``cpu`` preset, as many intra-op threads as cores (torch's
+  default, 2 here) and OpenMP's default wait policy;
 * ``old-active``: 2 threads with ``OMP_WAIT_POLICY=ACTIVE`` (workers always spin).
 
-Goals (issue 11): with 1 competitor at most 1.5x the idle step time, with 3 at most 3.5x (new policy, each
-ratio against the new policy's idle time, all in the same run). Prints a markdown table.
+A ``cpu`` step is 2 frames and a ``cpu-ranks`` step 4 (both presets see 600 frames in a run), so the table
+also gives the time per frame. Goals (issue 11): with 1 competitor at most 1.5x the idle step time, with 3 at
+most 3.5x (each ratio against the same policy's idle time, all in the same run). Prints a markdown table.
 """
 
 from __future__ import annotations
@@ -29,23 +34,26 @@ import statistics
 import subprocess
 import sys
 import time
-from typing import Any
 from pathlib import Path
+from typing import Any
 
 GOALS = {1: 1.5, 3: 3.5}
 SPINNER = "while True: pass"
 _CLEAR = {"OMP_NUM_THREADS": None, "MKL_NUM_THREADS": None, "OCCBENCH_THREADS": None, "GOMP_SPINCOUNT": None}
-#: policy -> (thread rule: "auto" = occbench.threads, "cores" = fixed at torch's default; environment)
-POLICIES: dict[str, tuple[str, dict[str, str | None]]] = {
-    "new": ("auto", {**_CLEAR, "OMP_WAIT_POLICY": None}),
-    "new-passive": ("auto", {**_CLEAR, "OMP_WAIT_POLICY": "PASSIVE"}),
-    "old": ("cores", {**_CLEAR, "OMP_WAIT_POLICY": None}),
-    "old-active": ("cores", {**_CLEAR, "OMP_WAIT_POLICY": "ACTIVE"}),
+#: policy -> (ISO preset, thread rule: "auto" = occbench.threads in one process, "ranks" = run-baseline's ranks,
+#: "cores" = one process fixed at torch's default; environment)
+POLICIES: dict[str, tuple[str, str, dict[str, str | None]]] = {
+    "new": ("cpu", "auto", {**_CLEAR, "OMP_WAIT_POLICY": None}),
+    "new-passive": ("cpu", "auto", {**_CLEAR, "OMP_WAIT_POLICY": "PASSIVE"}),
+    "ranks": ("cpu-ranks", "ranks", {**_CLEAR, "OMP_WAIT_POLICY": None}),
+    "old": ("cpu", "cores", {**_CLEAR, "OMP_WAIT_POLICY": None}),
+    "old-active": ("cpu", "cores", {**_CLEAR, "OMP_WAIT_POLICY": "ACTIVE"}),
 }
 
 
-def child(steps: int, warmup: int, policy: str, n_frames: int) -> dict:
-    """Run in the measured process: train ``warmup + steps`` steps of the default ISO preset, time each."""
+def train_steps(steps: int, warmup: int, preset_name: str, rule: str, n_frames: int) -> dict | None:
+    """Train ``warmup + steps`` steps of the ISO preset ``preset_name`` in this process (a rank when ``rule``
+    is ``ranks``) and time each; the timing dict on rank 0 (None on the other ranks)."""
     from occbench.threads import CpuSampler, ThreadGovernor
 
     sampler = CpuSampler()  # as run-baseline: the others' load is measured over the setup below
@@ -55,14 +63,20 @@ def child(steps: int, warmup: int, policy: str, n_frames: int) -> dict:
     import torch
 
     from occbench_baselines.common import trainer as T
+    from occbench_baselines.common.ranks import local_siblings
     from occbench_baselines.iso import SPEC
 
-    reader, preset, dataset = train_dataset(n_frames)
+    dist_info = T.init_distributed("cpu")
+    share = 1
+    if dist_info.world > 1:  # as run-baseline: the sibling ranks are the run's own load and split the cores
+        siblings = local_siblings()
+        sampler, share = CpuSampler(siblings=siblings), len(siblings) + 1
+    reader, preset, dataset = train_dataset(n_frames, preset_name)
     torch.manual_seed(0)
     model = SPEC.build_model(preset, tuple(reader.stored_grid), {})
-    if POLICIES[policy][0] == "auto":
+    if rule in ("auto", "ranks"):
         governor = ThreadGovernor(apply=torch.set_num_threads, env=os.environ, sampler=sampler,
-                                  wait_policy=os.environ.get("OMP_WAIT_POLICY"))
+                                  wait_policy=os.environ.get("OMP_WAIT_POLICY"), share=share)
     else:  # the old behaviour: torch's default thread count, fixed
         governor = ThreadGovernor(apply=torch.set_num_threads, requested=torch.get_num_threads(), env={},
                                   wait_policy=os.environ.get("OMP_WAIT_POLICY"))
@@ -78,19 +92,48 @@ def child(steps: int, warmup: int, policy: str, n_frames: int) -> dict:
     config = replace(preset.train, steps=warmup + steps, decay_at=(), checkpoint_every=0, max_steps=None)
     start = time.perf_counter()
     with tempfile.TemporaryDirectory() as out:
-        T.train(model, dataset, config, Path(out), device=torch.device("cpu"), seed=0, dist_info=T.DistInfo(),
+        T.train(model, dataset, config, Path(out), device=torch.device("cpu"), seed=0, dist_info=dist_info,
                 meta={"config_hash": "bench"}, show_progress=False, on_step=on_step)
+    if not dist_info.is_main:
+        return None
     # duration of step i = stamp[i] - stamp[i-1] (the first step starts at ``start``); warm-up steps dropped
     times = [b - a for a, b in zip(([start] + stamps)[warmup:-1], stamps[warmup:], strict=True)]
     cpu_times = [b - a for a, b in zip(cpu[warmup - 1:-1], cpu[warmup:], strict=True)] if warmup >= 1 else []
     return {"median_s": statistics.median(times), "mean_s": statistics.fmean(times), "steps": len(times),
             "cpu_per_step_s": statistics.fmean(cpu_times) if cpu_times else None,
-            "threads": governor.summary()}
+            "ranks": dist_info.world, "frames_per_step": preset.train.batch_size, "threads": governor.summary()}
+
+
+def rank_child(steps: int, warmup: int, preset_name: str, n_frames: int, report: str) -> None:
+    """One spawned rank of the ``ranks`` policy; rank 0 writes the timings to ``report``."""
+    timing = train_steps(steps, warmup, preset_name, "ranks", n_frames)
+    if timing is not None:
+        Path(report).write_text(json.dumps(timing))
+
+
+def child(steps: int, warmup: int, policy: str, n_frames: int) -> dict:
+    """Run in the measured process: the policy's training steps, timed."""
+    preset_name, rule, _ = POLICIES[policy]
+    if rule != "ranks":
+        timing = train_steps(steps, warmup, preset_name, rule, n_frames)
+        assert timing is not None
+        return timing
+    import tempfile
+
+    from occbench_baselines.common.ranks import default_ranks, spawn_ranks
+    from occbench_baselines.iso import SPEC
+
+    train = SPEC.preset(preset_name, "synth-occscannet").train
+    with tempfile.TemporaryDirectory() as tmp:
+        report = str(Path(tmp) / "rank0.json")
+        spawn_ranks(rank_child, default_ranks(train.batch_size, train.micro_batch, None),
+                    (steps, warmup, preset_name, n_frames, report))
+        return json.loads(Path(report).read_text())
 
 
 def _env_for(policy: str) -> dict[str, str]:
     env = dict(os.environ)
-    for key, value in POLICIES[policy][1].items():
+    for key, value in POLICIES[policy][2].items():
         if value is None:
             env.pop(key, None)
         else:
@@ -116,7 +159,7 @@ def measure(policy: str, competitors: int, args: argparse.Namespace) -> dict:
     return json.loads(proc.stdout.strip().splitlines()[-1])
 
 
-def train_dataset(n_frames: int) -> tuple[Any, Any, Any]:
+def train_dataset(n_frames: int, preset_name: str = "cpu") -> tuple[Any, Any, Any]:
     """(reader, ISO cpu preset, training dataset of the first ``n_frames`` train frames) of the default data,
     as ``run-baseline iso`` builds them; generates the data on first use."""
     from dataclasses import replace
@@ -126,7 +169,7 @@ def train_dataset(n_frames: int) -> tuple[Any, Any, Any]:
     from occbench_baselines.iso import SPEC
 
     reader, root, protocol = open_data("synth-occscannet", None)
-    preset = SPEC.preset("cpu", "synth-occscannet")
+    preset = SPEC.preset(preset_name, "synth-occscannet")
     preset = replace(preset, data=replace(preset.data, unknown_as_empty=True))
     frames = reader.frame_ids(protocol.resolve_split("train"))[:n_frames]
     dataset = SSCDataset(reader, frames, preset.data, train=True, cache_dir=Path(root) / ".occbench-cache", seed=0)
@@ -146,7 +189,7 @@ def main() -> None:
     parser.add_argument("--warmup", type=int, default=2, help="untimed steps first")
     parser.add_argument("--frames", type=int, default=16, help="training frames cycled through")
     parser.add_argument("--competitors", default="0,1,3", help="comma list of competing process counts")
-    parser.add_argument("--policies", default="new,new-passive,old", help=f"comma list of: {', '.join(POLICIES)}")
+    parser.add_argument("--policies", default="new,ranks,old", help=f"comma list of: {', '.join(POLICIES)}")
     parser.add_argument("--child", default=None, help=argparse.SUPPRESS)
     args = parser.parse_args()
     if args.child:
@@ -168,33 +211,36 @@ def main() -> None:
             results[(policy, k)] = measure(policy, k, args)
             r = results[(policy, k)]
             print(f"  measured {policy:>10} with {k} competitors: {r['median_s']:.2f} s/step "
-                  f"(threads {r['threads']['steps_at']})", flush=True)
-    base_new = results.get(("new", 0), {}).get("median_s")
+                  f"({r['ranks']} process(es), threads of rank 0 {r['threads']['steps_at']})", flush=True)
     base_old = results.get(("old", 0), {}).get("median_s")
     print()
-    print("| policy | competitors | step time (median) | x idle, same policy | x idle, old policy | "
-          "CPU s / step | threads used (steps) |")
-    print("|---|---|---|---|---|---|---|")
+    print("| policy (preset) | competitors | step time (median) | per frame | x idle, same policy | "
+          "x idle, old policy (per frame) | CPU s / step (rank 0) | processes | threads used (steps) |")
+    print("|---|---|---|---|---|---|---|---|---|")
+    per_frame_old = base_old / results[("old", 0)]["frames_per_step"] if base_old else None
     for (policy, k), r in results.items():
         own = results.get((policy, 0), {}).get("median_s")
+        per_frame = r["median_s"] / r["frames_per_step"]
         x_own = f"{r['median_s'] / own:.2f}x" if own else "-"
-        x_new = f"{r['median_s'] / base_old:.2f}x" if base_old else "-"
+        x_old = f"{per_frame / per_frame_old:.2f}x" if per_frame_old else "-"
         cpu = f"{r['cpu_per_step_s']:.2f}" if r["cpu_per_step_s"] is not None else "-"
         used = ", ".join(f"{n}: {c}" for n, c in r["threads"]["steps_at"].items())
-        print(f"| {policy} | {k} | {r['median_s']:.2f} s | {x_own} | {x_new} | {cpu} | {used} |")
+        print(f"| {policy} ({POLICIES[policy][0]}) | {k} | {r['median_s']:.2f} s | {per_frame:.2f} s | {x_own} | "
+              f"{x_old} | {cpu} | {r['ranks']} | {used} |")
     print()
-    if base_new:
-        for k, goal in GOALS.items():
-            if ("new", k) in results:
-                ratio = results[("new", k)]["median_s"] / base_new
-                print(f"goal, {k} competitor(s): new policy {ratio:.2f}x idle (goal <= {goal}x): "
-                      f"{'met' if ratio <= goal else 'NOT met'}")
     for policy in policies:
-        if base_old and (policy, 0) in results and policy != "old":
-            print(f"idle: {policy} / old step time = {results[(policy, 0)]['median_s'] / base_old:.2f}")
-    if base_new and ("new", 1) in results and results[("new", 1)]["threads"]["steps_at"].keys() == {"1"}:
-        print(f"fair-share bound with 1 competitor: one thread on its own core, "
-              f"{results[('new', 1)]['median_s'] / base_new:.2f}x the 2-thread idle step (= the single-thread / 2-thread ratio)")
+        base = results.get((policy, 0), {}).get("median_s")
+        if not base or policy.startswith("old"):
+            continue
+        for k, goal in GOALS.items():
+            if (policy, k) in results:
+                ratio = results[(policy, k)]["median_s"] / base
+                print(f"goal, {k} competitor(s): {policy} ({POLICIES[policy][0]}) {ratio:.2f}x its idle step "
+                      f"(goal <= {goal}x): {'met' if ratio <= goal else 'NOT met'}")
+    if ("new", 1) in results and ("new", 0) in results and results[("new", 1)]["threads"]["steps_at"].keys() == {"1"}:
+        print(f"one process against 1 competitor: one thread on its fair share of one core, "
+              f"{results[('new', 1)]['median_s'] / results[('new', 0)]['median_s']:.2f}x the 2-thread idle step "
+              f"(= the single-thread / 2-thread ratio)")
     load = os.getloadavg()
     print(f"load average after: {load[0]:.2f} {load[1]:.2f} {load[2]:.2f}")
 

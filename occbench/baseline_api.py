@@ -62,6 +62,9 @@ class RunOptions:
             variables, else the cores actually free, re-evaluated during the run).
         fraction_unit: what ``train_fraction`` counts: ``scene`` (a seeded subset of the training scenes,
             all their frames) or ``frame`` (a seeded, scene-stratified subset of the frames).
+        ranks: processes of a CPU run (``--ranks``), each training on its share of every step's frames and
+            predicting its share of the evaluation frames; None = one per micro-batch of a step when the preset
+            has micro-batches (``cpu-ranks``: 4), else 1. Ignored under ``torchrun``, which sets the world itself.
     """
 
     dataset: str = "synth-occscannet"
@@ -76,6 +79,7 @@ class RunOptions:
     overrides: dict[str, str] = field(default_factory=dict)
     threads: int | None = None
     fraction_unit: str = "scene"
+    ranks: int | None = None
 
     def output_dir(self, baseline: str) -> Path:
         """``out`` if given, else ``runs/<baseline>-<dataset>-<preset>-seed<seed>`` (train fraction if < 1)."""
@@ -97,6 +101,8 @@ class RunOptions:
             problems.append(f"--fraction-unit must be scene or frame, got {self.fraction_unit!r}")
         if self.threads is not None and self.threads < 1:
             problems.append(f"--threads must be >= 1, got {self.threads}")
+        if self.ranks is not None and self.ranks < 1:
+            problems.append(f"--ranks must be >= 1, got {self.ranks}")
         if self.weights is not None and not Path(self.weights).is_file():
             problems.append(f"{self.weights}: weights file not found")
         if problems:

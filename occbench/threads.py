@@ -12,6 +12,14 @@ both per second of wall time. Subtracting the own share makes the estimate indep
 threads this process runs, so :class:`ThreadGovernor` re-evaluates it during a run (every ``interval_s``)
 and follows the load up and down.
 
+A run split into ranks (the ``cpu-ranks`` preset's one rank per frame of a step, ``occbench_baselines.common.ranks``)
+counts the sibling ranks' CPU time as its own (``CpuSampler(siblings=...)``) and shares the free cores among
+them: ``threads = clamp(floor((cores - others) / ranks + 1/2), 1, cores)`` per rank (one each for 4 ranks on
+2 cores, 4 each on 16 idle cores). Coarse-grained ranks that meet once per step are what holds up on a shared
+machine: a single process's threads meet after every operator, and Linux gives each runnable thread an
+equal share, so one process of k busy threads against one CPU-bound competitor on 2 cores gets 2k/(k+1)
+cores, at most 1.33 of them for two threads (docs/benchmarks.md).
+
 The OpenMP wait policy is left to the runtime (or to the user's ``OMP_WAIT_POLICY``). ``PASSIVE`` (idle
 workers sleep at once) was measured and rejected as a default: on two idle cores it made the default ISO
 step 1.3x slower (0.98-1.04 s vs 0.75-0.78 s, ``benchmarks/bench_contention.py``), while under contention
@@ -86,16 +94,17 @@ def explicit_threads(requested: int | None, env: Mapping[str, str]) -> tuple[int
     return None
 
 
-def auto_threads(cores: int, others_busy: float | None) -> int:
-    """Intra-op threads for ``cores`` usable cores of which ``others_busy`` are busy with other processes.
+def auto_threads(cores: int, others_busy: float | None, share: int = 1) -> int:
+    """Intra-op threads of one of ``share`` processes of a run that split ``cores`` usable cores, of which
+    ``others_busy`` are busy with processes outside the run.
 
-    ``clamp(floor(cores - others_busy + 1/2), 1, cores)``: a core counts as free when at least half of it
-    is; None (load unknown) uses every core.
+    ``clamp(floor((cores - others_busy) / share + 1/2), 1, cores)``: a core counts as free when at least half
+    of it is; None (load unknown) counts every core as free.
     """
     cores = max(1, int(cores))
-    if others_busy is None or not math.isfinite(others_busy):
-        return cores
-    free = cores - max(0.0, float(others_busy))
+    share = max(1, int(share))
+    busy = 0.0 if others_busy is None or not math.isfinite(others_busy) else max(0.0, float(others_busy))
+    free = (cores - busy) / share
     return int(min(cores, max(1, math.floor(free + 0.5))))
 
 
@@ -122,12 +131,13 @@ class ThreadChoice:
 
 
 def choose_threads(*, cores: int, others_busy: float | None, requested: int | None = None,
-                   env: Mapping[str, str] | None = None) -> ThreadChoice:
-    """The policy as a pure function: explicit settings first (:func:`explicit_threads`), else :func:`auto_threads`."""
+                   env: Mapping[str, str] | None = None, share: int = 1) -> ThreadChoice:
+    """The policy as a pure function: explicit settings first (:func:`explicit_threads`), else :func:`auto_threads`
+    (``share``: processes of the run on this machine that split the free cores)."""
     fixed = explicit_threads(requested, {} if env is None else env)
     if fixed is not None:
         return ThreadChoice(threads=fixed[0], source=fixed[1], cores=cores)
-    return ThreadChoice(threads=auto_threads(cores, others_busy), source="auto", cores=cores,
+    return ThreadChoice(threads=auto_threads(cores, others_busy, share), source="auto", cores=cores,
                         others_busy=None if others_busy is None else round(float(others_busy), 3))
 
 
@@ -166,15 +176,33 @@ def _own_cpu_s() -> float:
     return t.user + t.system
 
 
+def process_cpu_s(pid: int, ticks_per_s: float, proc: str = "/proc") -> float:
+    """CPU seconds (user + system, fields 14 and 15 of ``/proc/PID/stat``) of process ``pid``; 0 if unreadable
+    (the process ended, or no ``/proc``). The command name in field 2 may hold spaces and parentheses, so
+    fields are counted after its last ``)``."""
+    try:
+        with open(f"{proc}/{int(pid)}/stat", encoding="ascii", errors="replace") as fh:
+            text = fh.read()
+    except OSError:
+        return 0.0
+    rest = text[text.rfind(")") + 1:].split()
+    try:  # rest[0] is field 3 (state): utime and stime are rest[11] and rest[12]
+        return (float(rest[11]) + float(rest[12])) / ticks_per_s
+    except (IndexError, ValueError):
+        return 0.0
+
+
 class CpuSampler:
     """Measures how many cores other processes keep busy, between two calls (see the module docstring).
 
-    Where ``/proc/stat`` is missing (not Linux), falls back to the 1-minute load average minus the own
-    threads' share, which reacts slowly but is better than nothing.
+    ``siblings``: the other processes of the same run (ranks on this machine); their CPU time counts as the
+    run's own, not as load. Where ``/proc/stat`` is missing (not Linux), falls back to the 1-minute load
+    average minus the own threads' share, which reacts slowly but is better than nothing.
     """
 
-    def __init__(self, stat_path: str = "/proc/stat") -> None:
+    def __init__(self, stat_path: str = "/proc/stat", siblings: tuple[int, ...] = ()) -> None:
         self.stat_path = stat_path
+        self.siblings = tuple(int(p) for p in siblings)
         try:
             self.ticks_per_s = float(os.sysconf("SC_CLK_TCK"))
         except (AttributeError, ValueError, OSError):
@@ -182,7 +210,8 @@ class CpuSampler:
         self._mark = self._snapshot()
 
     def _snapshot(self) -> tuple[float, float, tuple[float, float] | None]:
-        return time.monotonic(), _own_cpu_s(), read_proc_stat(self.stat_path)
+        own = _own_cpu_s() + sum(process_cpu_s(pid, self.ticks_per_s) for pid in self.siblings)
+        return time.monotonic(), own, read_proc_stat(self.stat_path)
 
     def others_busy(self, *, own_threads: int = 1, min_window_s: float = MIN_SAMPLE_S) -> float | None:
         """Cores busy with other processes since the previous call (or construction); starts a new window."""
@@ -218,6 +247,7 @@ class ThreadGovernor:
     cores: int = field(default_factory=usable_cores)
     sampler: CpuSampler | None = None
     wait_policy: str | None = None
+    share: int = 1
     choice: ThreadChoice | None = None
     initial: ThreadChoice | None = None
     changes: list[dict[str, Any]] = field(default_factory=list)
@@ -230,7 +260,8 @@ class ThreadGovernor:
         if explicit_threads(self.requested, self.env) is None and self.sampler is None:
             self.sampler = CpuSampler()
         others = self.sampler.others_busy() if self.sampler is not None else None
-        self.choice = choose_threads(cores=self.cores, others_busy=others, requested=self.requested, env=self.env)
+        self.choice = choose_threads(cores=self.cores, others_busy=others, requested=self.requested, env=self.env,
+                                     share=self.share)
         self.initial = self.choice
         self.apply(self.choice.threads)
         self._last = time.monotonic()
@@ -252,7 +283,7 @@ class ThreadGovernor:
             return
         self._last = time.monotonic()
         others = self.sampler.others_busy(own_threads=self.choice.threads, min_window_s=0.0)
-        new = choose_threads(cores=self.cores, others_busy=others)
+        new = choose_threads(cores=self.cores, others_busy=others, share=self.share)
         if new.threads != self.choice.threads:
             self.changes.append({"after": self._ticks, "from": self.choice.threads, "to": new.threads,
                                  "others_busy": new.others_busy})
@@ -267,9 +298,9 @@ class ThreadGovernor:
                 "initial": initial.threads if initial else None, "final": self.threads,
                 "others_busy_at_start": initial.others_busy if initial else None,
                 "steps_at": {str(k): v for k, v in sorted(self._ticks_at.items())},
-                "changes": list(self.changes[:50]), "omp_wait_policy": self.wait_policy}
+                "changes": list(self.changes[:50]), "omp_wait_policy": self.wait_policy, "share": self.share}
 
 
 __all__ = ["THREAD_ENV_VARS", "CpuSampler", "ThreadChoice", "ThreadGovernor",
            "auto_threads", "choose_threads", "explicit_threads",
-           "others_busy_from_samples", "parse_thread_count", "read_proc_stat", "usable_cores"]
+           "others_busy_from_samples", "parse_thread_count", "process_cpu_s", "read_proc_stat", "usable_cores"]

@@ -18,6 +18,7 @@ from occbench.threads import (
     explicit_threads,
     others_busy_from_samples,
     parse_thread_count,
+    process_cpu_s,
     read_proc_stat,
 )
 
@@ -29,6 +30,53 @@ from occbench.threads import (
 ])
 def test_auto_threads(cores: int, others: float | None, expected: int) -> None:
     assert auto_threads(cores, others) == expected
+
+
+@pytest.mark.parametrize(("cores", "others", "share", "expected"), [
+    (2, 0.0, 4, 1), (2, 1.0, 4, 1), (2, 3.0, 4, 1),  # the cpu presets' 4 ranks on 2 cores: one thread each
+    (16, 0.0, 4, 4), (16, 2.0, 4, 4), (16, 3.0, 4, 3), (16, 0.0, 3, 5), (8, None, 2, 4), (3, 0.0, 2, 2),
+])
+def test_auto_threads_shares_the_free_cores_among_the_ranks(cores: int, others: float | None, share: int,
+                                                           expected: int) -> None:
+    # floor((cores - others) / share + 1/2), at least 1: (16 - 3) / 4 = 3.25 -> 3; 16 / 3 = 5.33 -> 5; 3 / 2 -> 2
+    assert auto_threads(cores, others, share) == expected
+    assert choose_threads(cores=cores, others_busy=others, share=share).threads == expected
+
+
+def test_process_cpu_s_parses_names_with_spaces_and_parentheses(tmp_path: Path) -> None:
+    (tmp_path / "42").mkdir()
+    # fields: pid (comm) state ppid pgrp session tty tpgid flags minflt cminflt majflt cmajflt utime stime ...
+    (tmp_path / "42" / "stat").write_text("42 (a b) (c)) S 1 1 1 0 -1 0 0 0 0 0 250 50 0 0 20 0 1 0\n")
+    assert process_cpu_s(42, 100.0, proc=str(tmp_path)) == pytest.approx(3.0)  # (250 + 50) / 100
+    assert process_cpu_s(43, 100.0, proc=str(tmp_path)) == 0.0  # gone: no time, no error
+    (tmp_path / "44").mkdir()
+    (tmp_path / "44" / "stat").write_text("44 (x) S 1")
+    assert process_cpu_s(44, 100.0, proc=str(tmp_path)) == 0.0  # truncated
+
+
+@pytest.mark.skipif(not Path("/proc/self/stat").exists(), reason="needs /proc")
+def test_a_sibling_rank_is_the_runs_own_load_not_the_others() -> None:
+    """A busy sibling process counts as load without ``siblings`` and as the run's own with it: over the same
+    window the two estimates differ by the sibling's CPU time per second (whatever else runs on the machine)."""
+    import time
+
+    spinner = subprocess.Popen([sys.executable, "-c", "while True: pass"])
+    try:
+        time.sleep(0.2)
+        ticks = float(os.sysconf("SC_CLK_TCK"))
+        plain = CpuSampler()
+        aware = CpuSampler(siblings=(spinner.pid,))
+        t0, cpu0 = time.monotonic(), process_cpu_s(spinner.pid, ticks)
+        time.sleep(1.0)
+        seen_plain = plain.others_busy(min_window_s=0.0)
+        seen_aware = aware.others_busy(min_window_s=0.0)
+        rate = (process_cpu_s(spinner.pid, ticks) - cpu0) / (time.monotonic() - t0)
+    finally:
+        spinner.kill()
+        spinner.wait()
+    assert seen_plain is not None and seen_aware is not None
+    assert rate > 0.2  # the spinner ran (a full core on an idle machine, its share on a busy one)
+    assert seen_plain - seen_aware == pytest.approx(rate, abs=0.15)
 
 
 def test_explicit_settings_win_in_order() -> None:

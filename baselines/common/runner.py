@@ -37,6 +37,7 @@ from occbench.datasets import dataset_info, open_dataset, resolve_root
 from occbench.errors import DataError, UsageError
 from occbench.protocol import Protocol, load_protocol
 from occbench.threads import CpuSampler, ThreadGovernor
+from occbench_baselines.common.ranks import default_ranks, local_siblings, under_launcher
 
 GENERIC_PREFIXES = ("model", "data", "train")
 
@@ -268,9 +269,25 @@ def run_torch_baseline(spec: TorchBaseline, options: RunOptions, *, show_progres
     extra = {k: v for k, v in options.overrides.items() if "." not in k}
     if options.epochs is not None:  # --epochs asks for an epoch budget, replacing a preset's fixed steps
         preset = replace(preset, train=replace(preset.train, epochs=options.epochs, steps=None))
+    if not under_launcher():
+        if options.device != "cpu":
+            if options.ranks not in (None, 1):
+                raise UsageError(f"--ranks {options.ranks}: for CPU runs; on GPUs start the ranks with torchrun")
+        else:
+            world = default_ranks(preset.train.batch_size, preset.train.micro_batch, options.ranks)
+            if world > 1 and options.ranks is None:
+                world = _ranks_for_frames(world, preset, options)
+            if world > 1:
+                return _run_in_ranks(spec, options, world, show_progress)
     out_dir = options.output_dir(spec.name)
     dist_info = T.init_distributed(options.device)
     device = T.resolve_device(options.device, dist_info)
+    share = 1
+    if dist_info.world > 1 and device.type == "cpu":
+        # the sibling ranks on this machine are the run's own load, and they split the free cores
+        siblings = local_siblings()
+        sampler = CpuSampler(siblings=siblings)
+        share = len(siblings) + 1
     torch.manual_seed(hash_seed(options.seed, 1))
 
     reader, root, protocol = open_data(options.dataset, options.data_root)
@@ -299,7 +316,7 @@ def run_torch_baseline(spec: TorchBaseline, options: RunOptions, *, show_progres
     report: dict[str, Any] = {}
     # intra-op threads from the cores actually free, re-evaluated during the run (occbench.threads)
     governor = ThreadGovernor(apply=torch.set_num_threads, requested=options.threads, env=os.environ,
-                              sampler=sampler, wait_policy=os.environ.get("OMP_WAIT_POLICY"))
+                              sampler=sampler, wait_policy=os.environ.get("OMP_WAIT_POLICY"), share=share)
     governor.start()
     t_train = time.perf_counter()
     if options.weights is not None:
@@ -378,11 +395,48 @@ def run_torch_baseline(spec: TorchBaseline, options: RunOptions, *, show_progres
         add_confidence_intervals(result)
     result["extra"] = _jsonable({"run": settings, "training": report, "data_root": str(root),
                                  "device": str(device), "world_size": dist_info.world,
+                                 "ranks_started_by": ("run-baseline" if os.environ.get("OCCBENCH_RANKS_SPAWNED")
+                                                      else "torchrun" if dist_info.world > 1 else None),
                                  "threads": governor.summary(),
                                  "timings_s": {"train": round(train_s, 1), "predict": round(pred_s, 1),
                                                "total": round(time.perf_counter() - t_start, 1)}})
     write_result(result, out_dir / "results.json")
     return result
+
+
+def _ranks_for_frames(world: int, preset: Preset, options: RunOptions) -> int:
+    """The default rank count, lowered for a training set smaller than one step: the largest count that still
+    divides the batch and leaves every rank a frame (a tiny data set trains in fewer ranks, not not at all)."""
+    if options.weights is not None or (preset.train.steps is None and preset.train.epochs <= 0):
+        return world
+    reader, _, protocol = open_data(options.dataset, options.data_root)
+    frames = select_fraction(reader.frame_ids(protocol.resolve_split("train")), options.train_fraction,
+                             options.seed, reader.scene_of, options.fraction_unit)
+    if len(frames) >= world:
+        return world
+    fits = [n for n in range(1, world + 1) if world % n == 0 and n <= max(1, len(frames))]
+    return max(fits)
+
+
+def _run_in_ranks(spec: TorchBaseline, options: RunOptions, world: int, show_progress: bool) -> dict[str, Any]:
+    """The run in ``world`` CPU ranks (:mod:`occbench_baselines.common.ranks`); rank 0 writes ``results.json``,
+    which is returned as the run's result."""
+    from occbench.results import load_result
+    from occbench_baselines.common.ranks import spawn_ranks
+
+    open_data(options.dataset, options.data_root)  # the synthetic default is generated once, before the ranks
+    spawn_ranks(_run_rank, world, (spec.name, options, show_progress))
+    return load_result(options.output_dir(spec.name) / "results.json")
+
+
+def _run_rank(name: str, options: RunOptions, show_progress: bool) -> None:
+    """One rank of :func:`_run_in_ranks` (a spawned process): the baseline by its registered name, the run."""
+    from occbench.baseline_api import load_baseline
+
+    spec = load_baseline(name)
+    if not isinstance(spec, TorchBaseline):
+        raise UsageError(f"baseline {name!r} does not run in ranks")
+    run_torch_baseline(spec, options, show_progress=show_progress and os.environ.get("RANK") == "0")
 
 
 def _writable(path: Path) -> bool:

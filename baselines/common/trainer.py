@@ -16,14 +16,18 @@ optimiser, scheduler and the position (epoch, batches done), written atomically 
 steps, at each epoch end and where a fixed-step budget ends mid-epoch. On a CPU this is bit-exact with one
 intra-op thread only (parallel reductions reorder float sums).
 
-Distributed (``torchrun``): each rank trains on ``perm[rank::world]`` (equal lengths), gradients are
-averaged by DDP, BatchNorm is synchronised; prediction and validation shard the frames
+Distributed (``torchrun``, or the CPU ranks ``run-baseline`` starts itself, :mod:`.ranks`): each rank trains on
+``perm[rank::world]`` (equal lengths), gradients are averaged by DDP, BatchNorm is synchronised on GPUs
+unless the recipe has micro-batches (``TrainConfig.micro_batch``: statistics per micro-batch, running
+statistics averaged by :class:`MicroBatchNormStats`, so a step computes the same for any number of ranks);
+prediction and validation shard the frames
 ``frame_ids[rank::world]`` with no padding duplicates; validation sums the int64 confusion matrices of
 :class:`occbench.torchmetrics.SSCMetric` over ranks.
 """
 
 from __future__ import annotations
 
+import contextlib
 import io
 import math
 import os
@@ -63,7 +67,10 @@ class TrainConfig:
     validation set every N epochs and keeps ``best.ckpt`` by mIoU (the official ``ModelCheckpoint``), 0 = never.
     ``steps`` (None = off) is a fixed budget of optimisation steps: ``epochs`` and ``milestones`` are then
     unused, the epochs follow from the data size (:func:`plan_budget`) and the lr is multiplied by ``gamma``
-    at each fraction in ``decay_at`` of the budget.
+    at each fraction in ``decay_at`` of the budget. ``micro_batch`` (None = off) cuts each rank's batch into
+    forward passes of that many frames, each with its own BatchNorm statistics and loss, gradients averaged
+    (:func:`micro_batches`); the cpu-ranks presets use 1, so a step is the same computation whether one process
+    or ``batch_size`` processes do it.
     """
 
     epochs: int = 30
@@ -79,6 +86,27 @@ class TrainConfig:
     validate_every: int = 0
     steps: int | None = None
     decay_at: tuple[float, ...] = ()
+    micro_batch: int | None = None
+
+
+def micro_batches(frames: Sequence[int], micro_batch: int | None) -> list[list[int]]:
+    """One rank's batch cut into forward passes of ``micro_batch`` frames (None: one pass of all of them).
+
+    With micro-batches, BatchNorm statistics and the loss are those of each micro-batch, and the step's gradient
+    is their mean: ``g = (1/M) sum_m grad L_m`` over the M micro-batches of all ranks. That is what a run of M
+    ranks with one micro-batch each computes under DDP without SyncBatchNorm, so the recipe does not depend on how
+    many processes share the work (only the float order of the sums does).
+
+    Raises:
+        UsageError: ``micro_batch`` < 1 or not a divisor of the batch.
+    """
+    frames = list(frames)
+    if micro_batch is None:
+        return [frames]
+    if micro_batch < 1 or len(frames) % micro_batch:
+        raise UsageError(f"--set train.micro_batch={micro_batch}: must be a positive divisor of the per-rank "
+                         f"batch of {len(frames)} frames")
+    return [frames[i:i + micro_batch] for i in range(0, len(frames), micro_batch)]
 
 
 @dataclass(frozen=True)
@@ -118,7 +146,9 @@ def plan_budget(config: TrainConfig, n_frames: int, world: int = 1) -> Budget:
         raise UsageError("no training frame: nothing to train on")
     per_epoch = len(rank_batches(range(n_frames), config.batch_size, DistInfo(rank=0, world=world)))
     if per_epoch < 1:
-        raise UsageError(f"{n_frames} training frames give no batch on each of {world} ranks")
+        raise UsageError(f"{n_frames} training frames give no batch on each of {world} ranks "
+                         f"(give --ranks {max(1, min(world, n_frames))} or fewer)")
+    micro_batches(range(max(1, config.batch_size // world)), config.micro_batch)  # refuses a non-divisor now
     cap = config.max_steps
     if config.steps is not None:
         if config.steps < 1:
@@ -247,6 +277,58 @@ def load_weights(model: nn.Module, path: Path, key_map: Callable[[str], str] | N
     return info
 
 
+class MicroBatchNormStats:
+    """BatchNorm running statistics of a step of micro-batches, independent of how ranks share the step.
+
+    Each micro-batch's forward pass would move the running mean and variance once (momentum m), so M passes in
+    one process would apply M updates in a row, while M ranks of one pass each would apply one update per rank
+    and keep rank 0's (DDP's ``broadcast_buffers``). Instead every pass starts from the statistics before the
+    step, and the step ends with their mean: ``r' = (1 - m) r + m * mean_k(s_k)`` over the step's M
+    micro-batches of all ranks (a mean over ranks by all-reduce; every rank holds the same number of passes),
+    and ``num_batches_tracked`` advances by one per step.
+    """
+
+    def __init__(self, model: nn.Module, world: int) -> None:
+        self.world = world
+        self.modules = [m for m in model.modules() if isinstance(m, nn.modules.batchnorm._BatchNorm)
+                        and m.track_running_stats and m.running_mean is not None]
+        self._start: list[tuple[torch.Tensor, torch.Tensor, torch.Tensor]] = []
+        self._sums: list[tuple[torch.Tensor, torch.Tensor]] = []
+        self._passes = 0
+
+    def begin_step(self) -> None:
+        self._start = [(m.running_mean.clone(), m.running_var.clone(), m.num_batches_tracked.clone())
+                       for m in self.modules]
+        self._sums = [(torch.zeros_like(mean), torch.zeros_like(var)) for mean, var, _ in self._start]
+        self._passes = 0
+
+    def after_pass(self) -> None:
+        """Add this pass's updated statistics to the step's sum and restore the step's starting point."""
+        for m, (mean, var, count), (sum_mean, sum_var) in zip(self.modules, self._start, self._sums, strict=True):
+            sum_mean += m.running_mean
+            sum_var += m.running_var
+            m.running_mean.copy_(mean)
+            m.running_var.copy_(var)
+            m.num_batches_tracked.copy_(count)
+        self._passes += 1
+
+    def end_step(self) -> None:
+        if not self.modules:
+            return
+        flat = torch.cat([torch.cat([a.flatten(), b.flatten()]) for a, b in self._sums]) / self._passes
+        if self.world > 1:
+            import torch.distributed as dist
+
+            dist.all_reduce(flat)
+            flat /= self.world
+        offset = 0
+        for m, (_, _, count) in zip(self.modules, self._start, strict=True):
+            for buf in (m.running_mean, m.running_var):
+                buf.copy_(flat[offset:offset + buf.numel()].view_as(buf))
+                offset += buf.numel()
+            m.num_batches_tracked.copy_(count + 1)
+
+
 def unwrap(model: nn.Module) -> nn.Module:
     """The module inside a DistributedDataParallel wrapper."""
     return model.module if hasattr(model, "module") else model
@@ -307,9 +389,15 @@ def train(model: nn.Module, dataset: SSCDataset, config: TrainConfig, out_dir: P
         position = {k: int(v) for k, v in blob["position"].items()}
         resumed_from = position["step"]
     if dist_info.world > 1:
-        model = nn.SyncBatchNorm.convert_sync_batchnorm(base) if device.type == "cuda" else base
+        # BatchNorm over the whole batch (the official SyncBatchNorm) unless the recipe asks for per-micro-batch
+        # statistics; gloo (CPU) has no SyncBatchNorm, there each rank normalises its own frames
+        sync_bn = device.type == "cuda" and config.micro_batch is None
+        model = nn.SyncBatchNorm.convert_sync_batchnorm(base) if sync_bn else base
         model = nn.parallel.DistributedDataParallel(
-            model, device_ids=[device.index] if device.type == "cuda" else None, find_unused_parameters=True)
+            model, device_ids=[device.index] if device.type == "cuda" else None, find_unused_parameters=True,
+            broadcast_buffers=config.micro_batch is None)  # micro-batches: MicroBatchNormStats averages them
+    # the step's running statistics, the same for any split of it into ranks (None: one pass per step, as released)
+    bn_stats = MicroBatchNormStats(base, dist_info.world) if config.micro_batch is not None else None
     last_losses: dict[str, float] = {}
     history: list[dict[str, float]] = []
     best = -1.0
@@ -329,22 +417,37 @@ def train(model: nn.Module, dataset: SSCDataset, config: TrainConfig, out_dir: P
         bar.set_description(f"epoch {epoch + 1}/{budget.epochs}", refresh=False)
         mid_epoch = False
         for b in range(start, len(batches)):
-            batch = to_device(collate([dataset[i] for i in batches[b]]), device)
-            outputs = model(batch)
-            terms = base.losses(outputs, batch, training=True)
-            loss = terms["total"]
-            if not torch.isfinite(loss):
-                raise FloatingPointError(f"non-finite loss at epoch {epoch}, step {step}: "
-                                         f"{ {k: float(v) for k, v in terms.items()} }")
+            chunks = micro_batches(batches[b], config.micro_batch)
             optimizer.zero_grad(set_to_none=True)
-            loss.backward()
+            logged: dict[str, float] = {}
+            if bn_stats is not None:
+                bn_stats.begin_step()
+            for c, chunk in enumerate(chunks):
+                batch = to_device(collate([dataset[i] for i in chunk]), device)
+                # DDP all-reduces the gradients once per step, at the last micro-batch's backward
+                defer_sync = c + 1 < len(chunks) and isinstance(model, nn.parallel.DistributedDataParallel)
+                with model.no_sync() if defer_sync else contextlib.nullcontext():
+                    outputs = model(batch)
+                    terms = base.losses(outputs, batch, training=True)
+                    loss = terms["total"]
+                    if not torch.isfinite(loss):
+                        raise FloatingPointError(f"non-finite loss at epoch {epoch}, step {step}: "
+                                                 f"{ {k: float(v) for k, v in terms.items()} }")
+                    # one pass: the loss as it is (bit-exact with the official step); M passes: their mean
+                    (loss if len(chunks) == 1 else loss / len(chunks)).backward()
+                if bn_stats is not None:
+                    bn_stats.after_pass()
+                for k, v in terms.items():
+                    logged[k] = logged.get(k, 0.0) + float(v.detach()) / len(chunks)
+            if bn_stats is not None:
+                bn_stats.end_step()
             if config.grad_clip:
                 torch.nn.utils.clip_grad_norm_(base.parameters(), config.grad_clip)
             optimizer.step()
             step += 1
             if per_step:
                 scheduler.step()
-            last_losses = {k: float(v.detach()) for k, v in terms.items()}
+            last_losses = logged
             bar.set_postfix(loss=f"{last_losses['total']:.3f}", refresh=False)
             bar.update(1)
             if on_step is not None:

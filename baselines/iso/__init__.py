@@ -11,6 +11,8 @@ network):
   DepthNet(17, 32, 16, 64),
   official fusion, DepthNet at the base lr (x 1.0, not the paper's x 0.05: see docs/iso.md) and once per
   batch; the encoder trains in train mode;
+* ``cpu-ranks``: the same on MonoScene's cpu-ranks preset (batch 4 in one-frame passes on 4 ranks, for a
+  shared machine);
 * ``paper``: the release as it trains (``iso.py``): 640x480, EfficientNet-B7, 200 features, the official
   prior (Depth-Anything V1 ViT-L + ZoeDepth metric head, :mod:`.official_prior`; ``--set
   depth_model_dir=FILE``, the metric-indoor checkpoint, to train) **frozen, without gradients**,
@@ -85,7 +87,18 @@ def cpu_preset(dataset: str) -> Preset:
     """MonoScene's cpu preset + ISO's depth branch with the simulated metric prior (docs/iso.md)."""
     from occbench_baselines.monoscene import cpu_preset as mono_cpu
 
-    mono = mono_cpu(dataset)
+    return _iso_cpu(mono_cpu(dataset))
+
+
+def cpu_ranks_preset(dataset: str) -> Preset:
+    """MonoScene's cpu-ranks preset (one-frame passes on 4 ranks) + ISO's cpu depth branch."""
+    from occbench_baselines.monoscene import cpu_ranks_preset as mono_cpu_ranks
+
+    return _iso_cpu(mono_cpu_ranks(dataset))
+
+
+def _iso_cpu(mono: Preset) -> Preset:
+    """ISO's cpu settings on top of a MonoScene cpu preset (name, budget and batch kept)."""
     model = _from_monoscene(mono.model, depth_source="simulated", fusion="official", multi_scale=False,
                             depth_learned=False, depthnet_mid=2 * mono.model.feature,
                             # the paper's x0.05 assumes 30 epochs; in a few hundred steps it leaves the
@@ -99,7 +112,7 @@ def cpu_preset(dataset: str) -> Preset:
                             # (docs/iso.md); --set depthnet_batching=per_sample gives the release's
                             depthnet_batching="batched")
     data = replace(mono.data, with_raw_image=True, with_depth=True)
-    return replace(mono, name="cpu", model=model, data=data)
+    return replace(mono, model=model, data=data)
 
 
 def apply_ablation(model_config: Any, extra: dict[str, str]) -> Any:
@@ -126,9 +139,10 @@ def build_model(preset: Preset, grid_shape: tuple[int, int, int], extra: dict[st
 SPEC = TorchBaseline(
     name="iso",
     description="ISO (ECCV 2024): MonoScene + metric depth prior, DepthNet (64 LID bins) and D-FLoSP",
-    presets={"cpu": cpu_preset, "paper": paper_preset},
+    presets={"cpu": cpu_preset, "paper": paper_preset, "cpu-ranks": cpu_ranks_preset},
     build_model=build_model,
     extra_options=ABLATION_OPTIONS,
 )
 
-__all__ = ["ABLATION_OPTIONS", "SPEC", "apply_ablation", "build_model", "cpu_preset", "paper_preset"]
+__all__ = ["ABLATION_OPTIONS", "SPEC", "apply_ablation", "build_model", "cpu_preset", "cpu_ranks_preset",
+           "paper_preset"]

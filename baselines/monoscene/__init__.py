@@ -15,11 +15,18 @@ Presets:
   (a higher rate for a short schedule), colour jitter in a fixed order on the float image; a fixed budget
   of :data:`CPU_STEPS` optimisation steps for every training fraction, lr x0.1 after 2/3 of them.
   Measured CPU time per step (batch 2, one thread, idle core): forward ~0.4 s, losses ~0.17 s, backward +
-  AdamW ~0.7 s; the full-resolution 3D part dominates on a CPU.
+  AdamW ~0.7 s; the full-resolution 3D part dominates on a CPU;
+* ``cpu-ranks``: the cpu preset for a shared machine: batch 4 in forward passes of one frame
+  (``train.micro_batch=1``: BatchNorm statistics and loss per frame, gradients and running statistics
+  averaged), which ``run-baseline`` runs as 4 single-threaded ranks (:mod:`occbench_baselines.common.ranks`),
+  AdamW lr 2e-3 (1e-3 at batch 2, scaled linearly), :data:`CPU_RANKS_STEPS` steps (the cpu preset's frames
+  per run and wall time). It holds up against competing processes (docs/benchmarks.md) but measured lower
+  and more seed-dependent mIoU than ``cpu`` (baselines/README.md), so it is not the default.
 """
 
 from __future__ import annotations
 
+from dataclasses import replace
 from typing import Any
 
 from occbench_baselines.common.data import DataConfig
@@ -32,6 +39,10 @@ from occbench_baselines.common.trainer import TrainConfig
 #: leave ~1 minute for data generation, the derived-tensor cache and prediction, and a margin
 #: (baselines/README.md, "Budget")
 CPU_STEPS = 300
+
+#: the cpu-ranks preset's step budget (batch 4): the cpu preset's 600 frames per run, ~4 minutes on two idle
+#: cores (a step of 4 ranks takes 1.57-1.66 s there)
+CPU_RANKS_STEPS = 150
 
 
 def _is_occscannet(dataset: str) -> bool:
@@ -72,6 +83,13 @@ def cpu_preset(dataset: str) -> Preset:
     )
 
 
+def cpu_ranks_preset(dataset: str) -> Preset:
+    """The cpu preset in one-frame passes over 4 ranks, for a machine whose cores are shared (module docstring)."""
+    cpu = cpu_preset(dataset)
+    return replace(cpu, name="cpu-ranks",
+                   train=replace(cpu.train, batch_size=4, micro_batch=1, lr=2e-3, steps=CPU_RANKS_STEPS))
+
+
 def build_model(preset: Preset, grid_shape: tuple[int, int, int], extra: dict[str, str]) -> Any:
     """A :class:`MonoScene` for the preset and the dataset's stored grid."""
     from occbench_baselines.monoscene.model import MonoScene
@@ -82,8 +100,9 @@ def build_model(preset: Preset, grid_shape: tuple[int, int, int], extra: dict[st
 SPEC = TorchBaseline(
     name="monoscene",
     description="MonoScene (CVPR 2022) re-implemented in current PyTorch: 2D UNet, FLoSP, 3D UNet + CRP",
-    presets={"cpu": cpu_preset, "paper": paper_preset},
+    presets={"cpu": cpu_preset, "paper": paper_preset, "cpu-ranks": cpu_ranks_preset},
     build_model=build_model,
 )
 
-__all__ = ["CPU_STEPS", "SPEC", "build_model", "cpu_preset", "paper_preset"]
+__all__ = ["CPU_RANKS_STEPS", "CPU_STEPS", "SPEC", "build_model", "cpu_preset", "cpu_ranks_preset",
+           "paper_preset"]

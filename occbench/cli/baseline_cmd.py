@@ -36,7 +36,8 @@ def register(cli: click.Group, data: click.Group) -> None:
     @click.option("--dataset", default="synth-occscannet", show_default=True, help="Dataset registry name.")
     @click.option("--data-root", type=click.Path(path_type=Path), default=None,
                   help="Ground-truth root (default: the dataset's environment variable / synthetic default).")
-    @click.option("--preset", default=None, help="cpu (default) or paper.")
+    @click.option("--preset", default=None,
+                  help="cpu (default), paper, or cpu-ranks (the cpu preset in 4 ranks, for a shared machine).")
     @click.option("--train-fraction", type=float, default=1.0, show_default=True,
                   help="Seeded fraction of the training data (of its scenes, all their frames; see --fraction-unit).")
     @click.option("--fraction-unit", type=click.Choice(["scene", "frame"]), default="scene", show_default=True,
@@ -53,13 +54,17 @@ def register(cli: click.Group, data: click.Group) -> None:
                   help="Baseline option or preset field (model.*, data.*, train.*); repeatable.")
     @click.option("--show-options", is_flag=True, help="List the --set keys of NAME and exit.")
     @click.option("--threads", type=int, default=None,
-                  help="Intra-op threads (default: OCCBENCH_THREADS / OMP_NUM_THREADS / MKL_NUM_THREADS, else "
-                       "the cores not busy with other processes, re-checked during the run). --threads 1 gives "
+                  help="Intra-op threads of each rank (default: OCCBENCH_THREADS / OMP_NUM_THREADS / "
+                       "MKL_NUM_THREADS, else the cores not busy with other processes, shared among the ranks and "
+                       "re-checked during the run). --threads 1 gives bit-identical reruns.")
+    @click.option("--ranks", type=int, default=None,
+                  help="Processes of a CPU run, each with its share of every step's frames (default: one per "
+                       "micro-batch of a step, 4 for --preset cpu-ranks, else 1). Same --ranks and --threads 1: "
                        "bit-identical reruns.")
     def run_baseline(name: str | None, list_only: bool, dataset: str, data_root: Path | None, preset: str | None,
                      train_fraction: float, epochs: int | None, weights: Path | None, out: Path | None,
                      device: str, seed: int, set_pairs: tuple[str, ...], show_options: bool,
-                     threads: int | None, fraction_unit: str = "scene") -> None:
+                     threads: int | None, ranks: int | None, fraction_unit: str = "scene") -> None:
         """Run baseline NAME end to end: data -> train (or --weights) -> predict -> DIR/results.json."""
         import os
 
@@ -81,7 +86,7 @@ def register(cli: click.Group, data: click.Group) -> None:
         options = RunOptions(dataset=dataset, data_root=data_root, preset=preset or spec.presets[0],
                              train_fraction=train_fraction, epochs=epochs, weights=weights, out=out,
                              device=device, seed=seed, overrides=parse_overrides(list(set_pairs)),
-                             threads=threads, fraction_unit=fraction_unit)
+                             threads=threads, fraction_unit=fraction_unit, ranks=ranks)
         if options.preset not in spec.presets:
             raise UsageError(f"unknown preset {options.preset!r} for {name}; known: {', '.join(spec.presets)}")
         from occbench.datasets import resolve_root
