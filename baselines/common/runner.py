@@ -406,7 +406,7 @@ def run_torch_baseline(spec: TorchBaseline, options: RunOptions, *, show_progres
 
 def _ranks_for_frames(world: int, preset: Preset, options: RunOptions) -> int:
     """The default rank count, lowered for a training set smaller than one step: the largest count that still
-    divides the batch and leaves every rank a frame (a tiny data set trains in fewer ranks, not not at all)."""
+    divides the batch and leaves every rank a frame (a tiny data set trains in fewer ranks instead of failing)."""
     if options.weights is not None or (preset.train.steps is None and preset.train.epochs <= 0):
         return world
     reader, _, protocol = open_data(options.dataset, options.data_root)
