@@ -63,14 +63,13 @@ def train_steps(steps: int, warmup: int, preset_name: str, rule: str, n_frames: 
     import torch
 
     from occbench_baselines.common import trainer as T
-    from occbench_baselines.common.ranks import local_siblings
+    from occbench_baselines.common.ranks import rank_thread_sampler
     from occbench_baselines.iso import SPEC
 
     dist_info = T.init_distributed("cpu")
     share = 1
     if dist_info.world > 1:  # as run-baseline: the sibling ranks are the run's own load and split the cores
-        siblings = local_siblings()
-        sampler, share = CpuSampler(siblings=siblings), len(siblings) + 1
+        sampler, share = rank_thread_sampler()
     reader, preset, dataset = train_dataset(n_frames, preset_name)
     torch.manual_seed(0)
     model = SPEC.build_model(preset, tuple(reader.stored_grid), {})

@@ -29,10 +29,7 @@ from typing import Any
 
 from occbench import errors as occbench_errors
 from occbench.errors import OccbenchError, UsageError
-
-#: environment variables a rank gets, besides the rendezvous address
-RANK_ENV = ("RANK", "WORLD_SIZE", "LOCAL_RANK", "LOCAL_WORLD_SIZE", "MASTER_ADDR", "MASTER_PORT")
-
+from occbench.threads import CpuSampler
 
 def default_ranks(batch_size: int, micro_batch: int | None, requested: int | None) -> int:
     """Processes of a CPU run: ``requested`` (``--ranks``), else one per micro-batch of a step
@@ -48,17 +45,16 @@ def default_ranks(batch_size: int, micro_batch: int | None, requested: int | Non
     if ranks < 1:
         raise UsageError(f"--ranks {ranks}: must be >= 1")
     per_rank, rest = divmod(batch_size, ranks)
-    if ranks > 1 and (rest or per_rank < 1 or (micro_batch and per_rank % micro_batch)):
+    if ranks > 1 and (rest or (micro_batch and per_rank % micro_batch)):
         unit = f" in micro-batches of {micro_batch}" if micro_batch else ""
         raise UsageError(f"--ranks {ranks}: the batch of {batch_size} frames does not split evenly over {ranks} "
                          f"ranks{unit}")
-    return max(1, ranks)
+    return ranks
 
 
-def under_launcher(env: dict[str, str] | os._Environ[str] | None = None) -> bool:
+def under_launcher() -> bool:
     """True inside a rank (``torchrun``'s or :func:`spawn_ranks`'), where no further ranks are started."""
-    env = os.environ if env is None else env
-    return "WORLD_SIZE" in env
+    return "WORLD_SIZE" in os.environ
 
 
 def free_port() -> int:
@@ -178,5 +174,13 @@ def local_siblings() -> tuple[int, ...]:
     return tuple(int(t[1]) for t in gathered if int(t[0]) == host_key() and int(t[1]) != os.getpid())
 
 
-__all__ = ["RANK_ENV", "default_ranks", "free_port", "host_key", "local_siblings", "spawn_ranks",
+def rank_thread_sampler() -> tuple[CpuSampler, int]:
+    """For a rank of a CPU run: a load sampler that counts the sibling ranks on this machine as the run's own,
+    and the number of ranks that split the free cores (``ThreadGovernor(sampler=..., share=...)``). A collective
+    (:func:`local_siblings`)."""
+    siblings = local_siblings()
+    return CpuSampler(siblings=siblings), len(siblings) + 1
+
+
+__all__ = ["default_ranks", "free_port", "host_key", "local_siblings", "rank_thread_sampler", "spawn_ranks",
            "under_launcher"]

@@ -37,7 +37,7 @@ from occbench.datasets import dataset_info, open_dataset, resolve_root
 from occbench.errors import DataError, UsageError
 from occbench.protocol import Protocol, load_protocol
 from occbench.threads import CpuSampler, ThreadGovernor
-from occbench_baselines.common.ranks import default_ranks, local_siblings, under_launcher
+from occbench_baselines.common.ranks import default_ranks, rank_thread_sampler, under_launcher
 
 GENERIC_PREFIXES = ("model", "data", "train")
 
@@ -275,8 +275,11 @@ def run_torch_baseline(spec: TorchBaseline, options: RunOptions, *, show_progres
                 raise UsageError(f"--ranks {options.ranks}: for CPU runs; on GPUs start the ranks with torchrun")
         else:
             world = default_ranks(preset.train.batch_size, preset.train.micro_batch, options.ranks)
-            if world > 1 and options.ranks is None:
-                world = _ranks_for_frames(world, preset, options)
+            if world > 1:
+                # the synthetic default is generated here, once, before the ranks start
+                reader, _, protocol = open_data(options.dataset, options.data_root)
+                if options.ranks is None:
+                    world = _ranks_for_frames(world, preset, options, reader, protocol)
             if world > 1:
                 return _run_in_ranks(spec, options, world, show_progress)
     out_dir = options.output_dir(spec.name)
@@ -285,9 +288,7 @@ def run_torch_baseline(spec: TorchBaseline, options: RunOptions, *, show_progres
     share = 1
     if dist_info.world > 1 and device.type == "cpu":
         # the sibling ranks on this machine are the run's own load, and they split the free cores
-        siblings = local_siblings()
-        sampler = CpuSampler(siblings=siblings)
-        share = len(siblings) + 1
+        sampler, share = rank_thread_sampler()
     torch.manual_seed(hash_seed(options.seed, 1))
 
     reader, root, protocol = open_data(options.dataset, options.data_root)
@@ -404,12 +405,11 @@ def run_torch_baseline(spec: TorchBaseline, options: RunOptions, *, show_progres
     return result
 
 
-def _ranks_for_frames(world: int, preset: Preset, options: RunOptions) -> int:
+def _ranks_for_frames(world: int, preset: Preset, options: RunOptions, reader: Any, protocol: Protocol) -> int:
     """The default rank count, lowered for a training set smaller than one step: the largest count that still
     divides the batch and leaves every rank a frame (a tiny data set trains in fewer ranks instead of failing)."""
     if options.weights is not None or (preset.train.steps is None and preset.train.epochs <= 0):
         return world
-    reader, _, protocol = open_data(options.dataset, options.data_root)
     frames = select_fraction(reader.frame_ids(protocol.resolve_split("train")), options.train_fraction,
                              options.seed, reader.scene_of, options.fraction_unit)
     if len(frames) >= world:
@@ -424,7 +424,6 @@ def _run_in_ranks(spec: TorchBaseline, options: RunOptions, world: int, show_pro
     from occbench.results import load_result
     from occbench_baselines.common.ranks import spawn_ranks
 
-    open_data(options.dataset, options.data_root)  # the synthetic default is generated once, before the ranks
     spawn_ranks(_run_rank, world, (spec.name, options, show_progress))
     return load_result(options.output_dir(spec.name) / "results.json")
 
