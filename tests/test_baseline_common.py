@@ -180,3 +180,46 @@ def test_extra_option_choices_checked() -> None:
     check_overrides(Spec(), {"fusion": "mul"})  # type: ignore[arg-type]
     with pytest.raises(UsageError, match="must be one of"):
         check_overrides(Spec(), {"fusion": "cat"})  # type: ignore[arg-type]
+
+
+def _conv_backends(conv: torch.nn.Module, x: torch.Tensor) -> set[str]:
+    """The aten convolution kernels a forward of ``conv`` on ``x`` runs (from the profiler)."""
+    from torch.profiler import profile
+
+    with profile() as prof:
+        conv(x)
+    return {e.key for e in prof.key_averages() if "conv" in e.key}
+
+
+@pytest.mark.parametrize("threads", [1, 2])
+def test_onednn_conv3d_matches_conv3d_and_avoids_the_slow_path(threads: int) -> None:
+    from occbench_baselines.common.unet3d import OneDNNConv3d
+
+    before = torch.get_num_threads()
+    torch.set_num_threads(threads)
+    try:
+        torch.manual_seed(0)
+        plain = torch.nn.Conv3d(8, 8, 3, padding=2, dilation=2, bias=False)
+        fast = OneDNNConv3d(8, 8, 3, padding=2, dilation=2, bias=False)
+        fast.load_state_dict(plain.state_dict())
+        assert list(fast.state_dict()) == ["weight"]  # the official key layout is kept
+        x = torch.randn(1, 8, 6, 5, 4)
+        # what torch does with one small frame, and what the subclass makes of it
+        assert "aten::mkldnn_convolution" not in _conv_backends(plain, x)
+        assert "aten::mkldnn_convolution" in _conv_backends(fast, x)
+        xa, xb = x.clone().requires_grad_(), x.clone().requires_grad_()
+        ya, yb = plain(xa), fast(xb)
+        assert yb.shape == ya.shape == (1, 8, 6, 5, 4)
+        torch.testing.assert_close(yb, ya, rtol=1e-5, atol=1e-5)
+        grad = torch.randn_like(ya)
+        ya.backward(grad)
+        yb.backward(grad)
+        torch.testing.assert_close(xb.grad, xa.grad, rtol=1e-5, atol=1e-5)
+        torch.testing.assert_close(fast.weight.grad, plain.weight.grad, rtol=1e-5, atol=1e-5)
+        # batches > 1 and inputs past torch's threshold take the plain path, bit for bit
+        two = torch.randn(2, 8, 6, 5, 4)
+        assert torch.equal(fast(two), plain(two))
+        big = torch.randn(1, 8, 51, 51, 2)  # 8 * 51 * 51 = 20808 > 20480: already oneDNN in torch
+        assert torch.equal(fast(big), plain(big))
+    finally:
+        torch.set_num_threads(before)

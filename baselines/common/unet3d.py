@@ -123,11 +123,35 @@ class Downsample(nn.Module):
         return self.main(x)
 
 
+#: torch (2.x, ``ConvParams::use_mkldnn``) sends a CPU conv of batch 1 whose ``C * D * H`` is at most this to
+#: its unfold-and-matmul path instead of oneDNN
+TORCH_SLOW_CONV_MAX = 20480
+
+
+class OneDNNConv3d(nn.Conv3d):
+    """``nn.Conv3d`` that keeps a one-frame CPU input on oneDNN by convolving it beside a zero frame.
+
+    torch's CPU backend choice (``input.size(0) * C * D * H > 20480`` or batch > 1) sends a small one-frame
+    3D conv to its slow unfold path: the cpu presets' 64-channel ASPP convs at 1/16 (15x15x9) cost 36 ms
+    forward + backward there against 17 ms for *two* frames on oneDNN (benchmarks/bench_step.py). That
+    is every training pass of a one-frame micro-batch (``--preset cpu-ranks``). The zero frame adds nothing
+    to any gradient (its output is dropped, so its output gradient is 0). The paper presets never reach the
+    threshold (4 x 200 channels at 1/16), so their numerics, and those of batches > 1, are unchanged.
+    """
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        if x.dim() == 5 and x.shape[0] == 1 and x.device.type == "cpu" and \
+                x.shape[1] * x.shape[2] * x.shape[3] <= TORCH_SLOW_CONV_MAX:
+            return super().forward(torch.cat([x, torch.zeros_like(x)]))[:1]
+        return super().forward(x)
+
+
 def _dilated_branches(planes: int, dilations: Sequence[int]) -> tuple[nn.ModuleList, ...]:
     """conv1, bn1, conv2, bn2 lists of the [conv3(d) -> BN -> ReLU -> conv3(d) -> BN] branches, one per d
     (the attribute layout of the official ASPP and SSC head)."""
     def convs() -> nn.ModuleList:
-        return nn.ModuleList([nn.Conv3d(planes, planes, 3, padding=d, dilation=d, bias=False) for d in dilations])
+        return nn.ModuleList([OneDNNConv3d(planes, planes, 3, padding=d, dilation=d, bias=False)
+                              for d in dilations])
 
     def bns() -> nn.ModuleList:
         return nn.ModuleList([nn.BatchNorm3d(planes) for _ in dilations])
