@@ -116,6 +116,7 @@ def test_one_process_and_two_ranks_train_the_same_model(tmp_path: Path) -> None:
     assert r2["extra"]["ranks_started_by"] == "run-baseline" and r2["extra"]["threads"]["share"] == 2
     assert r1["extra"]["training"]["steps"] == r2["extra"]["training"]["steps"] == 2
     assert sum(line.startswith("IoU ") for line in two.stdout.splitlines()) == 1
+    assert "Warning" not in two.stderr  # DDP's buffer switch is set the way this torch wants it
     weights = {name: torch.load(tmp_path / name / "checkpoints" / "last.ckpt", weights_only=True)["state_dict"]
                for name in ("one", "two")}
     assert weights["one"].keys() == weights["two"].keys()

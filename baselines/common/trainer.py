@@ -355,6 +355,16 @@ class TrainReport:
     budget: dict[str, Any] = field(default_factory=dict)
 
 
+def _buffer_sync_kwargs(sync: bool) -> dict[str, bool]:
+    """DDP's per-forward buffer broadcast switch: ``forward_sync_buffers`` where torch has it (it deprecates
+    ``broadcast_buffers``, and still syncs once at start, harmless here: every rank builds the same model),
+    ``broadcast_buffers`` before."""
+    import inspect
+
+    params = inspect.signature(nn.parallel.DistributedDataParallel.__init__).parameters
+    return {"forward_sync_buffers" if "forward_sync_buffers" in params else "broadcast_buffers": sync}
+
+
 def train(model: nn.Module, dataset: SSCDataset, config: TrainConfig, out_dir: Path, *, device: torch.device,
           seed: int, dist_info: DistInfo, meta: dict[str, Any], show_progress: bool = True,
           validator: Callable[[nn.Module], float] | None = None, on_step: Callable[[], None] | None = None
@@ -395,7 +405,8 @@ def train(model: nn.Module, dataset: SSCDataset, config: TrainConfig, out_dir: P
         model = nn.SyncBatchNorm.convert_sync_batchnorm(base) if sync_bn else base
         model = nn.parallel.DistributedDataParallel(
             model, device_ids=[device.index] if device.type == "cuda" else None, find_unused_parameters=True,
-            broadcast_buffers=config.micro_batch is None)  # micro-batches: MicroBatchNormStats averages them
+            # micro-batches: MicroBatchNormStats averages the buffers instead of rank 0's copy each forward
+            **_buffer_sync_kwargs(config.micro_batch is None))
     # the step's running statistics, the same for any split of it into ranks (None: one pass per step, as released)
     bn_stats = MicroBatchNormStats(base, dist_info.world) if config.micro_batch is not None else None
     last_losses: dict[str, float] = {}
