@@ -18,7 +18,9 @@ process and killed after it. Policies:
   rank from the free cores shared among the ranks: 1 each here);
 * ``old``: the behaviour before issue 11: the ``cpu`` preset, as many intra-op threads as cores (torch's
   default, 2 here) and OpenMP's default wait policy;
-* ``old-active``: 2 threads with ``OMP_WAIT_POLICY=ACTIVE`` (workers always spin).
+* ``old-active``: 2 threads with ``OMP_WAIT_POLICY=ACTIVE`` (workers always spin);
+* ``ranks3``: ``cpu-ranks`` in 3 ranks (batch 3, lr 1.5e-3, as ``--set train.batch_size=3 --set
+  train.lr=0.0015``), the fewest ranks that beat the 1.5x bound (baselines/README.md).
 
 A ``cpu`` step is 2 frames and a ``cpu-ranks`` step 4 (both presets see 600 frames in a run), so the table
 also gives the time per frame. Goals (issue 11): with 1 competitor at most 1.5x the idle step time, with 3 at
@@ -40,7 +42,7 @@ from typing import Any
 GOALS = {1: 1.5, 3: 3.5}
 SPINNER = "while True: pass"
 _CLEAR = {"OMP_NUM_THREADS": None, "MKL_NUM_THREADS": None, "OCCBENCH_THREADS": None, "GOMP_SPINCOUNT": None}
-#: policy -> (ISO preset, thread rule: "auto" = occbench.threads in one process, "ranks" = run-baseline's ranks,
+#: policy -> (ISO preset and its ``--set`` overrides, space-separated; thread rule: "auto" = occbench.threads in one process, "ranks" = run-baseline's ranks,
 #: "cores" = one process fixed at torch's default; environment)
 POLICIES: dict[str, tuple[str, str, dict[str, str | None]]] = {
     "new": ("cpu", "auto", {**_CLEAR, "OMP_WAIT_POLICY": None}),
@@ -48,7 +50,17 @@ POLICIES: dict[str, tuple[str, str, dict[str, str | None]]] = {
     "ranks": ("cpu-ranks", "ranks", {**_CLEAR, "OMP_WAIT_POLICY": None}),
     "old": ("cpu", "cores", {**_CLEAR, "OMP_WAIT_POLICY": None}),
     "old-active": ("cpu", "cores", {**_CLEAR, "OMP_WAIT_POLICY": "ACTIVE"}),
+    "ranks3": ("cpu-ranks train.batch_size=3 train.lr=0.0015", "ranks", {**_CLEAR, "OMP_WAIT_POLICY": None}),
 }
+
+
+def load_preset(spec: str) -> Any:
+    """The ISO preset of ``spec`` ("NAME [key=value ...]", the ``--set`` overrides) for the default data."""
+    from occbench_baselines.common.runner import apply_overrides
+    from occbench_baselines.iso import SPEC
+
+    name, *sets = spec.split()
+    return apply_overrides(SPEC.preset(name, "synth-occscannet"), dict(kv.split("=", 1) for kv in sets))
 
 
 def train_steps(steps: int, warmup: int, preset_name: str, rule: str, n_frames: int) -> dict | None:
@@ -120,9 +132,8 @@ def child(steps: int, warmup: int, policy: str, n_frames: int) -> dict:
     import tempfile
 
     from occbench_baselines.common.ranks import default_ranks, spawn_ranks
-    from occbench_baselines.iso import SPEC
 
-    train = SPEC.preset(preset_name, "synth-occscannet").train
+    train = load_preset(preset_name).train
     with tempfile.TemporaryDirectory() as tmp:
         report = str(Path(tmp) / "rank0.json")
         spawn_ranks(rank_child, default_ranks(train.batch_size, train.micro_batch, None),
@@ -165,10 +176,9 @@ def train_dataset(n_frames: int, preset_name: str = "cpu") -> tuple[Any, Any, An
 
     from occbench_baselines.common.data import SSCDataset
     from occbench_baselines.common.runner import open_data
-    from occbench_baselines.iso import SPEC
 
     reader, root, protocol = open_data("synth-occscannet", None)
-    preset = SPEC.preset(preset_name, "synth-occscannet")
+    preset = load_preset(preset_name)
     preset = replace(preset, data=replace(preset.data, unknown_as_empty=True))
     frames = reader.frame_ids(protocol.resolve_split("train"))[:n_frames]
     dataset = SSCDataset(reader, frames, preset.data, train=True, cache_dir=Path(root) / ".occbench-cache", seed=0)
