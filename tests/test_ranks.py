@@ -115,6 +115,10 @@ def test_one_process_and_two_ranks_train_the_same_model(tmp_path: Path) -> None:
     assert (r1["extra"]["world_size"], r2["extra"]["world_size"]) == (1, 2)
     assert r2["extra"]["ranks_started_by"] == "run-baseline" and r2["extra"]["threads"]["share"] == 2
     assert r1["extra"]["training"]["steps"] == r2["extra"]["training"]["steps"] == 2
+    # the logged losses are the step's (both frames), not rank 0's frame only
+    final1, final2 = r1["extra"]["training"]["final_losses"], r2["extra"]["training"]["final_losses"]
+    assert final1.keys() == final2.keys()
+    assert all(final2[k] == pytest.approx(final1[k], rel=1e-4, abs=1e-5) for k in final1)
     assert sum(line.startswith("IoU ") for line in two.stdout.splitlines()) == 1
     assert "Warning" not in two.stderr  # DDP's buffer switch is set the way this torch wants it
     weights = {name: torch.load(tmp_path / name / "checkpoints" / "last.ckpt", weights_only=True)["state_dict"]

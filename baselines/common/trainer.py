@@ -355,6 +355,20 @@ class TrainReport:
     budget: dict[str, Any] = field(default_factory=dict)
 
 
+def mean_over_ranks(values: dict[str, float], device: torch.device, dist_info: DistInfo) -> dict[str, float]:
+    """``values`` (a step's logged loss terms, each rank's over its own frames) averaged over the ranks, so the
+    progress bar and ``final_losses`` describe the whole step: one small all-reduce, after the gradients'.
+    Every rank has the same keys (one model and one data configuration)."""
+    if dist_info.world == 1:
+        return values
+    import torch.distributed as dist
+
+    keys = sorted(values)
+    total = torch.tensor([values[k] for k in keys], dtype=torch.float64, device=device)
+    dist.all_reduce(total)
+    return {k: float(v) / dist_info.world for k, v in zip(keys, total.tolist(), strict=True)}
+
+
 def _buffer_sync_kwargs(sync: bool) -> dict[str, bool]:
     """DDP's per-forward buffer broadcast switch: ``forward_sync_buffers`` where torch has it (it deprecates
     ``broadcast_buffers``, and still syncs once at start, harmless here: every rank builds the same model),
@@ -458,7 +472,7 @@ def train(model: nn.Module, dataset: SSCDataset, config: TrainConfig, out_dir: P
             step += 1
             if per_step:
                 scheduler.step()
-            last_losses = logged
+            last_losses = mean_over_ranks(logged, device, dist_info)
             bar.set_postfix(loss=f"{last_losses['total']:.3f}", refresh=False)
             bar.update(1)
             if on_step is not None:
