@@ -132,7 +132,7 @@ class OneDNNConv3d(nn.Conv3d):
     """``nn.Conv3d`` that keeps a one-frame CPU input on oneDNN by convolving it beside a zero frame.
 
     torch's CPU backend choice (``input.size(0) * C * D * H > 20480`` or batch > 1) sends a small one-frame
-    3D conv to its slow unfold path: the cpu presets' 64-channel ASPP convs at 1/16 (15x15x9) cost 36 ms
+    3D conv to its slow unfold path: the cpu presets' 64-channel ASPP convs at 1/16 (15x15x9) cost 33 ms
     forward + backward there against 17 ms for *two* frames on oneDNN (benchmarks/bench_step.py). That
     is every training pass of a one-frame micro-batch (``--preset cpu-ranks``). The zero frame adds nothing
     to any gradient (its output is dropped, so its output gradient is 0). The paper presets never reach the
