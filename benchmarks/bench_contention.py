@@ -42,8 +42,8 @@ from typing import Any
 GOALS = {1: 1.5, 3: 3.5}
 SPINNER = "while True: pass"
 _CLEAR = {"OMP_NUM_THREADS": None, "MKL_NUM_THREADS": None, "OCCBENCH_THREADS": None, "GOMP_SPINCOUNT": None}
-#: policy -> (ISO preset and its ``--set`` overrides, space-separated; thread rule: "auto" = occbench.threads in one process, "ranks" = run-baseline's ranks,
-#: "cores" = one process fixed at torch's default; environment)
+#: policy -> (ISO preset and its ``--set`` overrides, space-separated; thread rule: "auto" = occbench.threads
+#: in one process, "ranks" = run-baseline's ranks, "cores" = one process fixed at torch's default; environment)
 POLICIES: dict[str, tuple[str, str, dict[str, str | None]]] = {
     "new": ("cpu", "auto", {**_CLEAR, "OMP_WAIT_POLICY": None}),
     "new-passive": ("cpu", "auto", {**_CLEAR, "OMP_WAIT_POLICY": "PASSIVE"}),
@@ -56,11 +56,12 @@ POLICIES: dict[str, tuple[str, str, dict[str, str | None]]] = {
 
 def load_preset(spec: str) -> Any:
     """The ISO preset of ``spec`` ("NAME [key=value ...]", the ``--set`` overrides) for the default data."""
+    from occbench.baseline_api import parse_overrides
     from occbench_baselines.common.runner import apply_overrides
     from occbench_baselines.iso import SPEC
 
     name, *sets = spec.split()
-    return apply_overrides(SPEC.preset(name, "synth-occscannet"), dict(kv.split("=", 1) for kv in sets))
+    return apply_overrides(SPEC.preset(name, "synth-occscannet"), parse_overrides(sets))
 
 
 def train_steps(steps: int, warmup: int, preset_name: str, rule: str, n_frames: int) -> dict | None:

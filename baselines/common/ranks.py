@@ -31,6 +31,7 @@ from occbench import errors as occbench_errors
 from occbench.errors import OccbenchError, UsageError
 from occbench.threads import CpuSampler
 
+
 def default_ranks(batch_size: int, micro_batch: int | None, requested: int | None) -> int:
     """Processes of a CPU run: ``requested`` (``--ranks``), else one per micro-batch of a step
     (``batch_size // micro_batch``) when the recipe has micro-batches, else 1.
