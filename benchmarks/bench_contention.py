@@ -209,7 +209,7 @@ def main() -> None:
     policies = args.policies.split(",")
     unknown = [p for p in policies if p not in POLICIES]
     if unknown:
-        raise SystemExit(f"unknown policy {unknown[0]!r}; known: {', '.join(POLICIES)}")
+        parser.error(f"unknown policy {unknown[0]!r}; known: {', '.join(POLICIES)}")
     warm_cache(args.frames)
     load = os.getloadavg()
     print(f"cores usable: {len(os.sched_getaffinity(0))}; load average before: {load[0]:.2f} {load[1]:.2f} "

@@ -88,6 +88,8 @@ def main() -> None:
     parser.add_argument("--repeats", type=int, default=8)
     parser.add_argument("--threads", type=int, default=1, help="intra-op threads (a cpu-ranks rank has 1)")
     args = parser.parse_args()
+    if args.repeats < 1 or args.threads < 1:
+        parser.error("--repeats and --threads must be >= 1")
     torch.set_num_threads(args.threads)
     convs = conv_times(args.repeats)
     print("| 64-channel ASPP conv at 15x15x9, forward + backward | median |")
