@@ -158,3 +158,19 @@ def test_checksum_sees_flips_and_moves() -> None:
     assert not np.array_equal(same_lane, target.reshape(-1))
     assert _checksum(same_lane.reshape(target.shape)) != base
     assert _checksum(target.copy()) == base
+
+
+def test_ground_truth_dirs_name_the_root_and_the_cache(monkeypatch: pytest.MonkeyPatch, tmp_path: Path) -> None:
+    """What the output-path checks treat as ground-truth input: the root (found or to be generated) and the
+    cache folder."""
+    from occbench.datasets import ground_truth_cache_dir, ground_truth_dirs
+    from occbench.synth import default_root_path
+
+    monkeypatch.setenv("OCCBENCH_CACHE", str(tmp_path / "c"))
+    monkeypatch.delenv("OCCBENCH_SYNTH_OCCSCANNET_ROOT", raising=False)
+    assert ground_truth_cache_dir() == tmp_path / "c" / "gt"
+    assert ground_truth_dirs("synth-occscannet") == [default_root_path("synth-occscannet"), tmp_path / "c" / "gt"]
+    assert default_root_path("synth-occscannet").parent == tmp_path / "c" / "synth"  # not generated
+    assert ground_truth_dirs("occscannet", tmp_path / "r") == [tmp_path / "r", tmp_path / "c" / "gt"]
+    assert ground_truth_dirs("not-registered", tmp_path / "r") == [tmp_path / "r", tmp_path / "c" / "gt"]
+    assert ground_truth_dirs("not-registered") == [tmp_path / "c" / "gt"]

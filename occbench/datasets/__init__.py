@@ -88,6 +88,39 @@ def resolve_root(name: str, data_root: str | Path | None, *, generate: bool = Tr
     return None
 
 
+def default_cache_root() -> Path:
+    """``$OCCBENCH_CACHE`` or ``~/.cache/occbench``."""
+    env = os.environ.get("OCCBENCH_CACHE")
+    return Path(env) if env else Path.home() / ".cache" / "occbench"
+
+
+def ground_truth_cache_dir(cache_dir: str | Path | None = None) -> Path:
+    """The folder of the packed ground-truth cache (:mod:`occbench.datasets.cache`): ``<cache>/gt`` with
+    ``<cache>`` = ``cache_dir``, else :func:`default_cache_root`."""
+    return (Path(cache_dir) if cache_dir is not None else default_cache_root()) / "gt"
+
+
+def ground_truth_dirs(name: str, data_root: str | Path | None = None) -> list[Path]:
+    """Every folder that scoring against dataset ``name`` reads ground truth from, for the output-path checks
+    (:func:`occbench.io_utils.check_output_path`): the root :func:`resolve_root` finds (never generated here;
+    for a synthetic dataset whose default data are not there yet, the folder they will be generated in) and
+    the ground-truth cache (:func:`ground_truth_cache_dir`). An unregistered ``name`` gives ``data_root``
+    (when given) and the cache."""
+    dirs: list[Path] = []
+    if name not in DATASETS.names():
+        root = Path(data_root) if data_root is not None else None
+    else:
+        root = resolve_root(name, data_root, generate=False)
+        if root is None and dataset_info(name).synthetic:
+            from occbench.synth import default_root_path
+
+            root = default_root_path(name)
+    if root is not None:
+        dirs.append(root)
+    dirs.append(ground_truth_cache_dir())
+    return dirs
+
+
 def open_dataset(name: str, root: str | Path) -> DatasetReader:
     """Instantiate the reader of dataset ``name`` on ``root``."""
     info = dataset_info(name)
@@ -102,5 +135,6 @@ def open_dataset(name: str, root: str | Path) -> DatasetReader:
     return reader_cls(Path(root))
 
 
-__all__ = ["DATASETS", "DatasetInfo", "DatasetReader", "Frame", "dataset_info", "list_datasets",
-           "open_dataset", "register_dataset", "resolve_root"]
+__all__ = ["DATASETS", "DatasetInfo", "DatasetReader", "Frame", "dataset_info", "default_cache_root",
+           "ground_truth_cache_dir", "ground_truth_dirs", "list_datasets", "open_dataset", "register_dataset",
+           "resolve_root"]

@@ -37,6 +37,7 @@ from pathlib import Path
 
 import numpy as np
 
+from occbench.datasets import default_cache_root, ground_truth_cache_dir
 from occbench.datasets.base import DatasetReader
 from occbench.errors import DataError
 from occbench.io_utils import atomic_write_text, default_file_mode
@@ -49,12 +50,6 @@ except ImportError:  # pragma: no cover - exercised only where numba is missing
     HAVE_NUMBA = False
 
 CACHE_FORMAT_VERSION = 2  # 2: per-frame SHA-256 digests in the index
-
-
-def default_cache_root() -> Path:
-    """``$OCCBENCH_CACHE`` or ``~/.cache/occbench``."""
-    env = os.environ.get("OCCBENCH_CACHE")
-    return Path(env) if env else Path.home() / ".cache" / "occbench"
 
 
 def cache_key(reader: DatasetReader, frame_ids: Sequence[str]) -> str:
@@ -204,7 +199,7 @@ def iter_targets_with_digests(reader: DatasetReader, frame_ids: Sequence[str], *
 def _entry_paths(reader: DatasetReader, frame_ids: list[str],
                  cache_dir: str | Path | None) -> tuple[Path, str, Path, Path]:
     """(folder, key, packed .npy, index .json) of the cache entry of ``frame_ids``; refuses non-files there."""
-    folder = (Path(cache_dir) if cache_dir is not None else default_cache_root()) / "gt"
+    folder = ground_truth_cache_dir(cache_dir)
     key = cache_key(reader, frame_ids)
     npy, index = folder / f"{key}.npy", folder / f"{key}.json"
     _refuse_non_files(npy, index)
@@ -332,7 +327,7 @@ def verify_cache_sources(reader: DatasetReader, *, cache_dir: str | Path | None 
     Returns:
         ``(entries checked, frames checked, problems)``; one problem line per changed frame.
     """
-    folder = (Path(cache_dir) if cache_dir is not None else default_cache_root()) / "gt"
+    folder = ground_truth_cache_dir(cache_dir)
     reader_name = f"{type(reader).__module__}.{type(reader).__qualname__}"
     root = str(reader.root.resolve())
     grid = tuple(reader.stored_grid)
@@ -395,7 +390,7 @@ def empty_frames(reader: DatasetReader, frame_ids: Sequence[str], *,
 
 def clear_cache(cache_dir: str | Path | None = None) -> int:
     """Delete every ground-truth cache entry; return the number of files removed."""
-    folder = (Path(cache_dir) if cache_dir is not None else default_cache_root()) / "gt"
+    folder = ground_truth_cache_dir(cache_dir)
     removed = 0
     if folder.is_dir():
         for p in folder.iterdir():

@@ -46,6 +46,18 @@ def cache_dir() -> Path:
     return Path(env).expanduser() if env else Path.home() / ".cache" / "occbench"
 
 
+def default_root_path(name: str) -> Path:
+    """Where the default dataset ``name`` lives, ``<cache>/synth/<name>-v<SYNTH_VERSION>-seed<seed>/``, whether
+    generated yet or not.
+
+    Raises:
+        UsageError: ``name`` is not a synthetic dataset.
+    """
+    if name not in DEFAULT_CONFIGS:
+        raise UsageError(f"no default synthetic dataset {name!r}; known: {', '.join(DEFAULT_CONFIGS)}")
+    return cache_dir() / "synth" / f"{name}-v{SYNTH_VERSION}-seed{DEFAULT_CONFIGS[name].seed}"
+
+
 def default_root(name: str, *, generate: bool = True) -> Path:
     """Root of the default dataset ``name`` (``synth-occscannet`` or ``synth-nyuv2``), generated if missing.
 
@@ -57,10 +69,8 @@ def default_root(name: str, *, generate: bool = True) -> Path:
         UsageError: ``name`` is not a synthetic dataset.
         DataError: ``generate`` is False and the data are not there yet.
     """
-    if name not in DEFAULT_CONFIGS:
-        raise UsageError(f"no default synthetic dataset {name!r}; known: {', '.join(DEFAULT_CONFIGS)}")
+    root = default_root_path(name)
     config = DEFAULT_CONFIGS[name]
-    root = cache_dir() / "synth" / f"{name}-v{SYNTH_VERSION}-seed{config.seed}"
     if (root / INFO_FILE).is_file():
         return _checked(root, config)
     if not generate:
@@ -92,4 +102,4 @@ def _checked(root: Path, config: SynthConfig) -> Path:
 
 
 __all__ = ["DEFAULT_CONFIGS", "FORMATS", "SYNTH_VERSION", "SynthConfig", "SynthSummary", "cache_dir",
-           "default_root", "generate_dataset", "read_info", "render_frame_png"]
+           "default_root", "default_root_path", "generate_dataset", "read_info", "render_frame_png"]
