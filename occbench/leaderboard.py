@@ -225,6 +225,21 @@ def collect_entries(submissions_dir: str | Path, *, data_roots: Mapping[str, str
     return out
 
 
+def input_dirs(submissions_dir: str | Path, data_roots: Mapping[str, str | Path] | None = None) -> list[Path]:
+    """Every folder :func:`collect_entries` may read, for the output-path checks of the commands that write a
+    leaderboard (:func:`occbench.io_utils.check_output_path`): the submissions folder and, for every
+    registered dataset and every dataset of ``data_roots``, its ground-truth root and the ground-truth cache
+    (:func:`occbench.datasets.ground_truth_dirs`; which datasets the entries use is only known once they are
+    read, and the check comes before that)."""
+    from occbench.datasets import ground_truth_dirs, list_datasets
+
+    roots = dict(data_roots or {})
+    dirs = [Path(submissions_dir)]
+    for name in sorted(set(list_datasets()) | set(roots)):
+        dirs.extend(d for d in ground_truth_dirs(name, roots.get(name)) if d not in dirs)
+    return dirs
+
+
 def ground_truth_problems(entries: Sequence[tuple[SubmissionMeta, dict[str, Any]]],
                           data_roots: Mapping[str, str | Path] | None = None) -> list[str]:
     """Problems with the ground truth reproduced results were scored against (empty list = none found).

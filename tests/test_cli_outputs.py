@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import json
 import os
+import shutil
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -18,6 +19,7 @@ from occbench.cli import cli
 from occbench.mocks import MockBenchmark, make_mock_benchmark, mock_dataset_registered, mock_predictions
 from occbench.submission import write_submission
 
+REPO = Path(__file__).resolve().parents[1]
 
 @pytest.fixture(autouse=True)
 def _private_cache(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
@@ -34,6 +36,11 @@ def nyu(tmp_path: Path) -> Iterator[tuple[MockBenchmark, Path]]:
 @pytest.fixture()
 def no_scoring(monkeypatch: pytest.MonkeyPatch) -> None:
     """Make any evaluation fail loudly: a refused --out must come before it."""
+    forbid_scoring(monkeypatch)
+
+
+def forbid_scoring(monkeypatch: pytest.MonkeyPatch) -> None:
+    """From now on, any evaluation fails loudly (:func:`no_scoring` for part of a test)."""
     import occbench.evaluate
 
     def boom(*args: object, **kwargs: object) -> None:
@@ -285,3 +292,84 @@ def test_run_baseline_checks_its_folder_before_training(tmp_path: Path) -> None:
     assert_refused(run("run-baseline", "prior", "--data-root", gt, "--out", gt / "run"),
                    "lies inside the input folder")
     assert not (gt / "run").exists()
+
+
+# --------------------------------------------------------------- the ground truth and its cache are inputs
+
+
+def _first_eval(bench: MockBenchmark, pred_dir: Path, tmp_path: Path) -> Path:
+    """Score once, so that the ground-truth cache holds the split; return its packed .npy."""
+    r = run("eval", "--pred", pred_dir, "--split", "test", "--data-root", bench.root)
+    assert r.exit_code == 0, r.output
+    return next((tmp_path / "cache" / "gt").glob("*.npy"))
+
+
+def test_eval_never_writes_into_the_ground_truth_cache(nyu: tuple[MockBenchmark, Path], tmp_path: Path,
+                                                       monkeypatch: pytest.MonkeyPatch) -> None:
+    """`eval --out <cache>/gt/<key>.npy` used to replace the packed ground truth of the next evaluations."""
+    bench, pred_dir = nyu
+    packed = _first_eval(bench, pred_dir, tmp_path)
+    cache = tmp_path / "cache" / "gt"
+    before = _snapshot(cache)
+    hard = tmp_path / "hard.npy"
+    os.link(packed, hard)
+    forbid_scoring(monkeypatch)
+    base = ("eval", "--pred", pred_dir, "--split", "test", "--data-root", bench.root, "--out")
+    assert_refused(run(*base, packed), f"--out {packed}: lies inside the input folder {cache}")
+    assert_refused(run(*base, cache / "r.json"), "lies inside the input folder")
+    assert_refused(run(*base, hard), f"--out {hard}: is a hard link of the input {packed}")
+    assert _snapshot(cache) == before
+
+
+def test_merge_never_writes_into_the_ground_truth_it_rechecks(nyu: tuple[MockBenchmark, Path], tmp_path: Path,
+                                                             monkeypatch: pytest.MonkeyPatch) -> None:
+    """`merge s0 s1 --out <data root>/<split list>` used to replace the frame list it had just read."""
+    bench, pred_dir = nyu
+    s0, s1 = _shards(bench, pred_dir, tmp_path)
+    before = _snapshot(bench.root, tmp_path / "cache")
+    split_list = bench.root / "test.txt"
+    assert split_list.is_file()
+    assert_refused(run("merge", s0, s1, "--data-root", bench.root, "--out", split_list),
+                   f"--out {split_list}: lies inside the input folder {bench.root}")
+    # the root the shards' dataset resolves to (its root variable), found only once the shards are read
+    monkeypatch.setenv(bench.info().root_env, str(bench.root))
+    assert_refused(run("merge", s0, s1, "--out", split_list), "lies inside the input folder")
+    assert_refused(run("merge", s0, s1, "--out", tmp_path / "cache" / "gt" / "m.json"), "lies inside the input folder")
+    assert _snapshot(bench.root, tmp_path / "cache") == before
+
+
+def test_leaderboard_render_never_writes_into_the_ground_truth(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """`leaderboard render --out <root>/val_subscenes.txt --data-root synth-occscannet=<root>` used to replace
+    the frame list; the roots the digests are checked against, and the cache, are inputs whether given or found."""
+    bench = make_mock_benchmark(tmp_path / "gt", "occscannet", n_frames=2, seed=3)
+    subs = tmp_path / "subs"
+    shutil.copytree(REPO / "submissions" / "nyuv2-ndc-scene", subs / "e")  # one reported entry
+    split_list = next(p for p in bench.root.iterdir() if p.suffix == ".txt")
+    before = _snapshot(bench.root)
+    base = ("leaderboard", "render", "--submissions", subs)
+    assert_refused(run(*base, "--out", split_list, "--data-root", f"synth-occscannet={bench.root}"),
+                   f"--out {split_list}: lies inside the input folder {bench.root}")
+    monkeypatch.setenv("OCCBENCH_OCCSCANNET_ROOT", str(bench.root))
+    assert_refused(run(*base, "--out", split_list), "lies inside the input folder")
+    assert_refused(run(*base, "--out", tmp_path / "cache" / "gt" / "LB.md"), "lies inside the input folder")
+    assert_refused(run(*base, "--out", tmp_path / "LB.md", "--html", bench.root / "site"),
+                   f"--html {bench.root / 'site'}: overlaps the input {bench.root}")
+    assert not (tmp_path / "LB.md").exists()
+    assert _snapshot(bench.root) == before
+    assert run(*base, "--out", tmp_path / "LB.md").exit_code == 0
+
+
+def test_preview_render_and_run_baseline_keep_out_of_the_ground_truth(nyu: tuple[MockBenchmark, Path],
+                                                                      tmp_path: Path) -> None:
+    bench, pred_dir = nyu
+    split_list = bench.root / "test.txt"
+    before = split_list.read_bytes()
+    frame = bench.frame_ids["test"][0]
+    assert_refused(run("data", "synth-preview", "--data-root", bench.root, "--frame", frame, "--out", split_list),
+                   f"--out {split_list}: lies inside the input folder {bench.root}")
+    assert split_list.read_bytes() == before
+    cache = tmp_path / "cache" / "gt"
+    assert_refused(run("render", "--pred", pred_dir, "--frame", frame, "--data-root", bench.root, "--out",
+                       cache / "x.png"), f"lies inside the input folder {cache}")
+    assert_refused(run("run-baseline", "prior", "--out", cache / "run"), f"lies inside the input folder {cache}")
+    assert not (cache / "run").exists()

@@ -89,12 +89,15 @@ def register(cli: click.Group, data: click.Group) -> None:
                              threads=threads, fraction_unit=fraction_unit, ranks=ranks)
         if options.preset not in spec.presets:
             raise UsageError(f"unknown preset {options.preset!r} for {name}; known: {', '.join(spec.presets)}")
-        from occbench.datasets import resolve_root
+        from occbench.datasets import dataset_info, ground_truth_dirs
         from occbench.io_utils import check_output_dir
 
-        # before any training: the run folder must be writable and outside the ground truth it reads
-        gt_root = resolve_root(dataset, data_root, generate=False)
-        check_output_dir(options.output_dir(spec.name), input_dirs=[gt_root] if gt_root is not None else [])
+        dataset_info(dataset)  # an unknown dataset is refused here, before anything else
+
+        # before any training: the run folder must be writable and outside the ground truth it reads (root
+        # and cache), and not the checkpoint it loads
+        check_output_dir(options.output_dir(spec.name), inputs=[weights] if weights is not None else [],
+                         input_dirs=ground_truth_dirs(dataset, data_root))
         result = spec.run(options)
         if not result:  # a non-main rank of a distributed run
             return

@@ -7,8 +7,8 @@ else for synthetic datasets :func:`occbench.synth.default_root`), call :mod:`occ
 list) one file per protocol is written, the protocol name inserted before the suffix:
 ``results.json`` -> ``results.occscannet.json``, ``results.occscannet-embodiedocc.json``. Every output path
 is checked before any work starts (:func:`occbench.io_utils.check_output_paths`): not a directory, writable,
-and never one of the inputs (the submission and anything in it, anything in the data root, a protocol file;
-for ``merge`` the shard results), also through symlinks and hard links.
+and never one of the inputs (the submission and anything in it, anything in the data root or the
+ground-truth cache, a protocol file; for ``merge`` the shard results), also through symlinks and hard links.
 
 When the dataset was guessed from the frame ids, the first line on stderr says which one and why.
 """
@@ -69,21 +69,26 @@ def submission_inputs(sub: Submission) -> tuple[list[Path], list[Path]]:
     return [root], []
 
 
-def check_eval_outputs(out: Path | None, protocol_names: list[str], sub: Submission,
-                       data_root: Path | None, protocol_option: str | None) -> list[Path]:
-    """The files ``eval --out`` will write, checked before anything is scored (UsageError otherwise)."""
+def protocol_files(protocol_option: str | None) -> list[Path]:
+    """The protocol files a ``--protocol`` option names (``a.json,occscannet`` -> ``[a.json]``): inputs too."""
+    names = [name.strip() for name in (protocol_option or "").split(",")]
+    return [Path(name) for name in names if name.endswith(".json") and Path(name).exists()]
+
+
+def check_eval_outputs(out: Path | None, protocol_names: list[str], sub: Submission, dataset: str,
+                       data_root: str | Path | None, protocol_option: str | None) -> list[Path]:
+    """The files ``eval --out`` will write, checked before anything is scored (UsageError otherwise):
+    never the submission or anything in it, the ground-truth root or cache of ``dataset``
+    (:func:`occbench.datasets.ground_truth_dirs`), or a protocol file."""
+    from occbench.datasets import ground_truth_dirs
     from occbench.io_utils import check_output_paths
 
     if out is None:
         return []
     paths = out_paths(out, protocol_names)
     files, folders = submission_inputs(sub)
-    if data_root is not None:
-        folders.append(data_root)
-    for name in (protocol_option or "").split(","):  # a protocol given as a file is an input too
-        if name.strip().endswith(".json") and Path(name.strip()).exists():
-            files.append(Path(name.strip()))
-    check_output_paths(paths, inputs=files, input_dirs=folders)
+    check_output_paths(paths, inputs=[*files, *protocol_files(protocol_option)],
+                       input_dirs=[*folders, *ground_truth_dirs(dataset, data_root)])
     return paths
 
 
@@ -239,7 +244,6 @@ def register(cli: click.Group, data: click.Group) -> None:
                      partial: bool, out: Path | None, fmt: str, workers: int, shard: str | None, ci: bool,
                      n_resamples: int, seed: int, breakdowns: bool) -> None:
         """Score a submission against the ground truth of a split; prints the per-class table."""
-        from occbench.datasets import resolve_root
         from occbench.evaluate import add_confidence_intervals, evaluate, guess_dataset, resolve_protocols
         from occbench.results import write_result
         from occbench.submission import open_submission
@@ -249,8 +253,7 @@ def register(cli: click.Group, data: click.Group) -> None:
         choice = guess_dataset(sub, dataset)
         names = [p.name for p in resolve_protocols(choice.name, protocol, sub.manifest)]
         # outputs first: a bad --out must fail before any data is generated or anything is scored
-        paths = check_eval_outputs(out, names, sub, resolve_root(choice.name, data_root, generate=False),
-                                   protocol)
+        paths = check_eval_outputs(out, names, sub, choice.name, data_root, protocol)
         if choice.note():  # a guessed dataset is the first thing said
             click.echo(f"note: {choice.note()}", err=True)
         for line in sub.warnings:  # e.g. ignored dotfiles
@@ -320,15 +323,18 @@ def register(cli: click.Group, data: click.Group) -> None:
         checked against the data when it is there (each shard's per-frame ground-truth digests are
         recomputed); otherwise a note says it was not checked.
         """
-        from occbench.datasets import resolve_root
+        from occbench.datasets import ground_truth_cache_dir, ground_truth_dirs, resolve_root
         from occbench.errors import OccbenchError, ResultError
         from occbench.evaluate import ground_truth_problems, merge_results
         from occbench.io_utils import check_output_path
         from occbench.results import load_result, write_result
 
-        check_output_path(out, inputs=shards)
+        given_root = [data_root] if data_root is not None else []
+        check_output_path(out, inputs=shards, input_dirs=[*given_root, ground_truth_cache_dir()])
         loaded = [load_result(p) for p in shards]
         merged = merge_results(loaded, [str(p) for p in shards])
+        # the shards name the dataset: its ground truth (read below to re-check the digests) is an input too
+        check_output_path(out, inputs=shards, input_dirs=ground_truth_dirs(str(merged["dataset"]), data_root))
         try:
             root = resolve_root(str(merged["dataset"]), data_root, generate=False)
         except OccbenchError:  # a dataset this installation does not register: nothing to check against

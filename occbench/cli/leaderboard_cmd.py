@@ -58,11 +58,17 @@ def register(cli: click.Group, data: click.Group) -> None:
           occbench leaderboard render --check     # in CI
         """
         from occbench.io_utils import check_output_path
-        from occbench.leaderboard import check_leaderboard, collect_entries, render_leaderboard
+        from occbench.leaderboard import check_leaderboard, collect_entries, input_dirs, render_leaderboard
 
         roots = _parse_data_roots(data_roots)
+        # what collect_entries reads: the entries and the ground truth their digests are checked against
+        inputs = input_dirs(submissions_dir, roots)
         if not check:
-            check_output_path(out, input_dirs=[submissions_dir])  # before any work
+            check_output_path(out, input_dirs=inputs)  # before any work
+            if html_dir is not None:
+                from occbench.leaderboard_html import check_site_dir
+
+                check_site_dir(html_dir, inputs=[*inputs, out])
         collected = collect_entries(submissions_dir, data_roots=roots)  # once: it runs the paired bootstraps
         if check:
             problems = check_leaderboard(submissions_dir, out, collected=collected)
@@ -82,11 +88,11 @@ def register(cli: click.Group, data: click.Group) -> None:
             from occbench.leaderboard_html import check_site_dir, render_site, write_site
 
             site = render_site(collected.rows, collected.comparisons)  # all rendered, folder checked, before any write
-            check_site_dir(html_dir, inputs=[submissions_dir, out])
+            check_site_dir(html_dir, inputs=[*inputs, out])
         atomic_write_text(out, text)
         click.echo(f"wrote {out}")
         if site is not None and html_dir is not None:
-            write_site(site, html_dir, inputs=[submissions_dir, out])
+            write_site(site, html_dir, inputs=[*inputs, out])
             click.echo(f"wrote {html_dir} ({len(site)} pages)")
 
     @cli.command("report")
@@ -152,7 +158,7 @@ def register(cli: click.Group, data: click.Group) -> None:
         """
         from occbench import render as rnd
         from occbench.cli.eval_cmd import submission_inputs
-        from occbench.datasets import resolve_root
+        from occbench.datasets import ground_truth_dirs
         from occbench.evaluate import DatasetChoice, guess_dataset
         from occbench.io_utils import atomic_write_bytes, check_output_path
         from occbench.submission import open_submission
@@ -160,8 +166,7 @@ def register(cli: click.Group, data: click.Group) -> None:
         sub = open_submission(pred_dir) if pred_dir is not None else None
         choice = guess_dataset(sub, dataset) if sub is not None else DatasetChoice(dataset or "synth-occscannet")
         files, folders = submission_inputs(sub) if sub is not None else ([], [])
-        gt_root = resolve_root(choice.name, data_root, generate=False)
-        check_output_path(out, inputs=files, input_dirs=folders + ([gt_root] if gt_root is not None else []))
+        check_output_path(out, inputs=files, input_dirs=folders + ground_truth_dirs(choice.name, data_root))
         if choice.note():
             click.echo(f"note: {choice.note()}", err=True)
         png = rnd.render_frame_png(dataset=choice.name, frame_id=frame_id, pred_dir=sub,
