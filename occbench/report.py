@@ -78,6 +78,18 @@ class ReportEntry:
         return 100.0 * float(self.result["per_class_iou"][key])
 
 
+def meta_beside(result_path: str | Path) -> Path:
+    """The ``meta.json`` a result's row label and training fraction are read from: the one in its folder."""
+    return Path(result_path).parent / "meta.json"
+
+
+def report_inputs(paths: Sequence[str | Path]) -> list[Path]:
+    """Every file :func:`load_report_entries` reads for ``paths``: the result files and the ``meta.json``
+    beside each (whether there or not), for the output-path checks of ``report --out`` / ``--plot-dir``."""
+    files = [Path(p) for p in paths]
+    return files + list(dict.fromkeys(meta_beside(p) for p in files))
+
+
 def _describe(path: Path, result: dict[str, Any]) -> tuple[str, float]:
     extra = result.get("extra") or {}
     run = extra.get("run") if isinstance(extra.get("run"), dict) else {}  # what run-baseline records
@@ -85,7 +97,7 @@ def _describe(path: Path, result: dict[str, Any]) -> tuple[str, float]:
     label: str = (extra.get("method") or run.get("baseline")
                   or (path.parent.resolve().name if path.stem == "results" else path.stem))
     fraction = extra.get("train_fraction", run.get("train_fraction", extra.get("training_data_fraction", 1.0)))
-    meta_path = path.parent / "meta.json"
+    meta_path = meta_beside(path)
     if meta_path.is_file():
         from occbench.safe_json import load_json_file
 

@@ -373,3 +373,28 @@ def test_preview_render_and_run_baseline_keep_out_of_the_ground_truth(nyu: tuple
                        cache / "x.png"), f"lies inside the input folder {cache}")
     assert_refused(run("run-baseline", "prior", "--out", cache / "run"), f"lies inside the input folder {cache}")
     assert not (cache / "run").exists()
+
+
+# ------------------------------------------------------------ report reads the meta.json beside each result
+
+
+def test_report_never_writes_over_the_meta_json_it_reads(nyu: tuple[MockBenchmark, Path], tmp_path: Path) -> None:
+    """`report rep/results.json --out rep/meta.json` used to replace the meta.json that labels the row."""
+    bench, pred_dir = nyu
+    rep = tmp_path / "rep"
+    rep.mkdir()
+    r = run("eval", "--pred", pred_dir, "--split", "test", "--data-root", bench.root, "--out", rep / "results.json")
+    assert r.exit_code == 0, r.output
+    meta = rep / "meta.json"
+    meta.write_text('{"method": "m"}')
+    assert_refused(run("report", rep / "results.json", "--out", meta), f"--out {meta}: is the input {meta}")
+    link = tmp_path / "link.md"
+    link.symlink_to(meta)
+    assert_refused(run("report", rep / "results.json", "--out", link), "is the input")
+    plots = tmp_path / "plots"
+    plots.mkdir()
+    (plots / "per_class_iou.png").symlink_to(meta)
+    assert_refused(run("report", rep / "results.json", "--plot-dir", plots), "is the input")
+    assert meta.read_text() == '{"method": "m"}'
+    ok = run("report", rep / "results.json", "--out", tmp_path / "table.md")
+    assert ok.exit_code == 0 and "| m |" in (tmp_path / "table.md").read_text()

@@ -118,11 +118,12 @@ def register(cli: click.Group, data: click.Group) -> None:
         from occbench import report as rep
         from occbench.io_utils import check_output_dir, check_output_path, check_output_paths
 
+        inputs = rep.report_inputs(results)  # the results and the meta.json beside each
         if out is not None:
-            check_output_path(out, inputs=results)
+            check_output_path(out, inputs=inputs)
         if plot_dir is not None:
-            check_output_dir(plot_dir, inputs=results, label="--plot-dir")
-            check_output_paths([plot_dir / name for name in rep.PLOT_FILES], inputs=[*results, *([out] if out else [])],
+            check_output_dir(plot_dir, inputs=inputs, label="--plot-dir")
+            check_output_paths([plot_dir / name for name in rep.PLOT_FILES], inputs=[*inputs, *([out] if out else [])],
                                label="--plot-dir")
         entries = rep.load_report_entries(list(results))
         table = rep.comparison_table(entries, fmt=fmt, allow_mixed=allow_mixed)
