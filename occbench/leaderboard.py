@@ -240,6 +240,33 @@ def input_dirs(submissions_dir: str | Path, data_roots: Mapping[str, str | Path]
     return dirs
 
 
+#: largest LEADERBOARD.md read back (``--check``, ``submit``); today's is about 30 kB
+MAX_LEADERBOARD_BYTES = 16 * 1024 * 1024
+
+
+def read_leaderboard(path: str | Path, error: type[OccbenchError] = ResultError,
+                     label: str | None = None) -> str | None:
+    """The text of an existing leaderboard file, or None when there is none.
+
+    Read as any input (:func:`occbench.safe_io.read_regular`: a regular file only, bounded) and refused with
+    one line naming it (``label`` before the path, e.g. ``--leaderboard``) when it is not UTF-8 text: such a
+    file is not a leaderboard, and it is never overwritten.
+    """
+    from occbench.safe_io import read_regular
+
+    path = Path(path)
+    where = f"{label} {path}" if label else str(path)
+    if not path.exists():  # absent (or a dangling link, which writing replaces): nothing to read back
+        return None
+    data = read_regular(path, where, error, max_bytes=MAX_LEADERBOARD_BYTES, what="leaderboard")
+    try:
+        text = data.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise error(f"{where}: not a leaderboard (not UTF-8 text at byte offset {exc.start})") from None
+    # newlines as a text-mode read gives them (a CRLF checkout is not stale)
+    return text.replace("\r\n", "\n").replace("\r", "\n")
+
+
 def ground_truth_problems(entries: Sequence[tuple[SubmissionMeta, dict[str, Any]]],
                           data_roots: Mapping[str, str | Path] | None = None) -> list[str]:
     """Problems with the ground truth reproduced results were scored against (empty list = none found).
@@ -496,11 +523,13 @@ def check_leaderboard(submissions_dir: str | Path, leaderboard: str | Path, *,
     path = Path(leaderboard)
     expected = render_leaderboard(collected.rows, collected.comparisons)
     try:
-        current = path.read_text(encoding="utf-8")
-    except FileNotFoundError:
-        problems.append(f"{path}: missing; run `occbench leaderboard render`")
+        current = read_leaderboard(path)
+    except OccbenchError as exc:
+        problems.extend(exc.problems)
     else:
-        if current != expected:
+        if current is None:
+            problems.append(f"{path}: missing; run `occbench leaderboard render`")
+        elif current != expected:
             problems.append(f"{path}: stale (differs from what `occbench leaderboard render` writes); re-render it")
     return problems
 

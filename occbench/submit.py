@@ -467,8 +467,46 @@ def changed_rows(old_markdown: str, new_markdown: str) -> list[str]:
     return out
 
 
-def _disk_problems(entry: EntryFiles, subs: Path, leaderboard: Path, replace: bool,
-                   html_dir: Path | None) -> list[str]:
+def output_problems(submissions_dir: str | Path, leaderboard: str | Path, html_dir: str | Path | None = None, *,
+                    inputs: Sequence[str | Path] = (), input_dirs: Sequence[str | Path] = ()) -> list[str]:
+    """Why ``submit`` must not write ``leaderboard`` (and replace ``html_dir``): empty list when it may.
+
+    ``inputs`` / ``input_dirs``: what the command read besides the entries (the ``--result`` or ``--scores``
+    file, the ``--pred`` submission, its ground-truth root). Neither output may be, or lie inside, any of
+    them, the submissions folder or the ground truth the entries are checked against
+    (:func:`occbench.leaderboard.input_dirs`), through symlinks and hard links too
+    (:func:`occbench.io_utils.output_path_problems`); an existing ``leaderboard`` must be a leaderboard
+    (UTF-8 text: it is read back to list the changed rows, and restored on failure).
+    """
+    from occbench.io_utils import output_path_problems
+    from occbench.leaderboard import input_dirs as leaderboard_inputs
+    from occbench.leaderboard import read_leaderboard
+
+    dirs = [*leaderboard_inputs(submissions_dir), *input_dirs]
+    problems = output_path_problems(leaderboard, inputs=inputs, input_dirs=dirs, label="--leaderboard")
+    if html_dir is not None:
+        from occbench.leaderboard_html import site_dir_problems
+
+        problems.extend(site_dir_problems(html_dir, inputs=[*dirs, *inputs, leaderboard]))
+    if not problems:
+        try:
+            read_leaderboard(leaderboard, UsageError, label="--leaderboard")
+        except OccbenchError as exc:
+            problems.extend(exc.problems)
+    return problems
+
+
+def check_outputs(submissions_dir: str | Path, leaderboard: str | Path, html_dir: str | Path | None = None, *,
+                  inputs: Sequence[str | Path] = (), input_dirs: Sequence[str | Path] = ()) -> None:
+    """Raise :class:`UsageError` (one line per reason) unless ``submit`` may write its outputs
+    (:func:`output_problems`); the command calls it before it scores or writes anything."""
+    problems = output_problems(submissions_dir, leaderboard, html_dir, inputs=inputs, input_dirs=input_dirs)
+    if problems:
+        raise UsageError(problems)
+
+
+def _disk_problems(entry: EntryFiles, subs: Path, leaderboard: Path, replace: bool, html_dir: Path | None,
+                   inputs: Sequence[str | Path], input_dirs: Sequence[str | Path]) -> list[str]:
     problems: list[str] = []
     if not subs.is_dir():
         return [f"{subs}: submissions directory not found"]
@@ -478,18 +516,13 @@ def _disk_problems(entry: EntryFiles, subs: Path, leaderboard: Path, replace: bo
     elif target.exists() and not replace:
         problems.append(f"{target}: an entry of this name exists; pass --replace to replace it, or choose another "
                         "--slug")
-    from occbench.io_utils import output_path_problems
-
-    problems.extend(output_path_problems(leaderboard, input_dirs=[subs], label="--leaderboard"))
-    if html_dir is not None:
-        from occbench.leaderboard_html import site_dir_problems
-
-        problems.extend(site_dir_problems(html_dir, inputs=[subs, leaderboard]))
+    problems.extend(output_problems(subs, leaderboard, html_dir, inputs=inputs, input_dirs=input_dirs))
     return problems
 
 
 def submit_entry(entry: EntryFiles, submissions_dir: str | Path, leaderboard: str | Path, *,
-                 replace: bool = False, html_dir: str | Path | None = None) -> SubmitOutcome:
+                 replace: bool = False, html_dir: str | Path | None = None, inputs: Sequence[str | Path] = (),
+                 input_dirs: Sequence[str | Path] = ()) -> SubmitOutcome:
     """Write ``entry`` as ``<submissions_dir>/<slug>/``, re-render the leaderboard, and check it as CI does.
 
     Steps: the folder is written in a temporary directory inside ``submissions_dir`` (nested one level
@@ -497,23 +530,27 @@ def submit_entry(entry: EntryFiles, submissions_dir: str | Path, leaderboard: st
     it is then renamed into place (with ``replace``, swapped with the old entry in one step); all entries
     are collected with the checks of ``leaderboard render --check`` and LEADERBOARD.md (and ``html_dir``,
     when given) is rendered from them, so the result passes that check. Any failure restores the previous
-    entry and LEADERBOARD.md (the site is written last, and only on success).
+    entry and LEADERBOARD.md (the site is written last, and only on success). ``inputs`` / ``input_dirs``:
+    what the caller read to make the entry; no output may replace them (:func:`output_problems`).
 
     Raises:
         SubmissionError / UsageError / ResultError: every problem, one line each; nothing is changed then.
     """
     from occbench.io_utils import atomic_write_text, replace_dir
     from occbench.leaderboard import collect_entries, render_leaderboard
+    from occbench.leaderboard import input_dirs as leaderboard_inputs
 
     subs, md = Path(submissions_dir), Path(leaderboard)
     site_dir = Path(html_dir) if html_dir is not None else None
-    problems = _disk_problems(entry, subs, md, replace, site_dir)
+    problems = _disk_problems(entry, subs, md, replace, site_dir, inputs, input_dirs)
     if problems:
         raise UsageError(problems)
+    from occbench.leaderboard import read_leaderboard
+
+    old_md = read_leaderboard(md, UsageError, label="--leaderboard")  # before anything is written
     target = subs / entry.slug
     staging = Path(tempfile.mkdtemp(prefix=".occbench-submit-", dir=subs))
     swapped = existed = False
-    old_md = md.read_text(encoding="utf-8") if md.is_file() else None
     try:
         folder = staging / entry.slug
         folder.mkdir()
@@ -538,7 +575,7 @@ def submit_entry(entry: EntryFiles, submissions_dir: str | Path, leaderboard: st
         if site is not None and site_dir is not None:
             from occbench.leaderboard_html import write_site
 
-            write_site(site, site_dir, inputs=[subs, md])
+            write_site(site, site_dir, inputs=[*leaderboard_inputs(subs), *input_dirs, *inputs, md])
             pages = len(site)
     except BaseException:
         if swapped:

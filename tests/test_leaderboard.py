@@ -311,3 +311,22 @@ def test_check_fails_when_synthetic_data_changed_version(tmp_path: Path) -> None
     problems = collect_entries(subs).problems
     assert len(problems) == 1
     assert "old/results.json: scored on the default synthetic data" in problems[0]
+
+
+# ---------------------------------------------------------- --check reads the leaderboard as any input
+
+
+def _refused_once(res: Any, *expected: str) -> str:
+    """The one error line of a refused command (exit 2, no traceback), checked to contain ``expected``."""
+    assert res.exit_code == 2, res.output
+    assert "Traceback" not in res.output
+    [line] = [ln for ln in res.stderr.splitlines() if ln.startswith("error: ")]
+    assert all(e in line for e in expected), line
+    return line
+
+
+def test_check_refuses_a_leaderboard_that_is_not_text(board: tuple[Path, Path]) -> None:
+    """Also for --check: a non-UTF-8 file given as the leaderboard is one line, not a traceback."""
+    subs, out = board
+    out.write_bytes(b"\x93NUMPY\x01\x00 binary")
+    _refused_once(_check(subs, out), str(out), "not a leaderboard (not UTF-8 text at byte offset 0)")

@@ -434,3 +434,83 @@ def test_replace_dir_swaps_whole_folders(tmp_path: Path, monkeypatch: pytest.Mon
     assert sorted(p.name for p in target.iterdir()) == ["results.json"]  # no file of the old folder survives
     assert (new / "meta.json").read_text() == "new"  # the old folder, for the caller to delete or swap back
     assert sorted(p.name for p in tmp_path.iterdir()) == ["new", "target"]
+
+
+# ---------------------------------------------------------------- --leaderboard never replaces an input
+
+
+def _refused_once(res: Any, *expected: str) -> None:
+    """Exit 2 with one error line containing ``expected``, and no traceback."""
+    assert res.exit_code == 2, res.output
+    assert "Traceback" not in res.output
+    lines = [ln for ln in res.stderr.splitlines() if ln.startswith("error: ")]
+    assert lines and all(any(e in ln for ln in lines) for e in expected), lines
+
+
+@pytest.fixture()
+def private_cache(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> Path:
+    cache = tmp_path / "cache"
+    monkeypatch.setenv("OCCBENCH_CACHE", str(cache))
+    return cache
+
+
+def test_submit_never_writes_the_leaderboard_over_its_result_file(board: tuple[Path, Path], tmp_path: Path,
+                                                                   private_cache: Path) -> None:
+    """`submit --result in.json --leaderboard in.json` used to replace the result with markdown."""
+    import os
+
+    subs, _ = board
+    result = tmp_path / "in.json"
+    write_result(_synth_result(), result)
+    before, entries = result.read_bytes(), _snapshot(subs)
+    link, hard = tmp_path / "link.md", tmp_path / "hard.md"
+    link.symlink_to(result)
+    os.link(result, hard)
+    for leaderboard, message in ((result, "is the input"), (link, "is the input"), (hard, "is a hard link of")):
+        res = CliRunner().invoke(cli, ["submit", "--result", str(result), *FIELDS, "--submissions", str(subs),
+                                       "--leaderboard", str(leaderboard)])
+        _refused_once(res, f"--leaderboard {leaderboard}: {message}")
+    assert result.read_bytes() == before and _snapshot(subs) == entries
+
+
+def test_submit_checks_the_leaderboard_against_the_predictions_before_scoring(
+        board: tuple[Path, Path], tmp_path: Path, private_cache: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """`submit --pred P --leaderboard P/submission.json` used to overwrite the manifest (after scoring), and a
+    frame file given as the leaderboard gave a UnicodeDecodeError traceback."""
+    import occbench.evaluate
+    from occbench.mocks import make_mock_benchmark, mock_dataset_registered, mock_predictions
+    from occbench.submission import write_submission
+
+    def boom(*args: object, **kwargs: object) -> None:
+        raise AssertionError("scored although --leaderboard was refused")
+
+    monkeypatch.setattr(occbench.evaluate, "evaluate", boom)
+    subs, _ = board
+    bench = make_mock_benchmark(tmp_path / "gt", "occscannet", n_frames=3, seed=2)
+    with mock_dataset_registered(bench):
+        pred = write_submission(tmp_path / "pred", mock_predictions(bench), {"dataset": bench.name})
+        frame = next(pred.rglob("*.npy"))
+        private_cache.joinpath("gt").mkdir(parents=True)
+        before, entries = _snapshot(pred), _snapshot(subs)
+        base = ["submit", "--pred", str(pred), "--dataset", bench.name, "--split", "val", "--data-root",
+                str(bench.root), *FIELDS, "--submissions", str(subs), "--leaderboard"]
+        for leaderboard in (pred / "submission.json", frame, bench.root / "LB.md", private_cache / "gt" / "LB.md"):
+            res = CliRunner().invoke(cli, [*base, str(leaderboard)])
+            _refused_once(res, f"--leaderboard {leaderboard}: lies inside the input folder")
+        res = CliRunner().invoke(cli, [*base, str(tmp_path / "LB.md"), "--html", str(pred / "site")])
+        _refused_once(res, f"--html {pred / 'site'}: overlaps the input {pred}")
+    assert _snapshot(pred) == before and _snapshot(subs) == entries
+    assert not (bench.root / "LB.md").exists()
+
+
+def test_submit_refuses_an_existing_leaderboard_that_is_not_text(board: tuple[Path, Path], tmp_path: Path,
+                                                                 private_cache: Path) -> None:
+    subs, _ = board
+    write_result(_synth_result(), tmp_path / "r.json")
+    binary = tmp_path / "frame.md"
+    binary.write_bytes(b"\x93NUMPY\x01\x00v" + bytes(range(256)))
+    before, entries = binary.read_bytes(), _snapshot(subs)
+    res = CliRunner().invoke(cli, ["submit", "--result", str(tmp_path / "r.json"), *FIELDS, "--slug", "synth-x",
+                                   "--submissions", str(subs), "--leaderboard", str(binary)])
+    _refused_once(res, f"--leaderboard {binary}: not a leaderboard (not UTF-8 text at byte offset 0)")
+    assert binary.read_bytes() == before and _snapshot(subs) == entries

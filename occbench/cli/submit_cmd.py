@@ -9,11 +9,14 @@ from __future__ import annotations
 
 import sys
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import click
 
 from occbench.errors import SubmissionError, UsageError
+
+if TYPE_CHECKING:
+    from occbench.submission import Submission
 
 #: at most this many bytes of a --scores file are read (a few numbers; anything larger is not one)
 MAX_SCORES_BYTES = 64 * 1024
@@ -80,17 +83,13 @@ def _ask_missing(source: str, given: dict[str, Any]) -> None:
         given[name] = answer.split(";") if name == "extra_data" else answer
 
 
-def _score_predictions(pred: Path, dataset: str | None, split: str | None, data_root: str | None,
-                       protocol: str | None, workers: int) -> dict[str, Any]:
-    """Score ``pred`` exactly as ``occbench eval`` does (same functions, no --partial, no --shard)."""
+def _score_predictions(sub: Submission, name: str, split: str, data_root: str | None, protocol: str | None,
+                       workers: int) -> dict[str, Any]:
+    """Score ``sub`` against dataset ``name`` exactly as ``occbench eval`` does (same functions, no --partial,
+    no --shard)."""
     from occbench.cli.eval_cmd import _with_progress, resolve_data_root
-    from occbench.evaluate import evaluate, infer_dataset
-    from occbench.submission import open_submission
+    from occbench.evaluate import evaluate
 
-    if split is None:
-        raise UsageError("--pred needs --split (the split the predictions are for)")
-    sub = open_submission(pred)
-    name = infer_dataset(sub, dataset)
     root = resolve_data_root(name, data_root)
     results = _with_progress("eval", lambda bar: evaluate(sub, split=split, dataset=name, data_root=root,
                                                           protocols=protocol, workers=workers, progress=bar))
@@ -191,6 +190,27 @@ def register(cli: click.Group, data: click.Group) -> None:
                          if value not in (None, (), False)]
         if not reported and reported_only:
             raise UsageError(f"{', '.join(reported_only)}: only for reported entries (--reported)")
+        if result_file is not None and data_root is not None:
+            raise UsageError("--data-root is for --pred (a result file is already scored)")
+        if pred is not None and split is None:
+            raise UsageError("--pred needs --split (the split the predictions are for)")
+
+        # what this command reads besides the entries; checked against the outputs before any work
+        inputs: list[Path] = [p for p in (result_file, scores_file) if p is not None]
+        input_dirs: list[Path] = []
+        sub, pred_dataset = None, None
+        if pred is not None:
+            from occbench.cli.eval_cmd import protocol_files, submission_inputs
+            from occbench.datasets import ground_truth_dirs
+            from occbench.evaluate import infer_dataset
+            from occbench.submission import open_submission
+
+            sub = open_submission(pred)
+            pred_dataset = infer_dataset(sub, dataset)
+            files, folders = submission_inputs(sub)
+            inputs += [*files, *protocol_files(protocol)]
+            input_dirs += [*folders, *ground_truth_dirs(pred_dataset, data_root)]
+        sb.check_outputs(submissions_dir, leaderboard, html_dir, inputs=inputs, input_dirs=input_dirs)
 
         if reported:
             scores = _reported_scores({"iou": iou, "miou": miou, "precision": precision, "recall": recall},
@@ -204,21 +224,20 @@ def register(cli: click.Group, data: click.Group) -> None:
             if result_file is not None:
                 from occbench.results import load_result
 
-                if data_root is not None:
-                    raise UsageError("--data-root is for --pred (a result file is already scored)")
                 result, origin = load_result(result_file), str(result_file)
                 given.update({k: v for k, v in (("dataset", dataset), ("split", split), ("protocol", protocol))
                               if v is not None})
             else:
-                assert pred is not None
-                result = _score_predictions(pred, dataset, split, data_root, protocol, workers)
+                assert sub is not None and pred_dataset is not None and split is not None
+                result = _score_predictions(sub, pred_dataset, split, data_root, protocol, workers)
                 origin = f"{pred} (scored)"
             _ask_missing("reproduced", given)
             entry = sb.prepare_reproduced(result, origin, given, slug=slug)
 
         for line in entry.warnings:
             click.echo(f"warning: {line}", err=True)
-        outcome = sb.submit_entry(entry, submissions_dir, leaderboard, replace=replace, html_dir=html_dir)
+        outcome = sb.submit_entry(entry, submissions_dir, leaderboard, replace=replace, html_dir=html_dir,
+                                  inputs=inputs, input_dirs=input_dirs)
         what = "replaced" if outcome.replaced else "added"
         click.echo(f"{what} {outcome.folder}/ ({entry.source} entry); wrote {leaderboard}"
                    + (f" and {html_dir} ({outcome.site_pages} pages)" if outcome.site_pages is not None else ""))
