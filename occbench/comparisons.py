@@ -32,12 +32,14 @@ markdown section of one protocol.
 
 from __future__ import annotations
 
+import os
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from occbench.errors import OccbenchError, ResultError
+from occbench.io_utils import is_inside
 
 if TYPE_CHECKING:  # only for annotations: occbench.leaderboard imports this module
     from occbench.leaderboard import Collected
@@ -141,8 +143,14 @@ def load_comparisons(path: str | Path) -> ComparisonsFile | None:
         ResultError: unreadable JSON or any invalid field (every problem listed, each naming the file).
     """
     path = Path(path)
-    if not path.is_file():
+    if not path.is_file() and not path.is_symlink():
         return None
+    # nothing outside the submissions folder is read: a link leaving it is refused, never followed
+    real, real_folder = os.path.realpath(path), os.path.realpath(path.parent)
+    if not is_inside(real, real_folder) or real == real_folder:
+        raise ResultError(f"{path}: is a symlink to {real}, outside the submissions folder {path.parent}")
+    if not path.is_file():
+        return None  # a dangling link inside the folder: no comparisons, as with no file
     from occbench.safe_json import load_json_file
 
     data = load_json_file(path, ResultError, problem="not readable JSON", what="comparisons file",

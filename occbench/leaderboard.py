@@ -208,7 +208,7 @@ def collect_entries(submissions_dir: str | Path, *, data_roots: Mapping[str, str
     reproduced: list[tuple[SubmissionMeta, dict[str, Any]]] = []
     for folder in list_entries(submissions_dir):
         try:
-            meta = load_meta(folder)
+            meta = load_meta(folder, submissions_dir)  # refuses an entry whose files lie outside it
         except OccbenchError as exc:
             out.problems.extend(exc.problems)
             continue

@@ -24,7 +24,8 @@ fields are refused, so a typo cannot silently drop information (as MTEB's ``extr
                             the result file lies next to meta.json) or ``reported`` (copied from a paper;
                             values in ``reported.json``)
 ``reported_in``             reported only: where the numbers are printed, e.g. ``ISO paper Table 2``
-``result_file``             optional, reproduced only: result file name (default ``results.json``)
+``result_file``             optional, reproduced only: result file name (default ``results.json``), a
+                            relative path inside the entry folder (no ``..``)
 ``floor``                   optional: true for the non-learned prior, drawn as the floor row, unranked
 ``cited_in_mixed_tables``   optional: paper tables that print this row next to rows of another protocol
 ``flags``                   optional: warnings shown as footnotes (``trained with GT-depth supervision``)
@@ -37,16 +38,23 @@ check): ``{"iou": "47.11", "miou": "31.25", "per_class_iou": {"ceiling": "14.21"
 ``per_class_iou``, ``precision`` and ``recall`` are optional. ``per_class_printed_decimals`` (optional int)
 states that the original source printed fewer per-class decimals than the transcription shows (a table printing
 ``40.9`` copied as ``40.90``); the consistency check then allows that coarser rounding.
+
+Nothing outside an entry is read: :func:`load_meta` refuses, with one line naming the ``meta.json``, an entry
+folder that resolves outside the submissions folder, and a ``meta.json``, ``reported.json`` or result file that
+resolves (symlinks followed) outside its entry folder; the readers accept regular files only
+(:mod:`occbench.safe_io`).
 """
 
 from __future__ import annotations
 
+import os
 import re
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 from occbench.errors import SubmissionError
+from occbench.io_utils import is_inside
 from occbench.labels import CLASS_NAMES
 
 META_FILE = "meta.json"
@@ -188,6 +196,8 @@ def parse_meta(data: Any, origin: Path) -> SubmissionMeta:
         problems.append(f"{origin}: a reported entry needs 'reported_in' (paper and table)")
     if source == "reported" and "result_file" in data:
         problems.append(f"{origin}: 'result_file' is only for reproduced entries")
+    if "result_file" in data:
+        problems.extend(_result_file_problems(data["result_file"], origin))
     if source == "reproduced" and data["protocol"] is None:
         problems.append(f"{origin}: a reproduced entry must name its protocol")
     if source == "reproduced" and not data["protocol_verified"]:
@@ -210,6 +220,28 @@ def parse_meta(data: Any, origin: Path) -> SubmissionMeta:
     )
 
 
+def _result_file_problems(name: str, origin: Path) -> list[str]:
+    """Why ``result_file`` does not name a file inside the entry folder (empty list: it does)."""
+    if os.path.isabs(name):
+        return [f"{origin}: result_file {name!r} is an absolute path; name a file inside the entry folder"]
+    if ".." in name.split("/"):
+        return [f"{origin}: result_file {name!r} goes up with '..'; name a file inside the entry folder"]
+    if "\0" in name or name.split("/")[-1] in ("", "."):
+        return [f"{origin}: result_file {name!r} does not name a file inside the entry folder"]
+    return []
+
+
+def _outside(path: Path, folder: Path, meta_path: Path, what: str) -> str | None:
+    """A problem line when ``path`` (symlinks followed, whether it exists or not) does not lie inside
+    ``folder``, else None; ``what`` names the file in the message."""
+    real, real_folder = os.path.realpath(path), os.path.realpath(folder)
+    if real != real_folder and is_inside(real, real_folder):
+        return None
+    how = "is a symlink to" if os.path.islink(path) else "resolves to"
+    return (f"{meta_path}: {what} {how} {real}, outside the entry folder {folder}; an entry's files must lie "
+            "inside its folder")
+
+
 #: largest meta.json / reported.json
 MAX_META_BYTES = 1 << 20
 
@@ -224,10 +256,34 @@ def _read_json(path: Path) -> Any:
                           max_bytes=MAX_META_BYTES)
 
 
-def load_meta(folder: str | Path) -> SubmissionMeta:
-    """Read and validate ``<folder>/meta.json``."""
-    path = Path(folder) / META_FILE
-    return parse_meta(_read_json(path), path)
+def load_meta(folder: str | Path, submissions_dir: str | Path | None = None) -> SubmissionMeta:
+    """Read and validate ``<folder>/meta.json``; nothing outside the entry is read.
+
+    Refused, one line naming the meta.json, before the file in question is opened: (with ``submissions_dir``)
+    an entry folder that resolves outside that folder (a symlinked entry); a ``meta.json``, and then the data
+    file of the entry (the result file of a reproduced entry, ``reported.json`` of a reported one), that
+    resolves (``os.path.realpath``: symlinks followed, dangling ones too) outside the entry folder.
+
+    Raises:
+        SubmissionError: one line per problem.
+    """
+    folder = Path(folder)
+    path = folder / META_FILE
+    if submissions_dir is not None:
+        real, real_subs = os.path.realpath(folder), os.path.realpath(submissions_dir)
+        if real == real_subs or not is_inside(real, real_subs):
+            raise SubmissionError(f"{path}: the entry folder {folder.name} resolves to {real}, outside the "
+                                  f"submissions folder {submissions_dir}; an entry's files must lie inside it")
+    outside = _outside(path, folder, path, META_FILE)
+    if outside is not None:
+        raise SubmissionError(outside)
+    meta = parse_meta(_read_json(path), path)
+    data_file, what = ((meta.result_path, f"result file {meta.result_file}") if meta.source == "reproduced"
+                       else (meta.reported_path, REPORTED_FILE))
+    outside = _outside(data_file, folder, path, what)
+    if outside is not None:
+        raise SubmissionError(outside)
+    return meta
 
 
 def _value(raw: Any, where: str, problems: list[str]) -> ReportedValue | None:

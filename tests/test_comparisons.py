@@ -77,6 +77,18 @@ def test_no_file_means_no_comparisons(subs: Path) -> None:
     assert collect_comparisons(collect_entries(subs)) == ([], [])
 
 
+def test_a_comparisons_file_linked_out_of_the_submissions_is_refused(subs: Path, tmp_path: Path) -> None:
+    """Nothing outside the submissions folder is read: a comparisons.json symlinked elsewhere is a problem."""
+    outside = tmp_path / "elsewhere.json"
+    outside.write_text(json.dumps(_pairs({"a": "strong", "b": "weak", "claim": "x"})))
+    (subs / COMPARISONS_FILE).symlink_to(outside)
+    with pytest.raises(ResultError, match=r"comparisons.json: is a symlink to .*elsewhere.json, outside the "
+                                          r"submissions folder"):
+        load_comparisons(subs / COMPARISONS_FILE)
+    rows, problems = collect_comparisons(collect_entries(subs))
+    assert rows == [] and len(problems) == 1 and "outside the submissions folder" in problems[0]
+
+
 def test_file_validation_lists_every_problem(subs: Path) -> None:
     path = _write_pairs(subs, {"n_resamples": 0, "seed": -1, "method": "t-test", "level": 1.5, "extra": 1,
                                "comparisons": [{"a": "strong", "b": "strong", "claim": "x"},

@@ -330,3 +330,85 @@ def test_check_refuses_a_leaderboard_that_is_not_text(board: tuple[Path, Path]) 
     subs, out = board
     out.write_bytes(b"\x93NUMPY\x01\x00 binary")
     _refused_once(_check(subs, out), str(out), "not a leaderboard (not UTF-8 text at byte offset 0)")
+
+
+# ------------------------------------------------------------------ nothing outside an entry is read
+
+
+def _render(subs: Path, out: Path) -> Any:
+    return CliRunner().invoke(cli, ["leaderboard", "render", "--submissions", str(subs), "--out", str(out)])
+
+
+@pytest.mark.parametrize(("result_file", "message"), [
+    ("ABSOLUTE", "is an absolute path"),
+    ("../../../../../../../../etc/passwd", "goes up with '..'"),
+    ("sub/../../other/results.json", "goes up with '..'"),
+    ("sub/", "does not name a file"),
+])
+def test_result_file_must_name_a_file_inside_the_entry(tmp_path: Path, result_file: str, message: str) -> None:
+    """meta.json's result_file pointing outside the entry used to be read and ranked, and render --out
+    could then overwrite that file."""
+    subs = tmp_path / "s"
+    victim = tmp_path / "victim.json"
+    write_result(_result(), victim)
+    before = victim.read_bytes()
+    name = str(victim) if result_file == "ABSOLUTE" else result_file
+    _write_entry(subs, "evil", _meta(method="EVIL", result_file=name))
+    with pytest.raises(SubmissionError, match=r"evil/meta.json: result_file .*" + message):
+        load_meta(subs / "evil")
+    line = _refused_once(_render(subs, tmp_path / "LB.md"), "evil/meta.json", message)
+    assert "EVIL" not in line
+    assert not (tmp_path / "LB.md").exists()
+    _refused_once(_render(subs, victim), "evil/meta.json")
+    assert victim.read_bytes() == before
+
+
+def test_a_result_file_symlinked_out_of_the_entry_is_refused(tmp_path: Path) -> None:
+    subs = tmp_path / "s"
+    victim = tmp_path / "victim.json"
+    write_result(_result(), victim)
+    before = victim.read_bytes()
+    folder = _write_entry(subs, "evil", _meta(method="EVIL"))
+    (folder / "results.json").symlink_to(victim)
+    _refused_once(_render(subs, victim), "evil/meta.json", "result file results.json is a symlink to",
+                  "outside the entry folder")
+    assert victim.read_bytes() == before
+    # a dangling link leaving the entry, and a folder link leaving it, are refused the same way
+    (folder / "results.json").unlink()
+    (folder / "results.json").symlink_to(tmp_path / "not-there.json")
+    _refused_once(_render(subs, tmp_path / "LB.md"), "evil/meta.json", "outside the entry folder")
+    (folder / "results.json").unlink()
+    (tmp_path / "elsewhere").mkdir()
+    write_result(_result(), tmp_path / "elsewhere" / "results.json")
+    (folder / "sub").symlink_to(tmp_path / "elsewhere")
+    meta = _meta(method="EVIL", result_file="sub/results.json")
+    (folder / "meta.json").write_text(json.dumps(meta))
+    _refused_once(_render(subs, tmp_path / "LB.md"), "evil/meta.json", "result file sub/results.json resolves to",
+                  "outside the entry folder")
+
+
+def test_files_linked_inside_the_entry_are_fine(tmp_path: Path) -> None:
+    subs = tmp_path / "s"
+    folder = _write_entry(subs, "repro", _meta(result_file="scored/r.json"))
+    (folder / "scored").mkdir()
+    write_result(_result(), folder / "scored" / "r.json")
+    (folder / "results.json").symlink_to("scored/r.json")  # unused, but inside: harmless
+    collected = collect_entries(subs)
+    assert collected.problems == [] and [r.meta.slug for r in collected.rows] == ["repro"]
+
+
+def test_meta_and_reported_json_symlinked_out_of_the_entry_are_refused(tmp_path: Path) -> None:
+    subs = tmp_path / "s"
+    shutil.copytree(SUBMISSIONS / "nyuv2-ndc-scene", tmp_path / "outside")
+    (subs / "linked-meta").mkdir(parents=True)
+    (subs / "linked-meta" / "meta.json").symlink_to(tmp_path / "outside" / "meta.json")
+    (subs / "linked-reported").mkdir()
+    shutil.copy(tmp_path / "outside" / "meta.json", subs / "linked-reported" / "meta.json")
+    (subs / "linked-reported" / "reported.json").symlink_to(tmp_path / "outside" / "reported.json")
+    (subs / "linked-folder").symlink_to(tmp_path / "outside")
+    problems = collect_entries(subs).problems
+    assert len(problems) == 3, problems
+    assert problems[0].startswith(f"{subs / 'linked-folder' / 'meta.json'}: the entry folder linked-folder "
+                                  f"resolves to {tmp_path / 'outside'}, outside the submissions folder")
+    assert problems[1].startswith(f"{subs / 'linked-meta' / 'meta.json'}: meta.json is a symlink to")
+    assert problems[2].startswith(f"{subs / 'linked-reported' / 'meta.json'}: reported.json is a symlink to")
