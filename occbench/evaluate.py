@@ -18,7 +18,10 @@ re-assembles the shards into the result an unsharded run gives, byte for byte (p
 shard results as ``per_frame.frame_digests`` and ``per_frame.gt_frame_digests`` for that purpose).
 
 The dataset, when not given, is guessed from the frame ids (:func:`guess_dataset`); a guess says why, and a
-guessed dataset holding none of the submission's frames is one "pass --dataset" error.
+guessed dataset holding none of the submission's frames is one "pass --dataset" error. The protocol is the
+one given, else the dataset's default (:func:`resolve_protocols`). What a submission's ``submission.json``
+declares (dataset, protocol, split) is checked against these, never used to choose them: the scoring rules
+come from the person running the evaluation.
 """
 
 from __future__ import annotations
@@ -35,7 +38,7 @@ import numpy as np
 
 from occbench import __version__
 from occbench.datasets import DatasetReader, dataset_info, list_datasets, open_dataset, resolve_root
-from occbench.errors import DataError, OccbenchError, ResultError, SubmissionError, UsageError
+from occbench.errors import DataError, OccbenchError, ResultError, SubmissionError, UsageError, printable
 from occbench.metrics import confusion_matrix, confusion_matrix_with_unknown
 from occbench.protocol import Protocol, frame_list_hash, load_protocol
 from occbench.results import (
@@ -76,7 +79,7 @@ class DatasetChoice:
     """The dataset a submission is scored against and, when it was guessed, why (:func:`guess_dataset`)."""
 
     name: str
-    #: None when the dataset was given (``--dataset`` or ``submission.json``); else the reason of the guess
+    #: None when the dataset was given (``--dataset``); else the reason of the guess
     guessed_because: str | None = None
 
     def note(self) -> str | None:
@@ -110,7 +113,7 @@ def _default_data_exists(name: str) -> bool:
 
 
 def guess_dataset(sub: Submission, dataset: str | None = None) -> DatasetChoice:
-    """The dataset a submission is for: ``dataset`` if given, else the manifest's, else a guess from its frames.
+    """The dataset a submission is scored against: ``dataset`` if given, else a guess from its frames.
 
     Frame ids ``NYU0003_0000`` fit datasets with the NYUv2 grid (60, 36, 60); ``scene0000_00/00000`` fit the
     Occ-ScanNet grid (60, 60, 36). When several registered datasets fit, the guess goes by what is there,
@@ -119,19 +122,38 @@ def guess_dataset(sub: Submission, dataset: str | None = None) -> DatasetChoice:
     must hold exactly one dataset: a real dataset whose variable is set therefore always wins over the
     synthetic default, and two set variables are ambiguous. Guessing never generates data.
 
+    The manifest's ``dataset`` never chooses (the person running the evaluation does): it is checked
+    against the dataset given or guessed (:func:`check_declared_dataset`).
+
     Raises:
-        UsageError: unknown dataset, manifest conflict, or no / several fitting datasets.
+        UsageError: unknown dataset, a manifest declaring another dataset, or no / several fitting datasets.
     """
-    manifest_ds = (sub.manifest or {}).get("dataset")
     if dataset is not None:
         dataset_info(dataset)  # unknown -> UsageError with suggestions
-        if isinstance(manifest_ds, str) and manifest_ds != dataset:
-            raise UsageError(f"{sub.root}: submission.json says dataset {manifest_ds!r} but {dataset!r} was "
-                             "requested")
+        check_declared_dataset(sub, dataset, "--dataset")
         return DatasetChoice(dataset)
-    if isinstance(manifest_ds, str):
-        dataset_info(manifest_ds)
-        return DatasetChoice(manifest_ds)
+    choice = _guess_from_frames(sub)
+    check_declared_dataset(sub, choice.name, "guessed from the frame ids")
+    return choice
+
+
+def declared_where(sub: Submission) -> str:
+    """The manifest named in messages: ``<dir>/submission.json`` or ``<file.h5>:@submission.json``."""
+    return sub.manifest_where or str(Path(sub.root) / MANIFEST_FILE)
+
+
+def check_declared_dataset(sub: Submission, dataset: str, source: str) -> None:
+    """Refuse a manifest whose ``dataset`` is not ``dataset`` (which came from ``source``: ``--dataset`` or
+    the guess), with the hint to pass ``--dataset`` when the declared one is wanted."""
+    declared = (sub.manifest or {}).get("dataset")
+    if isinstance(declared, str) and declared != dataset:
+        shown = printable(declared)[:80]
+        raise UsageError(f"{declared_where(sub)}: declares dataset {shown!r} but this evaluation uses {dataset!r} "
+                         f"({source}); pass --dataset {shown} to score against the dataset it declares")
+
+
+def _guess_from_frames(sub: Submission) -> DatasetChoice:
+    """The dataset the frame ids fit (:func:`guess_dataset`)."""
     ids = list(sub.sources)
     if not ids:
         raise SubmissionError(f"{sub.root}: no prediction files found")
@@ -166,26 +188,24 @@ def guess_dataset(sub: Submission, dataset: str | None = None) -> DatasetChoice:
                                                    f"only {generated[0]} has data here (its generated default)")
         else:
             fits += f" (root variables set: {', '.join(dataset_info(c).root_env for c in with_variable)})"
+    declared = (sub.manifest or {}).get("dataset")
+    hint = f" (submission.json declares {printable(declared)[:80]!r})" if isinstance(declared, str) else ""
     raise UsageError(f"{sub.root}: cannot tell the dataset from {style} frame ids (datasets that fit: "
-                     f"{fits}); pass --dataset or put \"dataset\" in submission.json")
+                     f"{fits}); pass --dataset{hint}")
 
 
 def resolve_protocols(dataset: str, protocols: str | Sequence[str] | None,
-                      manifest: dict[str, Any] | None = None) -> list[Protocol]:
+                      submission: Submission | None = None) -> list[Protocol]:
     """The protocols to score with: the dataset's default, ``"all"``, a comma list, or names/paths.
 
-    ``protocols`` comes from the person running the command and may name protocol files; the manifest's
-    ``protocol`` (used when ``protocols`` is None) may only name registered protocols: the rules never come
-    from the submission (:func:`occbench.protocol.load_protocol`).
+    ``protocols`` comes from the person running the command and may name protocol files. The submission's
+    manifest never chooses: the protocols it declares (``protocol``: registered names only) must be among
+    those used (:func:`check_declared_protocols`).
 
     Raises:
-        UsageError: unknown protocol, or one for another dataset.
+        UsageError: unknown protocol, one for another dataset, or a manifest declaring a protocol not used.
     """
     info = dataset_info(dataset)
-    from_operator = True
-    if protocols is None and manifest and manifest.get("protocol") is not None:
-        protocols = manifest["protocol"]
-        from_operator = False
     if protocols is None:
         names: list[str] = [info.default_protocol]
     elif isinstance(protocols, str):
@@ -194,16 +214,43 @@ def resolve_protocols(dataset: str, protocols: str | Sequence[str] | None,
         names = list(protocols)
     out: list[Protocol] = []
     for name in names:
-        proto = load_protocol(name, allow_path=from_operator)
+        proto = load_protocol(name, allow_path=True)
         if proto.dataset != dataset:
-            where = "" if from_operator else f"{MANIFEST_FILE}: field 'protocol': "
-            raise UsageError(f"{where}protocol {proto.name!r} scores dataset {proto.dataset!r}, not {dataset!r}")
+            raise UsageError(f"protocol {proto.name!r} scores dataset {proto.dataset!r}, not {dataset!r}")
         if proto.name not in {p.name for p in out}:
             out.append(proto)
     grids = {tuple(p.grid_shape) for p in out}
     if len(grids) > 1:
         raise UsageError(f"protocols {', '.join(p.name for p in out)} expect different grids; score them apart")
+    if submission is not None:
+        check_declared_protocols(submission, dataset, out,
+                                 "--protocol" if protocols is not None else f"the default of dataset {dataset}")
     return out
+
+
+def check_declared_protocols(sub: Submission, dataset: str, used: Sequence[Protocol], source: str) -> None:
+    """Refuse a manifest declaring a protocol (``protocol``: a name, an id, a comma list, a list or ``all``)
+    that this evaluation does not use (``used`` came from ``source``: ``--protocol`` or the dataset's
+    default). Scoring under more protocols than declared (``--protocol all``) is fine; a declared protocol
+    left out means submitter and operator disagree about the rules, which is refused rather than resolved
+    either way (the operator passes the declared one, or the submitter fixes the manifest)."""
+    value = (sub.manifest or {}).get("protocol")
+    if value is None:
+        return
+    parts = value if isinstance(value, list) else [p.strip() for p in str(value).split(",") if p.strip()]
+    declared: list[str] = []
+    for part in parts:
+        if part == "all":
+            declared.extend(load_protocol(n, allow_path=True).name for n in dataset_info(dataset).protocols)
+        else:
+            declared.append(load_protocol(str(part)).name)  # registered only (checked when the manifest was read)
+    used_names = [p.name for p in used]
+    if all(name in used_names for name in declared):
+        return
+    shown = printable(",".join(str(p) for p in parts))[:120]
+    uses = ", ".join(repr(n) for n in used_names)
+    raise UsageError(f"{declared_where(sub)}: declares protocol {shown!r} but this evaluation uses {uses} "
+                     f"({source}); pass --protocol {shown} to score under the protocol it declares")
 
 
 # ------------------------------------------------------------------------------------------ bounded pool
@@ -310,7 +357,8 @@ def evaluate(
             submission when None. When the dataset was guessed and none of the predicted frames is in the
             split, the error says "pass --dataset" instead of listing every missing frame.
         data_root: ground-truth root; default: the dataset's environment variable.
-        protocols: None (the dataset's default, or the manifest's), ``"all"``, ``"a,b"`` or a list.
+        protocols: None (the dataset's default), ``"all"``, ``"a,b"`` or a list; the protocols the
+            manifest declares must be among them.
         partial: score a root holding fewer frames than the protocol expects (result ``complete: false``);
             predictions for frames in none of the root's frame lists are then not scored, and ``warn`` is
             told how many (without ``partial`` they are errors).
@@ -328,7 +376,7 @@ def evaluate(
     sub = pred if isinstance(pred, Submission) else open_submission(pred)
     choice = dataset if isinstance(dataset, DatasetChoice) else guess_dataset(sub, dataset)
     dataset = choice.name
-    protos = resolve_protocols(dataset, protocols, sub.manifest)
+    protos = resolve_protocols(dataset, protocols, sub)
     if shard is not None:
         index, count = shard
         if count < 1 or not 0 <= index < count:
@@ -784,7 +832,7 @@ def validate(
     sub = pred if isinstance(pred, Submission) else open_submission(pred)
     choice = dataset if isinstance(dataset, DatasetChoice) else guess_dataset(sub, dataset)
     dataset = choice.name
-    protos = resolve_protocols(dataset, protocols, sub.manifest)
+    protos = resolve_protocols(dataset, protocols, sub)
     grid: tuple[int, int, int] = tuple(protos[0].grid_shape)  # type: ignore[assignment]
     problems = list(sub.problems)
     frames = sub.frame_ids()

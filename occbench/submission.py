@@ -14,7 +14,8 @@ A submission is one of (formats.md §5, design-notes.md §8.3):
 
 An optional manifest ``submission.json`` at the top describes it (``dataset``, ``protocol``, ``split``,
 ``method`` and free-form fields); an HDF5 file may carry it as a JSON string attribute ``submission.json``
-of its root group.
+of its root group. Its ``dataset``, ``protocol`` and ``split`` are declarations, checked against what the
+person running the evaluation chose (:mod:`occbench.evaluate`); they never choose anything.
 
 A prediction is an integer array in the protocol's grid (``protocol.grid_shape``) with class ids 0..11
 (any integer dtype; 255 "unknown" is a ground-truth value, never a prediction). :func:`check_prediction`
@@ -128,6 +129,8 @@ class Submission:
     #: frames present but refused while scanning (a FIFO, a symlink loop, an HDF5 external link ...): their
     #: problem is listed already, so coverage does not call them missing as well
     refused: set[str] = field(default_factory=set)
+    #: where the manifest was read (``<dir>/submission.json`` or ``<file.h5>:@submission.json``), for messages
+    manifest_where: str | None = None
 
     def frame_ids(self) -> list[str]:
         """Frame ids present, sorted."""
@@ -629,6 +632,7 @@ def open_submission(path: str | Path) -> Submission:
     if manifest_entry is not None:
         before = len(sub.problems)
         sub.manifest = _read_manifest(manifest_entry, sub.problems) if isinstance(manifest_entry, Path) else None
+        sub.manifest_where = str(manifest_entry) if isinstance(manifest_entry, Path) else None
         if manifest_entry is _UNREADABLE or len(sub.problems) > before:
             raise SubmissionError(sub.problems)
     h5_files = [(p, r) for p, r, _ in data_files if p.suffix.lower() in HDF5_SUFFIXES]
@@ -831,7 +835,8 @@ def _scan_hdf5(path: Path, sub: Submission) -> None:
         with h5py.File(path, "r") as fh:
             if sub.manifest is None and MANIFEST_FILE in fh.attrs:
                 before = len(sub.problems)
-                sub.manifest = _read_h5_manifest(fh, fd, layout, f"{path}:@{MANIFEST_FILE}", sub.problems)
+                sub.manifest_where = f"{path}:@{MANIFEST_FILE}"
+                sub.manifest = _read_h5_manifest(fh, fd, layout, sub.manifest_where, sub.problems)
                 bad_manifest = len(sub.problems) > before
             _walk_h5_group(fh, "", path, fd, layout, sub, names, {"objects": 0}, set())
     except (OSError, RuntimeError, ValueError, KeyError, TypeError) as exc:
@@ -969,7 +974,8 @@ def _read_manifest(path: Path, problems: list[str]) -> dict[str, Any] | None:
 
 def _check_manifest(data: Any, where: str, problems: list[str]) -> dict[str, Any] | None:
     """Type-check a manifest; its ``protocol`` may only name registered protocols (by name or id, a comma
-    list, a list, or ``all``): the scoring rules come from the person running the command, never from the
+    list, a list, or ``all``). It is a declaration, checked against the protocols the person running the
+    command chose (:func:`occbench.evaluate.resolve_protocols`): the scoring rules never come from the
     submission. A protocol file path is refused here (it is accepted only as ``--protocol`` on the command
     line)."""
     if not isinstance(data, dict):

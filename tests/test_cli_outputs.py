@@ -67,7 +67,7 @@ def test_eval_refuses_bad_outputs_before_scoring(nyu: tuple[MockBenchmark, Path]
     bench, pred_dir = nyu
     pred_file = next(pred_dir.glob("*.npy"))
     before = _snapshot(pred_dir, bench.root)
-    base = ("eval", "--pred", pred_dir, "--split", "test", "--data-root", bench.root, "--out")
+    base = ("eval", "--pred", pred_dir, "--dataset", bench.name, "--split", "test", "--data-root", bench.root, "--out")
     assert_refused(run(*base, pred_file), "lies inside the input folder")
     assert_refused(run(*base, pred_dir / "results.json"), "lies inside the input folder")
     assert_refused(run(*base, bench.root / "test.txt"), "lies inside the input folder")
@@ -106,7 +106,8 @@ def test_eval_hdf5_submission_and_every_protocol_file(tmp_path: Path, no_scoring
 def test_eval_writes_when_the_output_is_fine(nyu: tuple[MockBenchmark, Path], tmp_path: Path) -> None:
     bench, pred_dir = nyu
     out = tmp_path / "new" / "r.json"
-    r = run("eval", "--pred", pred_dir, "--split", "test", "--data-root", bench.root, "--out", out)
+    r = run("eval", "--pred", pred_dir, "--dataset", bench.name, "--split", "test", "--data-root", bench.root,
+            "--out", out)
     assert r.exit_code == 0, r.output
     assert json.loads(out.read_text())["schema_version"] == 2
 
@@ -118,8 +119,8 @@ def _shards(bench: MockBenchmark, pred_dir: Path, tmp_path: Path, count: int = 2
     paths = []
     for i in range(count):
         path = tmp_path / f"s{i}.json"
-        r = run("eval", "--pred", pred_dir, "--split", "test", "--data-root", bench.root, "--shard",
-                f"{i}/{count}", "--out", path)
+        r = run("eval", "--pred", pred_dir, "--dataset", bench.name, "--split", "test", "--data-root", bench.root,
+                "--shard", f"{i}/{count}", "--out", path)
         assert r.exit_code == 0, r.output
         paths.append(path)
     return paths
@@ -194,7 +195,8 @@ def test_a_directory_where_a_cache_file_belongs(nyu: tuple[MockBenchmark, Path],
     ids = bench.frame_ids["test"]
     key = cache_key(MockReader(bench.root), ids)
     (tmp_path / "cache" / "gt" / f"{key}.npy").mkdir(parents=True)
-    assert_refused(run("eval", "--pred", pred_dir, "--split", "test", "--data-root", bench.root),
+    assert_refused(run("eval", "--pred", pred_dir, "--dataset", bench.name, "--split", "test", "--data-root",
+                       bench.root),
                    "a directory where a ground-truth cache file belongs")
 
 
@@ -202,7 +204,8 @@ def test_cache_files_get_the_mode_of_plain_files(nyu: tuple[MockBenchmark, Path]
     bench, pred_dir = nyu
     old = os.umask(0o022)
     try:
-        assert run("eval", "--pred", pred_dir, "--split", "test", "--data-root", bench.root).exit_code == 0
+        assert run("eval", "--pred", pred_dir, "--dataset", bench.name, "--split", "test", "--data-root",
+                   bench.root).exit_code == 0
     finally:
         os.umask(old)
     modes = {p.suffix: p.stat().st_mode & 0o777 for p in (tmp_path / "cache" / "gt").iterdir()}
@@ -214,17 +217,19 @@ def test_cache_files_get_the_mode_of_plain_files(nyu: tuple[MockBenchmark, Path]
 
 def test_breakdowns_are_printed(nyu: tuple[MockBenchmark, Path]) -> None:
     bench, pred_dir = nyu
-    r = run("eval", "--pred", pred_dir, "--split", "test", "--data-root", bench.root, "--breakdowns")
+    r = run("eval", "--pred", pred_dir, "--dataset", bench.name, "--split", "test", "--data-root", bench.root,
+            "--breakdowns")
     assert r.exit_code == 0, r.output
     assert "breakdowns, protocol mock-nyuv2" in r.stdout and r.stdout.count("|") > 20
-    as_json = run("eval", "--pred", pred_dir, "--split", "test", "--data-root", bench.root, "--breakdowns",
-                  "--format", "json")
+    as_json = run("eval", "--pred", pred_dir, "--dataset", bench.name, "--split", "test", "--data-root", bench.root,
+                  "--breakdowns", "--format", "json")
     assert "breakdowns" in json.loads(as_json.stdout)  # JSON output stays one JSON document
 
 
 def test_an_empty_shard_warns(nyu: tuple[MockBenchmark, Path], tmp_path: Path) -> None:
     bench, pred_dir = nyu
-    r = run("eval", "--pred", pred_dir, "--split", "test", "--data-root", bench.root, "--shard", "5/6",
+    r = run("eval", "--pred", pred_dir, "--dataset", bench.name, "--split", "test", "--data-root", bench.root,
+            "--shard", "5/6",
             "--out", tmp_path / "s5.json")
     assert r.exit_code == 0, r.output
     assert "holds none of the frames" in r.stderr and "not a measurement" in r.stderr

@@ -67,7 +67,7 @@ def expected_cm(bench: MockBenchmark, pred_dir: Path, protocol_path: str) -> np.
 
 def test_result_has_every_schema_field_and_right_numbers(nyu: tuple[MockBenchmark, Path]) -> None:
     bench, pred_dir = nyu
-    [result] = evaluate(pred_dir, split="val", data_root=bench.root)
+    [result] = evaluate(pred_dir, dataset=bench.name, split="val", data_root=bench.root)
     assert RESULT_FIELDS <= set(result)
     assert set(result["protocol"]) == {"name", "version", "id", "semantics_hash", "frames_hash", "fingerprint"}
     assert result["split"] == "test"  # alias resolved
@@ -90,44 +90,45 @@ def test_result_has_every_schema_field_and_right_numbers(nyu: tuple[MockBenchmar
 
 def test_protocol_all_scores_every_protocol_in_one_pass(scannet: tuple[MockBenchmark, Path]) -> None:
     bench, pred_dir = scannet
-    results = evaluate(pred_dir, split="val", data_root=bench.root, protocols="all")
+    results = evaluate(pred_dir, dataset=bench.name, split="val", data_root=bench.root, protocols="all")
     assert [r["protocol"]["name"] for r in results] == ["mock-occscannet", "mock-occscannet-embodiedocc"]
     iso, embodied = results
     assert iso["voxels_masked"] == 0  # as_empty: every voxel counts
     assert embodied["voxels_masked"] > 0
     for result, path in zip(results, bench.protocol_paths, strict=True):
         assert result["confusion_matrix"] == expected_cm(bench, pred_dir, path).tolist()
-        single = evaluate(pred_dir, split="val", data_root=bench.root, protocols=path)[0]
+        single = evaluate(pred_dir, dataset=bench.name, split="val", data_root=bench.root, protocols=path)[0]
         assert dumps_result(single) == dumps_result(result)
     assert iso["per_frame"]["scene_ids"][0] == "scene0000_00"
 
 
 def test_byte_identical_and_worker_independent(scannet: tuple[MockBenchmark, Path]) -> None:
     bench, pred_dir = scannet
-    a = dumps_result(evaluate(pred_dir, split="val", data_root=bench.root)[0])
-    b = dumps_result(evaluate(pred_dir, split="val", data_root=bench.root, workers=3)[0])
+    a = dumps_result(evaluate(pred_dir, dataset=bench.name, split="val", data_root=bench.root)[0])
+    b = dumps_result(evaluate(pred_dir, dataset=bench.name, split="val", data_root=bench.root, workers=3)[0])
     assert a == b
 
 
 def test_digest_follows_predictions_not_dtype(scannet: tuple[MockBenchmark, Path], tmp_path: Path) -> None:
     bench, pred_dir = scannet
-    base = evaluate(pred_dir, split="val", data_root=bench.root)[0]["predictions_digest"]
+    base = evaluate(pred_dir, dataset=bench.name, split="val", data_root=bench.root)[0]["predictions_digest"]
     other = tmp_path / "pred64"
     shutil.copytree(pred_dir, other)
     fid = bench.frame_ids["val"][0]
     arr = np.load(other / f"{fid}.npy")
     np.save(other / f"{fid}.npy", arr.astype(np.int64))
-    assert evaluate(other, split="val", data_root=bench.root)[0]["predictions_digest"] == base
+    assert evaluate(other, dataset=bench.name, split="val", data_root=bench.root)[0]["predictions_digest"] == base
     arr[0, 0, 0] = (arr[0, 0, 0] + 1) % 12
     np.save(other / f"{fid}.npy", arr)
-    assert evaluate(other, split="val", data_root=bench.root)[0]["predictions_digest"] != base
+    assert evaluate(other, dataset=bench.name, split="val", data_root=bench.root)[0]["predictions_digest"] != base
 
 
 @pytest.mark.parametrize("count", [1, 2, 3, 7, 9])
 def test_shards_merge_to_the_unsharded_result(scannet: tuple[MockBenchmark, Path], count: int) -> None:
     bench, pred_dir = scannet
-    full = evaluate(pred_dir, split="val", data_root=bench.root)[0]
-    shards = [evaluate(pred_dir, split="val", data_root=bench.root, shard=(i, count))[0] for i in range(count)]
+    full = evaluate(pred_dir, dataset=bench.name, split="val", data_root=bench.root)[0]
+    shards = [evaluate(pred_dir, dataset=bench.name, split="val", data_root=bench.root, shard=(i,
+                       count))[0] for i in range(count)]
     for i, shard in enumerate(shards):
         assert shard["shard"] == {"index": i, "count": count} and shard["complete"] is False
         assert shard["protocol"]["fingerprint"] == full["protocol"]["fingerprint"]
@@ -139,16 +140,17 @@ def test_shards_merge_to_the_unsharded_result(scannet: tuple[MockBenchmark, Path
 
 def test_merge_refuses_inconsistent_shards(scannet: tuple[MockBenchmark, Path]) -> None:
     bench, pred_dir = scannet
-    shards = [evaluate(pred_dir, split="val", data_root=bench.root, shard=(i, 3))[0] for i in range(3)]
+    shards = [evaluate(pred_dir, dataset=bench.name, split="val", data_root=bench.root, shard=(i,
+                       3))[0] for i in range(3)]
     with pytest.raises(ResultError, match="shards 2/3 missing"):
         merge_results(shards[:2])
     with pytest.raises(ResultError, match="given twice"):
         merge_results([shards[0], shards[0], shards[1], shards[2]])
-    other = evaluate(pred_dir, split="val", data_root=bench.root, protocols=bench.protocol_paths[1],
+    other = evaluate(pred_dir, dataset=bench.name, split="val", data_root=bench.root, protocols=bench.protocol_paths[1],
                      shard=(2, 3))[0]
     with pytest.raises(ResultError, match="protocol"):
         merge_results([shards[0], shards[1], other])
-    full = evaluate(pred_dir, split="val", data_root=bench.root)[0]
+    full = evaluate(pred_dir, dataset=bench.name, split="val", data_root=bench.root)[0]
     with pytest.raises(ResultError, match="not a shard result"):
         merge_results([full])
     tampered = json.loads(dumps_result(shards[1]))
@@ -170,15 +172,15 @@ def test_incomplete_root_needs_partial(tmp_path: Path) -> None:
 def test_missing_root_and_unknown_split(nyu: tuple[MockBenchmark, Path], tmp_path: Path) -> None:
     bench, pred_dir = nyu
     with pytest.raises(DataError, match="ground-truth root not found"):
-        evaluate(pred_dir, split="test", data_root=tmp_path / "nowhere")
+        evaluate(pred_dir, dataset=bench.name, split="test", data_root=tmp_path / "nowhere")
     with pytest.raises(DataError, match="no ground-truth root for dataset 'mock-nyuv2'"):
-        evaluate(pred_dir, split="test")
+        evaluate(pred_dir, dataset=bench.name, split="test")
     with pytest.raises(UsageError, match="unknown split 'train2'"):
-        evaluate(pred_dir, split="train2", data_root=bench.root)
+        evaluate(pred_dir, dataset=bench.name, split="train2", data_root=bench.root)
     with pytest.raises(UsageError, match="unknown dataset 'nyuv3'"):
         evaluate(pred_dir, split="test", dataset="nyuv3", data_root=bench.root)
     with pytest.raises(UsageError, match="shard"):
-        evaluate(pred_dir, split="test", data_root=bench.root, shard=(3, 3))
+        evaluate(pred_dir, dataset=bench.name, split="test", data_root=bench.root, shard=(3, 3))
 
 
 def test_all_problems_are_collected_in_one_error(nyu: tuple[MockBenchmark, Path]) -> None:
@@ -189,7 +191,7 @@ def test_all_problems_are_collected_in_one_error(nyu: tuple[MockBenchmark, Path]
     np.save(pred_dir / f"{ids[2]}.npy", np.full((60, 36, 60), 255, np.uint8))
     np.save(pred_dir / "NYU9999_0000.npy", np.zeros((60, 36, 60), np.uint8))
     with pytest.raises(SubmissionError) as info:
-        evaluate(pred_dir, split="test", data_root=bench.root)
+        evaluate(pred_dir, dataset=bench.name, split="test", data_root=bench.root)
     text = "\n".join(info.value.problems)
     assert f"missing frame {ids[0]}" in text
     assert "with axes 1 and 2 swapped" in text
@@ -202,9 +204,66 @@ def test_manifest_conflicts(nyu: tuple[MockBenchmark, Path]) -> None:
     bench, pred_dir = nyu
     (pred_dir / "submission.json").write_text(json.dumps({"dataset": bench.name, "split": "train"}))
     with pytest.raises(UsageError, match="submission.json says split 'train'"):
-        evaluate(pred_dir, split="test", data_root=bench.root)
-    with pytest.raises(UsageError, match="says dataset 'mock-nyuv2' but 'nyuv2'"):
+        evaluate(pred_dir, dataset=bench.name, split="test", data_root=bench.root)
+    with pytest.raises(UsageError, match="declares dataset 'mock-nyuv2' but this evaluation uses 'nyuv2'"):
         evaluate(pred_dir, split="test", dataset="nyuv2", data_root=bench.root)
+
+
+def test_the_manifest_never_chooses_the_dataset(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """F12: a manifest's "dataset" used to pick the dataset when --dataset was not given; now the dataset is
+    given or guessed from the frames, and the manifest's is only checked against it."""
+    import occbench.datasets as ds
+    from occbench.registry import Registry
+
+    bench = make_mock_benchmark(tmp_path / "gt", "occscannet", n_frames=3)
+    registry: Registry[ds.DatasetInfo] = Registry("dataset")
+    registry.register(bench.name, bench.info())
+    registry.register("other", ds.DatasetInfo("other", bench.info().reader, bench.protocol_paths[0],
+                                              bench.protocol_paths, "OCCBENCH_TEST_OTHER_ROOT"))
+    monkeypatch.setattr(ds, "DATASETS", registry)
+    monkeypatch.delenv("OCCBENCH_MOCK_OCCSCANNET_ROOT", raising=False)
+    monkeypatch.delenv("OCCBENCH_TEST_OTHER_ROOT", raising=False)
+    pred_dir = write_submission(tmp_path / "pred", mock_predictions(bench), {"dataset": "other"})
+    # ambiguous frames: the manifest does not settle it, the error says what it declares
+    with pytest.raises(UsageError, match=r"cannot tell the dataset .*; pass --dataset \(submission.json declares "
+                                         r"'other'\)"):
+        evaluate(pred_dir, split="val", data_root=bench.root)
+    # a guess (one root variable set) that the manifest contradicts is refused, naming both
+    monkeypatch.setenv("OCCBENCH_MOCK_OCCSCANNET_ROOT", str(bench.root))
+    with pytest.raises(UsageError) as info:
+        evaluate(pred_dir, split="val", data_root=bench.root)
+    [line] = info.value.problems
+    assert line == (f"{pred_dir / 'submission.json'}: declares dataset 'other' but this evaluation uses "
+                    f"'{bench.name}' (guessed from the frame ids); pass --dataset other to score against the "
+                    "dataset it declares")
+    # the operator's --dataset, when it is the declared one, is used
+    assert infer_dataset(open_submission(pred_dir), "other") == "other"
+
+
+def test_the_manifest_never_chooses_the_protocol(scannet: tuple[MockBenchmark, Path]) -> None:
+    """F12: a manifest's "protocol" used to pick the protocol when --protocol was not given; now it is
+    checked against the protocols used (the dataset's default unless the operator names others)."""
+    bench, pred_dir = scannet
+    default, other = (load_protocol(p, allow_path=True).name for p in bench.protocol_paths[:2])
+    (pred_dir / "submission.json").write_text(json.dumps({"dataset": bench.name, "protocol": other}))
+    with pytest.raises(UsageError) as info:
+        evaluate(pred_dir, dataset=bench.name, split="val", data_root=bench.root)
+    [line] = info.value.problems
+    assert line == (f"{pred_dir / 'submission.json'}: declares protocol '{other}' but this evaluation uses "
+                    f"'{default}' (the default of dataset {bench.name}); pass --protocol {other} to score under "
+                    "the protocol it declares")
+    with pytest.raises(UsageError, match=f"declares protocol '{other}' .* uses '{default}' \\(--protocol\\)"):
+        validate(pred_dir, dataset=bench.name, protocols=bench.protocol_paths[0])
+    # the operator names it: scored under it; under several protocols including it: fine as well
+    [result] = evaluate(pred_dir, dataset=bench.name, split="val", data_root=bench.root,
+                        protocols=bench.protocol_paths[1])
+    assert result["protocol"]["name"] == other
+    results = evaluate(pred_dir, dataset=bench.name, split="val", data_root=bench.root, protocols="all")
+    assert [r["protocol"]["name"] for r in results][:2] == [default, other]
+    # "all" declared: every protocol of the dataset must be scored
+    (pred_dir / "submission.json").write_text(json.dumps({"protocol": "all"}))
+    with pytest.raises(UsageError, match="declares protocol 'all' but this evaluation uses"):
+        evaluate(pred_dir, dataset=bench.name, split="val", data_root=bench.root)
 
 
 def test_dataset_inference(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
@@ -232,18 +291,20 @@ def test_dataset_inference(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> N
 
 def test_validate(scannet: tuple[MockBenchmark, Path]) -> None:
     bench, pred_dir = scannet
-    summary = validate(pred_dir)
+    summary = validate(pred_dir, dataset=bench.name)
     assert summary["n_frames"] == 7 and summary["coverage"].startswith("not checked")
-    assert validate(pred_dir, split="val", data_root=bench.root)["coverage"] == "7 of 7 frames of split val"
+    assert validate(pred_dir, dataset=bench.name, split="val",
+                    data_root=bench.root)["coverage"] == "7 of 7 frames of split val"
     np.save(pred_dir / "scene0000_00/00000.npy", np.zeros((60, 60, 36), np.float32))
     with pytest.raises(SubmissionError, match="float32 dtype"):
-        validate(pred_dir)
+        validate(pred_dir, dataset=bench.name)
 
 
 def test_progress_is_reported(scannet: tuple[MockBenchmark, Path]) -> None:
     bench, pred_dir = scannet
     calls: list[tuple[int, int]] = []
-    evaluate(pred_dir, split="val", data_root=bench.root, progress=lambda d, t: calls.append((d, t)))
+    evaluate(pred_dir, dataset=bench.name, split="val", data_root=bench.root, progress=lambda d, t: calls.append((d,
+             t)))
     assert calls == [(i, 7) for i in range(1, 8)]
 
 
@@ -284,7 +345,7 @@ def test_hdf5_and_official_pickle_submissions_score_like_npy(scannet: tuple[Mock
 def test_breakdowns_hook_is_called_when_available(nyu: tuple[MockBenchmark, Path]) -> None:
     pytest.importorskip("occbench.breakdowns")
     bench, pred_dir = nyu
-    [result] = evaluate(pred_dir, split="test", data_root=bench.root, breakdowns=True)
+    [result] = evaluate(pred_dir, dataset=bench.name, split="test", data_root=bench.root, breakdowns=True)
     assert isinstance(result["breakdowns"], dict) and result["breakdowns"]
-    [plain] = evaluate(pred_dir, split="test", data_root=bench.root)
+    [plain] = evaluate(pred_dir, dataset=bench.name, split="test", data_root=bench.root)
     assert "breakdowns" not in plain and plain["confusion_matrix"] == result["confusion_matrix"]

@@ -63,7 +63,8 @@ def assert_clean_error(result: Result, expected: str) -> None:
 def test_eval_prints_the_iso_style_table_and_writes_json(nyu: tuple[MockBenchmark, Path], tmp_path: Path) -> None:
     bench, pred_dir = nyu
     out = tmp_path / "results.json"
-    result = run("eval", "--pred", pred_dir, "--split", "val", "--data-root", bench.root, "--out", out)
+    result = run("eval", "--pred", pred_dir, "--dataset", bench.name, "--split", "val", "--data-root", bench.root,
+                 "--out", out)
     assert result.exit_code == 0, result.output
     header, table = result.stdout.split("\n", 1)
     assert "protocol mock-nyuv2" in header and "split test" in header and "4/4 frames" in header
@@ -79,7 +80,7 @@ def test_eval_prints_the_iso_style_table_and_writes_json(nyu: tuple[MockBenchmar
 
 def test_formats(nyu: tuple[MockBenchmark, Path]) -> None:
     bench, pred_dir = nyu
-    base = ("eval", "--pred", pred_dir, "--split", "test", "--data-root", bench.root)
+    base = ("eval", "--pred", pred_dir, "--dataset", bench.name, "--split", "test", "--data-root", bench.root)
     as_json = json.loads(run(*base, "--format", "json").stdout)
     assert as_json["protocol"]["name"] == "mock-nyuv2"
     csv_lines = run(*base, "--format", "csv").stdout.splitlines()
@@ -91,8 +92,8 @@ def test_formats(nyu: tuple[MockBenchmark, Path]) -> None:
 def test_protocol_all_writes_one_file_per_protocol(scannet: tuple[MockBenchmark, Path], tmp_path: Path) -> None:
     bench, pred_dir = scannet
     out = tmp_path / "r.json"
-    result = run("eval", "--pred", pred_dir, "--split", "val", "--data-root", bench.root, "--protocol", "all",
-                 "--out", out)
+    result = run("eval", "--pred", pred_dir, "--dataset", bench.name, "--split", "val", "--data-root", bench.root,
+                 "--protocol", "all", "--out", out)
     assert result.exit_code == 0, result.output
     names = sorted(p.name for p in tmp_path.glob("r.*.json"))
     assert names == ["r.mock-occscannet-embodiedocc.json", "r.mock-occscannet.json"]
@@ -106,15 +107,15 @@ def test_shard_and_merge(scannet: tuple[MockBenchmark, Path], tmp_path: Path) ->
     paths = []
     for i in range(3):
         path = tmp_path / f"s{i}.json"
-        r = run("eval", "--pred", pred_dir, "--split", "val", "--data-root", bench.root, "--shard", f"{i}/3",
-                "--out", path, "--workers", "2")
+        r = run("eval", "--pred", pred_dir, "--dataset", bench.name, "--split", "val", "--data-root", bench.root,
+                "--shard", f"{i}/3", "--out", path, "--workers", "2")
         assert r.exit_code == 0, r.output
         paths.append(path)
     merged = tmp_path / "merged.json"
     r = run("merge", *paths, "--out", merged)
     assert r.exit_code == 0, r.output
     full = tmp_path / "full.json"
-    run("eval", "--pred", pred_dir, "--split", "val", "--data-root", bench.root, "--out", full)
+    run("eval", "--pred", pred_dir, "--dataset", bench.name, "--split", "val", "--data-root", bench.root, "--out", full)
     a, b = load_result(merged), load_result(full)
     b.pop("axis_check", None)
     assert a == b
@@ -123,14 +124,60 @@ def test_shard_and_merge(scannet: tuple[MockBenchmark, Path], tmp_path: Path) ->
     assert not (tmp_path / "bad.json").exists()
 
 
+def test_a_manifest_protocol_is_checked_never_chosen(scannet: tuple[MockBenchmark, Path], tmp_path: Path) -> None:
+    """F12: without --protocol, a submission.json naming another protocol used to make `eval` score under it
+    (a submission choosing its own scoring rules); now it is a one-line error naming the file, what it
+    declares and what the evaluation uses, and nothing is written."""
+    bench, pred_dir = scannet
+    (pred_dir / "submission.json").write_text(json.dumps({"dataset": bench.name,
+                                                          "protocol": "mock-occscannet-embodiedocc"}))
+    out = tmp_path / "r.json"
+    base = ("eval", "--pred", pred_dir, "--dataset", bench.name, "--split", "val", "--data-root", bench.root)
+    for command in (base + ("--out", out), ("validate", "--pred", pred_dir, "--dataset", bench.name)):
+        r = run(*command)
+        assert_clean_error(r, f"error: {pred_dir / 'submission.json'}: declares protocol "
+                              "'mock-occscannet-embodiedocc' but this evaluation uses 'mock-occscannet' (the default "
+                              "of dataset mock-occscannet); pass --protocol mock-occscannet-embodiedocc to score "
+                              "under the protocol it declares")
+        assert len(r.stderr.splitlines()) == 1
+    assert not out.exists()
+    # the operator names another protocol than the declared one: refused as well, saying --protocol
+    r = run(*base, "--protocol", bench.protocol_paths[0])
+    assert_clean_error(r, "but this evaluation uses 'mock-occscannet' (--protocol)")
+    # the operator names the declared one: scored under it
+    r = run(*base, "--protocol", bench.protocol_paths[1], "--out", out)
+    assert r.exit_code == 0, r.output
+    assert load_result(out)["protocol"]["name"] == "mock-occscannet-embodiedocc"
+
+
+def test_a_manifest_dataset_is_checked_never_chosen(nyu: tuple[MockBenchmark, Path], tmp_path: Path,
+                                                    monkeypatch: pytest.MonkeyPatch) -> None:
+    """F12: a submission.json "dataset" no longer stands in for --dataset: the dataset is guessed from the
+    frames (here the only NYUv2-grid dataset with a root variable set) and the declared one must match it."""
+    bench, pred_dir = nyu
+    monkeypatch.setenv(bench.info().root_env, str(bench.root))
+    for env in ("OCCBENCH_NYUV2_ROOT", "OCCBENCH_SYNTH_NYUV2_ROOT"):
+        monkeypatch.delenv(env, raising=False)
+    (pred_dir / "submission.json").write_text(json.dumps({"dataset": "nyuv2"}))
+    out = tmp_path / "r.json"
+    r = run("eval", "--pred", pred_dir, "--split", "test", "--out", out)
+    assert r.exit_code == 2 and "Traceback" not in r.output
+    assert r.stderr.strip() == (f"error: {pred_dir / 'submission.json'}: declares dataset 'nyuv2' but this "
+                                f"evaluation uses '{bench.name}' (guessed from the frame ids); pass --dataset nyuv2 "
+                                "to score against the dataset it declares")
+    assert not out.exists()
+    (pred_dir / "submission.json").write_text(json.dumps({"dataset": bench.name}))
+    assert run("eval", "--pred", pred_dir, "--split", "test", "--out", out).exit_code == 0
+
+
 def test_validate_ok_and_bad(nyu: tuple[MockBenchmark, Path]) -> None:
     bench, pred_dir = nyu
-    r = run("validate", "--pred", pred_dir)
+    r = run("validate", "--pred", pred_dir, "--dataset", bench.name)
     assert r.exit_code == 0 and r.stdout.startswith("ok: ")
-    r = run("validate", "--pred", pred_dir, "--split", "test", "--data-root", bench.root)
+    r = run("validate", "--pred", pred_dir, "--dataset", bench.name, "--split", "test", "--data-root", bench.root)
     assert r.exit_code == 0 and "4 of 4 frames" in r.stdout
     np.save(pred_dir / "NYU0001_0000.npy", np.zeros((60, 60, 36), np.uint8))
-    assert_clean_error(run("validate", "--pred", pred_dir), "with axes 1 and 2 swapped")
+    assert_clean_error(run("validate", "--pred", pred_dir, "--dataset", bench.name), "with axes 1 and 2 swapped")
 
 
 def test_list() -> None:
@@ -224,7 +271,8 @@ def test_bad_input_is_one_line_exit_2_and_no_output_file(nyu: tuple[MockBenchmar
     corrupt, expected = BAD_INPUTS[case]
     corrupt(pred_dir)
     out = tmp_path / "results.json"
-    args: list[str | Path] = [command, "--pred", pred_dir, "--split", "test", "--data-root", bench.root]
+    args: list[str | Path] = [command, "--pred", pred_dir, "--dataset", bench.name, "--split", "test", "--data-root",
+                              bench.root]
     if command == "eval":
         args += ["--out", out]
     assert_clean_error(run(*args), expected)
@@ -249,7 +297,7 @@ def test_several_problems_are_all_listed(nyu: tuple[MockBenchmark, Path]) -> Non
     bench, pred_dir = nyu
     for case in ("missing frame", "axes swapped", "unknown extra frame"):
         BAD_INPUTS[case][0](pred_dir)
-    r = run("eval", "--pred", pred_dir, "--split", "test", "--data-root", bench.root)
+    r = run("eval", "--pred", pred_dir, "--dataset", bench.name, "--split", "test", "--data-root", bench.root)
     assert_clean_error(r, "missing frame")
     assert len(r.stderr.strip().splitlines()) == 3
 
@@ -264,22 +312,26 @@ def test_several_problems_are_all_listed(nyu: tuple[MockBenchmark, Path]) -> Non
 ])
 def test_usage_errors(nyu: tuple[MockBenchmark, Path], extra: list[str], expected: str) -> None:
     bench, pred_dir = nyu
-    assert_clean_error(run("eval", "--pred", pred_dir, "--data-root", bench.root, *extra), expected)
+    assert_clean_error(run("eval", "--pred", pred_dir, "--dataset", bench.name, "--data-root", bench.root, *extra),
+                           expected)
 
 
 def test_missing_or_incomplete_ground_truth(nyu: tuple[MockBenchmark, Path], tmp_path: Path,
                                             monkeypatch: pytest.MonkeyPatch) -> None:
     bench, pred_dir = nyu
     monkeypatch.delenv("OCCBENCH_MOCK_NYUV2_ROOT", raising=False)
-    assert_clean_error(run("eval", "--pred", pred_dir, "--split", "test"),
+    assert_clean_error(run("eval", "--pred", pred_dir, "--dataset", bench.name, "--split", "test"),
                        "no ground-truth root for dataset 'mock-nyuv2': pass --data-root or set "
                        "OCCBENCH_MOCK_NYUV2_ROOT")
-    assert_clean_error(run("eval", "--pred", pred_dir, "--split", "test", "--data-root", tmp_path / "nowhere"),
+    assert_clean_error(run("eval", "--pred", pred_dir, "--dataset", bench.name, "--split", "test", "--data-root",
+                           tmp_path / "nowhere"),
                        "ground-truth root not found")
     monkeypatch.setenv("OCCBENCH_MOCK_NYUV2_ROOT", str(bench.root))
-    assert run("eval", "--pred", pred_dir, "--split", "test").exit_code == 0  # root from the environment
+    assert run("eval", "--pred", pred_dir, "--dataset", bench.name, "--split",
+               "test").exit_code == 0  # root from the environment
     (bench.root / "test.txt").unlink()
-    assert_clean_error(run("eval", "--pred", pred_dir, "--split", "test"), "split list not found")
+    assert_clean_error(run("eval", "--pred", pred_dir, "--dataset", bench.name, "--split", "test"),
+                           "split list not found")
 
 
 def test_incomplete_root_and_partial(tmp_path: Path) -> None:
@@ -287,7 +339,8 @@ def test_incomplete_root_and_partial(tmp_path: Path) -> None:
     with mock_dataset_registered(bench):
         pred_dir = write_submission(tmp_path / "pred", mock_predictions(bench), {"dataset": bench.name})
         out = tmp_path / "r.json"
-        args = ["eval", "--pred", pred_dir, "--split", "test", "--data-root", bench.root, "--out", out]
+        args = ["eval", "--pred", pred_dir, "--dataset", bench.name, "--split", "test", "--data-root", bench.root,
+                "--out", out]
         assert_clean_error(run(*args), "holds 3 of the 5 test frames")
         assert not out.exists()
         r = run(*args, "--partial")
@@ -327,7 +380,7 @@ def test_synthetic_dataset_without_root_uses_the_generated_default(tmp_path: Pat
 
         DATASETS.register(bench.name, info, replace=True)
         pred_dir = write_submission(tmp_path / "pred", mock_predictions(bench), {"dataset": bench.name})
-        r = run("eval", "--pred", pred_dir, "--split", "val")
+        r = run("eval", "--pred", pred_dir, "--dataset", bench.name, "--split", "val")
     assert r.exit_code == 0, r.output
     assert calls and set(calls) == {bench.name}  # asked once without generating (output check), once to use it
 

@@ -149,7 +149,8 @@ def _h5_submission(bench: MockBenchmark, path: Path, manifest: object, **write_o
 
 
 def _eval(bench: MockBenchmark, pred: Path, out: Path) -> object:
-    return CliRunner().invoke(cli, ["eval", "--pred", str(pred), "--split", "test", "--data-root",
+    return CliRunner().invoke(cli, ["eval", "--pred", str(pred), "--dataset", bench.name, "--split", "test",
+                                    "--data-root",
                                     str(bench.root), "--out", str(out)])
 
 

@@ -77,7 +77,8 @@ def assert_refused(result: Result, expected: str, *, lines: int | None = None, s
 
 
 def eval_args(bench: MockBenchmark, pred: Path, out: Path, *extra: str | Path) -> list[str | Path]:
-    return ["eval", "--pred", pred, "--split", "test", "--data-root", bench.root, "--out", out, *extra]
+    return ["eval", "--pred", pred, "--dataset", bench.name, "--split", "test", "--data-root", bench.root, "--out", out,
+            *extra]
 
 
 def npy_bytes(arr: np.ndarray) -> bytes:

@@ -25,7 +25,8 @@ SCRIPT = textwrap.dedent(
     register_mock_dataset(bench)
     write_submission(tmp / "pred", mock_predictions(bench), {"dataset": bench.name})
     result = CliRunner().invoke(occbench.cli.cli, ["eval", "--pred", str(tmp / "pred"), "--split", "val",
-                                                   "--data-root", str(bench.root), "--protocol", "all",
+                                                   "--dataset", bench.name, "--data-root", str(bench.root),
+                                                   "--protocol", "all",
                                                    "--out", str(tmp / "r.json"), "--ci", "--n-resamples", "50"])
     assert result.exit_code == 0, result.output
     assert "mIoU" in result.stdout

@@ -79,8 +79,9 @@ def test_same_semantics_same_frames_different_protocol_or_dataset_differ() -> No
 
 def test_results_are_v2_deterministic_and_carry_the_gt_digest(nyu: tuple[MockBenchmark, Path]) -> None:
     bench, pred_dir = nyu
-    [cold] = evaluate(pred_dir, split="test", data_root=bench.root)
-    [warm] = evaluate(pred_dir, split="test", data_root=bench.root, workers=2)  # served by the cache
+    [cold] = evaluate(pred_dir, dataset=bench.name, split="test", data_root=bench.root)
+    [warm] = evaluate(pred_dir, dataset=bench.name, split="test", data_root=bench.root,
+                      workers=2)  # served by the cache
     assert dumps_result(cold) == dumps_result(warm)
     assert cold["schema_version"] == 2 and verify_result(cold) == []
     assert cold["gt_digest"] == _reference_gt_digest(bench, bench.frame_ids["test"])
@@ -90,7 +91,7 @@ def test_results_are_v2_deterministic_and_carry_the_gt_digest(nyu: tuple[MockBen
 
 def test_verify_checks_the_fingerprint_rule_of_each_version(nyu: tuple[MockBenchmark, Path]) -> None:
     bench, pred_dir = nyu
-    [result] = evaluate(pred_dir, split="test", data_root=bench.root)
+    [result] = evaluate(pred_dir, dataset=bench.name, split="test", data_root=bench.root)
     sem, frames = result["protocol"]["semantics_hash"], result["protocol"]["frames_hash"]
     as_v1 = dict(result, protocol={**result["protocol"], "fingerprint": fingerprint_v1(sem, frames)})
     assert any("fingerprint" in p for p in verify_result(as_v1))  # a v2 result must use the v2 rule
@@ -109,7 +110,7 @@ def test_verify_checks_the_fingerprint_rule_of_each_version(nyu: tuple[MockBench
 def test_compare_refuses_results_scored_against_other_ground_truth(nyu: tuple[MockBenchmark, Path],
                                                                    tmp_path: Path) -> None:
     bench, pred_dir = nyu
-    base = ("eval", "--pred", pred_dir, "--split", "test", "--data-root", bench.root, "--out")
+    base = ("eval", "--pred", pred_dir, "--dataset", bench.name, "--split", "test", "--data-root", bench.root, "--out")
     assert run(*base, tmp_path / "a.json").exit_code == 0
     _edit_one_voxel(bench, bench.frame_ids["test"][2])
     assert run(*base, tmp_path / "b.json").exit_code == 0
@@ -127,10 +128,10 @@ def test_merge_checks_the_shards_against_the_ground_truth(nyu: tuple[MockBenchma
     bench, pred_dir = nyu
     shards = []
     for i in range(2):
-        [res] = evaluate(pred_dir, split="test", data_root=bench.root, shard=(i, 2))
+        [res] = evaluate(pred_dir, dataset=bench.name, split="test", data_root=bench.root, shard=(i, 2))
         write_result(res, tmp_path / f"s{i}.json")
         shards.append(tmp_path / f"s{i}.json")
-    [full] = evaluate(pred_dir, split="test", data_root=bench.root)
+    [full] = evaluate(pred_dir, dataset=bench.name, split="test", data_root=bench.root)
     merged = merge_results([load_result(p) for p in shards])
     assert dumps_result(merged) == dumps_result({k: v for k, v in full.items() if k != "axis_check"})
     # one voxel of a frame of shard 0 changes after shard 0 was scored
@@ -185,7 +186,7 @@ def test_leaderboard_recomputes_the_digest_when_the_data_is_here(nyu: tuple[Mock
     from occbench.leaderboard import ground_truth_problems as board_problems
 
     bench, pred_dir = nyu
-    [result] = evaluate(pred_dir, split="test", data_root=bench.root)
+    [result] = evaluate(pred_dir, dataset=bench.name, split="test", data_root=bench.root)
     entry = (SimpleNamespace(result_path=Path("subs/x/results.json")), result)
     assert board_problems([entry], {bench.name: bench.root}) == []
     _edit_one_voxel(bench, bench.frame_ids["test"][1])

@@ -384,6 +384,26 @@ def test_submit_rerenders_the_site_when_asked(board: tuple[Path, Path], tmp_path
     assert check.exit_code == 0, check.output
 
 
+def test_submit_pred_refuses_a_protocol_only_the_manifest_names(board: tuple[Path, Path], tmp_path: Path) -> None:
+    """F12: `submit --pred` scores as `eval` does, so a submission.json naming a protocol does not choose it:
+    a one-line error, and no entry is written."""
+    from occbench.mocks import make_mock_benchmark, mock_dataset_registered, mock_predictions
+    from occbench.submission import write_submission
+
+    bench = make_mock_benchmark(tmp_path / "gt", "occscannet", n_frames=3)
+    with mock_dataset_registered(bench):
+        pred = write_submission(tmp_path / "pred", mock_predictions(bench),
+                                {"dataset": bench.name, "protocol": "mock-occscannet-embodiedocc"})
+        res = _submit(board, "--pred", str(pred), "--dataset", bench.name, "--split", "val", "--data-root",
+                      str(bench.root), *FIELDS, "--slug", "mock-entry")
+    assert res.exit_code == 2, res.output
+    assert res.stderr.strip() == (f"error: {pred / 'submission.json'}: declares protocol "
+                                  "'mock-occscannet-embodiedocc' but this evaluation uses 'mock-occscannet' (the "
+                                  "default of dataset mock-occscannet); pass --protocol mock-occscannet-embodiedocc "
+                                  "to score under the protocol it declares")
+    assert not (board[0] / "mock-entry").exists()
+
+
 @pytest.mark.slow
 def test_submit_scores_predictions_like_eval(board: tuple[Path, Path], tmp_path: Path) -> None:
     """--pred on the embedded default data: the entry's result is byte for byte what `occbench eval` writes."""

@@ -10,7 +10,9 @@ is checked before any work starts (:func:`occbench.io_utils.check_output_paths`)
 and never one of the inputs (the submission and anything in it, anything in the data root, a protocol file;
 for ``merge`` the shard results), also through symlinks and hard links.
 
-When the dataset was guessed from the frame ids, the first line on stderr says which one and why.
+When the dataset was guessed from the frame ids, the first line on stderr says which one and why. The dataset
+and protocol are the options' (or the guess / the dataset's default protocol), never the submission's:
+what its ``submission.json`` declares is checked against them (:mod:`occbench.evaluate`).
 """
 
 from __future__ import annotations
@@ -219,10 +221,12 @@ def register(cli: click.Group, data: click.Group) -> None:
     @click.option("--pred", "pred", required=True, type=click.Path(path_type=Path),
                   help="Submission: directory of per-frame .npy/.npz/.pkl files, or one .h5 file.")
     @click.option("--split", required=True, help="Split to score (val, test, train; aliases allowed).")
-    @click.option("--dataset", default=None, help="Dataset name (default: from submission.json or the frames).")
+    @click.option("--dataset", default=None,
+                  help="Dataset name (default: guessed from the frame ids; submission.json's must match).")
     @click.option("--data-root", default=None, help="Ground-truth root (default: the dataset's env variable).")
     @click.option("--protocol", "protocol", default=None,
-                  help="Protocol name, 'all' (every protocol of the dataset, one pass), or a comma list.")
+                  help="Protocol name, 'all' (every protocol of the dataset, one pass), or a comma list (default: "
+                       "the dataset's; submission.json's must be among them).")
     @click.option("--partial", is_flag=True, help="Score a root with fewer frames than expected (incomplete).")
     @click.option("--out", default=None, type=click.Path(path_type=Path),
                   help="Write the result JSON here (several protocols: <stem>.<protocol>.json).")
@@ -247,7 +251,7 @@ def register(cli: click.Group, data: click.Group) -> None:
         shard_spec = parse_shard(shard)
         sub = open_submission(pred)
         choice = guess_dataset(sub, dataset)
-        names = [p.name for p in resolve_protocols(choice.name, protocol, sub.manifest)]
+        names = [p.name for p in resolve_protocols(choice.name, protocol, sub)]
         # outputs first: a bad --out must fail before any data is generated or anything is scored
         paths = check_eval_outputs(out, names, sub, resolve_root(choice.name, data_root, generate=False),
                                    protocol)
@@ -283,7 +287,8 @@ def register(cli: click.Group, data: click.Group) -> None:
 
     @cli.command("validate")
     @click.option("--pred", "pred", required=True, type=click.Path(path_type=Path))
-    @click.option("--dataset", default=None, help="Dataset name (default: from submission.json or the frames).")
+    @click.option("--dataset", default=None,
+                  help="Dataset name (default: guessed from the frame ids; submission.json's must match).")
     @click.option("--split", default=None, help="Also check the frames against this split's list.")
     @click.option("--data-root", default=None, help="Ground-truth root (needed with --split).")
     @click.option("--protocol", "protocol", default=None, help="Protocol name, 'all' or a comma list.")
