@@ -33,7 +33,8 @@ fields are refused, so a typo cannot silently drop information (as MTEB's ``extr
 
 ``reported.json`` holds the values exactly as printed, as decimal *strings* in % (so that ``27.0`` and
 ``27.00`` stay distinguishable; the number of decimals sets the rounding tolerance of the consistency
-check): ``{"iou": "47.11", "miou": "31.25", "per_class_iou": {"ceiling": "14.21", ...}}``;
+check), each a percentage in [0, 100] (at most 3 integer digits and 6 decimals, no sign or exponent):
+``{"iou": "47.11", "miou": "31.25", "per_class_iou": {"ceiling": "14.21", ...}}``;
 ``per_class_iou``, ``precision`` and ``recall`` are optional. ``per_class_printed_decimals`` (optional int)
 states that the original source printed fewer per-class decimals than the transcription shows (a table printing
 ``40.9`` copied as ``40.90``); the consistency check then allows that coarser rounding.
@@ -46,7 +47,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from occbench.errors import SubmissionError
+from occbench.errors import SubmissionError, printable
 from occbench.labels import CLASS_NAMES
 
 META_FILE = "meta.json"
@@ -55,7 +56,9 @@ REPORTED_FILE = "reported.json"
 #: the semantic classes, in the paper's column order (mIoU is their mean)
 SEMANTIC_CLASSES: tuple[str, ...] = CLASS_NAMES[1:]
 
-_DECIMAL = re.compile(r"^-?\d+(\.\d+)?$")
+#: a percentage as a paper prints it: at most 3 integer digits and 6 decimals, no sign, no exponent (so always
+#: finite); its value must also lie in [0, 100] (:func:`_value`)
+_PERCENT = re.compile(r"^\d{1,3}(\.\d{1,6})?$")
 
 #: field -> (accepted types, required)
 _META_FIELDS: dict[str, tuple[tuple[type, ...], bool]] = {
@@ -231,8 +234,12 @@ def load_meta(folder: str | Path) -> SubmissionMeta:
 
 
 def _value(raw: Any, where: str, problems: list[str]) -> ReportedValue | None:
-    if not isinstance(raw, str) or not _DECIMAL.match(raw):
-        problems.append(f"{where} must be a decimal number written as a string (as printed), got {raw!r}")
+    """A reported percentage, or None with the problem appended: a decimal string (as printed) in [0, 100]."""
+    if not isinstance(raw, str) or not _PERCENT.match(raw) or float(raw) > 100.0:
+        shown = printable(repr(raw))
+        shown = shown if len(shown) <= 40 else shown[:40] + "..."
+        problems.append(f"{where} must be a percentage in [0, 100] written as a decimal string as printed "
+                        f"(e.g. \"31.25\"), got {shown}")
         return None
     return ReportedValue(raw)
 

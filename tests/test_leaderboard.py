@@ -106,10 +106,37 @@ def test_meta_value_rules(tmp_path: Path) -> None:
 
 
 def test_reported_values_must_be_strings_as_printed(tmp_path: Path) -> None:
-    with pytest.raises(SubmissionError, match="written as a string"):
+    with pytest.raises(SubmissionError, match="written as a decimal string as printed"):
         parse_reported({"miou": 29.03}, tmp_path / "reported.json")
     with pytest.raises(SubmissionError, match="exactly the 11 classes"):
         parse_reported({"miou": "29.03", "per_class_iou": {"wall": "1.00"}}, tmp_path / "reported.json")
+
+
+@pytest.mark.parametrize("bad", ["-5.00", "1000000.00", "100.01", "1e2", "NaN", "inf", "+3.1", "31.", ".5",
+                                 " 31.25", "31.1234567", "9" * 4000])
+def test_reported_values_must_be_percentages(tmp_path: Path, bad: str) -> None:
+    """F11: a reported.json claiming an impossible number (negative, over 100, not finite, not a plain decimal)
+    was accepted and ranked; now it is one line naming the file and the field, with long values cut."""
+    with pytest.raises(SubmissionError) as err:
+        parse_reported({"iou": "40.00", "miou": bad}, tmp_path / "reported.json")
+    [line] = err.value.problems
+    assert line.startswith(f"{tmp_path / 'reported.json'}: miou must be a percentage in [0, 100]")
+    assert len(line) < len(str(tmp_path)) + 160
+    for good in ("0", "100", "100.00", "0.5", "47.673"):
+        assert parse_reported({"miou": good}, tmp_path / "reported.json").miou.text == good
+
+
+def test_an_impossible_reported_row_is_refused_by_render(tmp_path: Path) -> None:
+    subs = tmp_path / "submissions"
+    _write_entry(subs, "bogus", _meta(source="reported", reported_in="nowhere, Table 1", protocol="occscannet"),
+                 reported={"iou": "-5.00", "miou": "1000000.00"})
+    res = CliRunner().invoke(cli, ["leaderboard", "render", "--submissions", str(subs), "--out",
+                                   str(tmp_path / "LB.md")])
+    assert res.exit_code == 2 and "Traceback" not in res.output
+    lines = res.stderr.strip().splitlines()
+    assert [line.split(": ", 2)[2][:40] for line in lines] == ["iou must be a percentage in [0, 100] wri",
+                                                             "miou must be a percentage in [0, 100] wr"]
+    assert not (tmp_path / "LB.md").exists()
 
 
 # ----------------------------------------------------------------------------------------- consistency

@@ -223,7 +223,7 @@ def test_prepare_reported_refusals() -> None:
     assert "missing --table" in text
     assert "names the paper" in text
     assert "scores dataset 'occscannet', not 'nyuv2'" in text
-    assert "miou must be a decimal number written as a string" in text
+    assert "miou must be a percentage in [0, 100] written as a decimal string" in text
     with pytest.raises(SubmissionError, match="'nyu-v9' is not a registered protocol"):
         prepare_reported({"miou": "1.0"}, {**REPORTED, "protocol": "nyu-v9"})
     with pytest.raises(SubmissionError, match="not a registered dataset"):
