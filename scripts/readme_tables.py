@@ -3,7 +3,8 @@
     python scripts/readme_tables.py [--submissions submissions] [--readme README.md] [--check]
 
 Replaces the text between ``<!-- reproduced-tables:begin -->`` and ``<!-- reproduced-tables:end -->`` with
-(1) one row per reproduced ``synth-occscannet`` entry: training data, step budget, IoU, mIoU with its
+(1) one row per reproduced-here ``synth-occscannet`` entry (``occbench.leaderboard.reproduced_here``: one the
+reproduction script regenerates): training data, step budget, IoU, mIoU with its
 scene-bootstrap 95 % interval, and the 11 class IoUs, and (2) the paired comparisons of
 ``submissions/comparisons.json`` as ``occbench leaderboard render`` computes them. Everything comes from the
 result files through occbench's leaderboard code, so the README and LEADERBOARD.md cannot disagree. The file
@@ -20,7 +21,7 @@ from pathlib import Path
 from occbench.comparisons import SCORE_LABELS
 from occbench.errors import OccbenchError
 from occbench.io_utils import atomic_write_text
-from occbench.leaderboard import CLASS_HEADERS, collect_entries
+from occbench.leaderboard import CLASS_HEADERS, collect_entries, reproduced_here
 from occbench.results import load_result
 from occbench.submission_meta import SEMANTIC_CLASSES
 
@@ -39,7 +40,7 @@ def baseline_table(submissions: Path) -> tuple[str, object]:
     collected = collect_entries(submissions)
     if collected.problems:
         raise OccbenchError(collected.problems)
-    rows = [r for r in collected.rows if r.meta.source == "reproduced" and r.meta.dataset == DATASET]
+    rows = [r for r in collected.rows if reproduced_here(r.meta) and r.meta.dataset == DATASET]
     rows.sort(key=lambda r: (r.meta.floor, -r.meta.training_data_fraction, r.meta.method))
     head = ["command", "train data", "steps", "IoU", "mIoU [95 % CI]",
             *(CLASS_HEADERS[c] for c in SEMANTIC_CLASSES)]

@@ -28,7 +28,9 @@
 # use into $OCCBENCH_CACHE (default ~/.cache/occbench), once: a parallel run waits for the generating one's lock.
 # MonoScene and ISO need the baselines extra (torch).
 # The generated meta.json describes the default settings; if RUN_ARGS changes what a method uses (e.g.
-# --set depth_source=gt), edit the ENTRIES table below to say so.
+# --set depth_source=gt), edit the entries table (occbench/reproduced_entries.txt) to say so. Afterwards
+# `occbench leaderboard verify --runs "$RUNS"` re-scores the predictions each run left in RUNS/<slug>/predictions
+# and checks them against the entry's results.json.
 set -euo pipefail
 
 cd "$(dirname "$0")/.."
@@ -48,24 +50,15 @@ ONLY=${1:-}
 DATASET=synth-occscannet
 PROTOCOL=synth-occscannet
 
-# slug | baseline | train fraction | seed | method shown | input modality | depth prior (JSON) | extra data (JSON) | floor
-# ISO's cpu preset on the synthetic data uses depth_source=simulated: GT depth corrupted like a monocular
-# estimate (occbench_baselines.iso.depth_prior.SimulatedPrior), no pretrained network; meta.json says so.
-# Every fraction trains for the same number of steps (the cpu preset's fixed budget). The seed-1 pair repeats
-# the ISO-vs-MonoScene comparison with another training seed (submissions/comparisons.json). All entries take
-# about the same time (same steps), so two parallel jobs end close together; the prior is seconds.
-SIM='["depth prior simulated from the ground-truth depth (depth_source=simulated)"]'
-ENTRIES=(
-  "synth-iso|iso|1.0|0|ISO (re-implemented)|rgb+simulated-depth|null|$SIM|false"
-  "synth-monoscene|monoscene|1.0|0|MonoScene (re-implemented)|rgb|null|[]|false"
-  "synth-iso-50pct|iso|0.5|0|ISO (re-implemented)|rgb+simulated-depth|null|$SIM|false"
-  "synth-monoscene-50pct|monoscene|0.5|0|MonoScene (re-implemented)|rgb|null|[]|false"
-  "synth-iso-10pct|iso|0.1|0|ISO (re-implemented)|rgb+simulated-depth|null|$SIM|false"
-  "synth-monoscene-10pct|monoscene|0.1|0|MonoScene (re-implemented)|rgb|null|[]|false"
-  "synth-iso-seed1|iso|1.0|1|ISO (re-implemented), seed 1|rgb+simulated-depth|null|$SIM|false"
-  "synth-monoscene-seed1|monoscene|1.0|1|MonoScene (re-implemented), seed 1|rgb|null|[]|false"
-  "synth-prior|prior|1.0|0|prior (non-learned)|none (no image; non-learned prior)|null|[]|true"
-)
+# The entries (slug | baseline | train fraction | seed | method shown | input modality | depth prior (JSON) |
+# extra data (JSON) | floor) are data: occbench/reproduced_entries.txt, which the leaderboard reads as well (an
+# entry is "reproduced here" only when it is listed there). Blank lines and '#' comments are skipped.
+ENTRIES_FILE=occbench/reproduced_entries.txt
+ENTRIES=()
+while IFS= read -r line || [[ -n "$line" ]]; do
+  if [[ -z "${line//[[:space:]]/}" || "$line" == \#* ]]; then continue; fi
+  ENTRIES+=("$line")
+done < "$ENTRIES_FILE"
 
 write_meta() {  # slug method modality depth fraction floor extra
   cat > "$SUBMISSIONS/$1/meta.json.tmp" <<JSON

@@ -208,7 +208,7 @@ def test_ranking_sorted_by_miou_with_floor_last(tmp_path: Path) -> None:
         "occscannet-embodiedocc-mini", "occscannet", "val", FRAMES, floor_cms))
     rows = collect_entries(subs).rows
     text = render_leaderboard(rows)
-    body = [line for line in text.splitlines() if line.startswith("| ") and "reproduced here" in line]
+    body = [line for line in text.splitlines() if line.startswith("| ") and "submitted result file" in line]
     assert [line.split(" | ")[1] for line in body] == sorted(
         ["Strong", "Weak"], key=lambda m: -next(r.miou_value for r in rows if r.meta.method == m)) + ["prior"]
     assert body[-1].startswith("| floor | prior |")
@@ -220,8 +220,8 @@ def test_scaling_table_for_reproduced_fractions(tmp_path: Path) -> None:
     _write_entry(subs, "tenth", _meta(method="ISO", training_data_fraction=0.1), result=_result())
     text = build_leaderboard(subs)
     assert "### Data scaling" in text
-    assert "| ISO | reproduced here (`submissions/tenth`, 3 frames) | 10 % |" in text
-    assert "| ISO | reproduced here (`submissions/full`, 3 frames) | 100 % |" in text
+    assert "| ISO | submitted result file (`submissions/tenth`, 3 frames) | 10 % |" in text
+    assert "| ISO | submitted result file (`submissions/full`, 3 frames) | 100 % |" in text
 
 
 # ----------------------------------------------------------------------------------------------- check
@@ -321,7 +321,7 @@ def test_a_reduced_data_row_alone_still_appears(tmp_path: Path) -> None:
     subs = tmp_path / "s"
     _write_entry(subs, "tenth", _meta(method="MonoScene", training_data_fraction=0.1), result=_result())
     text = build_leaderboard(subs)
-    assert "| MonoScene | reproduced here (`submissions/tenth`, 3 frames) | 10 % |" in text
+    assert "| MonoScene | submitted result file (`submissions/tenth`, 3 frames) | 10 % |" in text
 
 
 def test_check_fails_when_synthetic_data_changed_version(tmp_path: Path) -> None:
@@ -338,3 +338,114 @@ def test_check_fails_when_synthetic_data_changed_version(tmp_path: Path) -> None
     problems = collect_entries(subs).problems
     assert len(problems) == 1
     assert "old/results.json: scored on the default synthetic data" in problems[0]
+
+
+# ------------------------------------------------------------------------------- reproduced here / verify
+
+
+def _forge_perfect(result: dict[str, Any]) -> dict[str, Any]:
+    """The auditor's forgery (F11): every frame's matrix made diagonal, scores recomputed to match, a made-up
+    predictions digest; consistent in itself, so the render check cannot tell."""
+    import numpy as np
+
+    from occbench.results import decode_frame_confusions, encode_frame_confusions, scores_dict
+
+    forged = json.loads(json.dumps(result))
+    ids = forged["per_frame"]["frame_ids"]
+    cms = decode_frame_confusions(forged["per_frame"]["confusion"], len(ids))
+    perfect = np.zeros_like(cms)
+    for i in range(len(ids)):
+        np.fill_diagonal(perfect[i], cms[i].sum(1))
+    forged.update(scores_dict(perfect.sum(0)))
+    forged["per_frame"]["confusion"] = encode_frame_confusions(perfect)
+    forged.pop("axis_check", None)
+    forged["predictions_digest"] = "sha256:" + "0" * 64
+    return forged
+
+
+def test_only_entries_the_project_regenerates_are_labelled_reproduced_here(tmp_path: Path) -> None:
+    """F11: a forged results.json passed `render --check` as "reproduced here". A result file proves only that
+    its scores follow from its own matrices: it is a "submitted result file" unless its slug is one that
+    scripts/reproduce_submissions.sh regenerates (occbench/reproduced_entries.txt)."""
+    from occbench.leaderboard import reproducible_slugs
+
+    subs, out = tmp_path / "submissions", tmp_path / "LB.md"
+    shutil.copytree(SUBMISSIONS / "synth-prior", subs / "synth-prior")
+    prior = json.loads((subs / "synth-prior" / "results.json").read_text())
+    meta = json.loads((subs / "synth-prior" / "meta.json").read_text())
+    meta.pop("floor")
+    _write_entry(subs, "forged", {**meta, "method": "Forged"}, result=_forge_perfect(prior))
+    assert CliRunner().invoke(cli, ["leaderboard", "render", "--submissions", str(subs), "--out",
+                                    str(out)]).exit_code == 0
+    assert _check(subs, out).exit_code == 0  # consistent in itself: render --check cannot tell
+    text = out.read_text()
+    assert "| 1 | Forged | submitted result file (`submissions/forged`, 90 frames) | 100.00 |" in text
+    assert "reproduced here (`submissions/forged`" not in text
+    assert "| floor | prior (non-learned) | reproduced here (`submissions/synth-prior`, 90 frames) |" in text
+    assert "nothing here checks that those matrices come from real predictions" in text
+    from occbench.leaderboard_html import render_site
+
+    site = render_site(collect_entries(subs).rows)
+    index = site["index.html"].decode()
+    assert 'submitted result file (<a href="entries/forged.html">' in index
+    assert 'reproduced here (<a href="entries/synth-prior.html">' in index
+    assert b"<dt>source</dt><dd>submitted result file</dd>" in site["entries/forged.html"]
+    assert {p.parent.name for p in SUBMISSIONS.glob("*/results.json")} == set(reproducible_slugs())
+
+
+def _verify(subs: Path, runs: Path, bench: Any) -> Any:
+    return CliRunner().invoke(cli, ["leaderboard", "verify", "--runs", str(runs), "--submissions", str(subs),
+                                    "--data-root", f"{bench.name}={bench.root}"])
+
+
+def test_verify_rescores_predictions_and_catches_a_forged_result(tmp_path: Path,
+                                                                 monkeypatch: pytest.MonkeyPatch) -> None:
+    """F11: `leaderboard verify --runs DIR` ties a result file to predictions: DIR/<slug>/predictions are
+    re-scored and must give the entry's digests and per-frame matrices."""
+    import numpy as np
+
+    from occbench.evaluate import evaluate
+    from occbench.mocks import make_mock_benchmark, mock_dataset_registered, mock_predictions
+    from occbench.submission import write_submission
+
+    monkeypatch.setenv("OCCBENCH_CACHE", str(tmp_path / "cache"))
+    bench = make_mock_benchmark(tmp_path / "gt", "occscannet", n_frames=4, seed=3)
+    subs, runs = tmp_path / "submissions", tmp_path / "runs"
+    with mock_dataset_registered(bench):
+        preds = mock_predictions(bench)
+        manifest = {"dataset": bench.name, "protocol": bench.name}
+        for slug in ("honest", "forged", "swapped"):
+            write_submission(runs / slug / "predictions", preds, manifest)
+        [result] = evaluate(runs / "honest" / "predictions", dataset=bench.name, split="val",
+                            data_root=bench.root)
+        meta = _meta(dataset=bench.name, protocol=bench.name)
+        _write_entry(subs, "honest", meta, result=result)
+        _write_entry(subs, "forged", meta, result=_forge_perfect(result))
+        _write_entry(subs, "swapped", meta, result=result)
+        _write_entry(subs, "no-run", meta, result=result)
+        _write_entry(subs, "paper", _meta(source="reported", reported_in="a paper, Table 1"),
+                     reported={"miou": "9.00"})
+        first = sorted(preds)[0]
+        changed = preds[first].copy()
+        changed.flat[0] = (int(changed.flat[0]) + 1) % 12  # one voxel of one frame
+        write_submission(runs / "swapped" / "predictions", {first: changed})
+
+        res = _verify(subs, runs, bench)
+    assert res.exit_code == 2 and "Traceback" not in res.output
+    assert res.stdout.startswith("ok: honest: 4 frames of ") and res.stdout.count("ok: ") == 1
+    errors = [line for line in res.stderr.splitlines() if line.startswith("error: ")]
+    assert errors == [
+        f"error: {subs / 'forged' / 'results.json'}: does not match the re-scoring of "
+        f"{runs / 'forged' / 'predictions'} (predictions_digest, confusion_matrix, per_frame differ); these "
+        "predictions did not give this result",
+        f"error: {subs / 'swapped' / 'results.json'}: does not match the re-scoring of "
+        f"{runs / 'swapped' / 'predictions'} (predictions_digest, confusion_matrix, per_frame differ); these "
+        "predictions did not give this result"]
+    assert f"note: no-run: not checked (no predictions at {runs / 'no-run' / 'predictions'})" in res.stderr
+    for slug in ("forged", "swapped"):
+        shutil.rmtree(subs / slug)
+    with mock_dataset_registered(bench):
+        assert _verify(subs, runs, bench).exit_code == 0
+        # nothing to re-score is not a pass
+        res = _verify(subs, tmp_path / "empty", bench)
+    assert res.exit_code == 2 and "nothing verified" in res.stderr

@@ -12,7 +12,7 @@ from pathlib import Path
 
 import pytest
 
-from occbench.leaderboard import collect_entries
+from occbench.leaderboard import collect_entries, reproducible_slugs
 
 REPO = Path(__file__).resolve().parents[1]
 SCRIPT = REPO / "scripts" / "reproduce_submissions.sh"
@@ -51,6 +51,8 @@ def test_reproduce_script_writes_entries_and_a_fresh_leaderboard(tmp_path: Path)
     assert sorted(p.name for p in subs.iterdir()) == ["synth-iso", "synth-iso-10pct", "synth-iso-50pct",
                                                       "synth-iso-seed1", "synth-monoscene", "synth-monoscene-10pct",
                                                       "synth-monoscene-50pct", "synth-monoscene-seed1", "synth-prior"]
+    # the script runs the table the leaderboard reads to label rows "reproduced here"
+    assert {p.name for p in subs.iterdir()} == reproducible_slugs()
     collected = collect_entries(subs)
     assert collected.problems == []
     meta = json.loads((subs / "synth-iso-10pct" / "meta.json").read_text())

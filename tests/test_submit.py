@@ -249,7 +249,9 @@ def test_submit_adds_a_reproduced_entry_and_ci_check_passes(board: tuple[Path, P
     folder = subs / "synth-my-method"
     assert sorted(p.name for p in folder.iterdir()) == ["meta.json", "results.json"]
     assert (folder / "results.json").read_text() == dumps_result(result)
-    assert "+ | " in res.output and "| My method | reproduced here (`submissions/synth-my-method`, 3 frames)" in res.output
+    # a result file sent in is labelled as what it is, not as reproduced by the project
+    assert "+ | " in res.output and "| My method | submitted result file (`submissions/synth-my-method`, 3 frames)" \
+        in res.output
     assert "| My method |" in md.read_text()
     assert check_leaderboard(subs, md) == []
     assert _ci_check(board).exit_code == 0

@@ -10,7 +10,7 @@ from pathlib import Path
 
 import click
 
-from occbench.errors import ResultError, UsageError
+from occbench.errors import ResultError, UsageError, printable
 from occbench.io_utils import atomic_write_text
 
 
@@ -88,6 +88,35 @@ def register(cli: click.Group, data: click.Group) -> None:
         if site is not None and html_dir is not None:
             write_site(site, html_dir, inputs=[submissions_dir, out])
             click.echo(f"wrote {html_dir} ({len(site)} pages)")
+
+    @leaderboard.command("verify")
+    @click.option("--runs", "runs_dir", type=click.Path(file_okay=False, path_type=Path), required=True,
+                  help="Folder holding <slug>/predictions for the entries (scripts/reproduce_submissions.sh: RUNS, "
+                       "default runs/reproduce).")
+    @click.option("--submissions", "submissions_dir", type=click.Path(path_type=Path), default=Path("submissions"),
+                  show_default=True, help="Folder of submissions/<slug>/meta.json entries.")
+    @click.option("--data-root", "data_roots", multiple=True, metavar="DATASET=PATH",
+                  help="Ground truth of DATASET to re-score against (repeatable; default: the dataset's root "
+                       "variable, or the synthetic default).")
+    def leaderboard_verify(runs_dir: Path, submissions_dir: Path, data_roots: tuple[str, ...]) -> None:
+        """Re-score the predictions of result-file entries and check each entry's result against them.
+
+        Predictions are not shipped, so `render --check` can only check that a result's scores follow from
+        its own confusion matrices; this ties them to predictions. Exit 2 with one line per mismatch.
+
+        \b
+        Example:
+          scripts/reproduce_submissions.sh && occbench leaderboard verify --runs runs/reproduce
+        """
+        from occbench.leaderboard import verify_reproduced
+
+        report = verify_reproduced(submissions_dir, runs_dir, data_roots=_parse_data_roots(data_roots))
+        for line in report.verified:
+            click.echo(f"ok: {printable(line)}")
+        for line in report.not_checked:
+            click.echo(f"note: {printable(line)}", err=True)
+        if report.problems:
+            raise ResultError(report.problems)
 
     @cli.command("report")
     @click.argument("results", nargs=-1, required=True, type=click.Path(dir_okay=False, path_type=Path))
