@@ -24,7 +24,7 @@ from typing import Any
 
 import numpy as np
 
-from occbench.errors import DataError, UsageError
+from occbench.errors import DataError, SubmissionError, UsageError
 from occbench.labels import CLASS_COLORS, CLASS_NAMES
 
 #: RGB lookup table (256, 3) uint8; index = class id
@@ -263,6 +263,9 @@ def render_frame_png(*, dataset: str | None = None, frame_id: str, pred_dir: Any
     pred = None
     if sub is not None:
         if frame_id not in sub.sources:
+            reason = sub.refusal_reasons.get(frame_id)
+            if reason is not None:  # present but refused by the scan (a FIFO, a symlink leaving it ...): say why
+                raise SubmissionError(f"{sub.root}: no usable prediction for frame {frame_id!r}: {reason}")
             raise DataError(f"{sub.root}: no prediction for frame {frame_id!r}")
         try:
             pred = sub.load(frame_id, protocol.grid_shape)

@@ -129,6 +129,8 @@ class Submission:
     #: frames present but refused while scanning (a FIFO, a symlink loop, an HDF5 external link ...): their
     #: problem is listed already, so coverage does not call them missing as well
     refused: set[str] = field(default_factory=set)
+    #: why each refused frame was refused (its problem line), for commands that ask for one frame
+    refusal_reasons: dict[str, str] = field(default_factory=dict)
     #: where the manifest was read (``<dir>/submission.json`` or ``<file.h5>:@submission.json``), for messages
     manifest_where: str | None = None
 
@@ -790,9 +792,16 @@ def _frame_id_of(rel: str) -> str:
 
 
 def _refuse(sub: Submission, rel: str) -> None:
-    """Note the frame a refused entry would have been."""
+    """Note the frame a refused entry would have been (its reason: the problem just appended)."""
     if os.path.splitext(rel)[1].lower() in ARRAY_SUFFIXES:
-        sub.refused.add(_frame_id_of(rel))
+        _refuse_frame(sub, _frame_id_of(rel))
+
+
+def _refuse_frame(sub: Submission, frame_id: str) -> None:
+    """Mark ``frame_id`` refused; called right after its problem was appended, which is kept as the reason."""
+    sub.refused.add(frame_id)
+    if sub.problems:
+        sub.refusal_reasons.setdefault(frame_id, sub.problems[-1])
 
 
 def _add_source(sub: Submission, source: FrameSource) -> None:
@@ -864,7 +873,6 @@ def _walk_h5_group(group: Any, prefix: str, path: Path, fd: int, layout: FileLay
         full = f"{prefix}{name}"
         link = group.get(name, getlink=True)
         if not isinstance(link, h5py.HardLink):
-            sub.refused.add(full)
             if isinstance(link, h5py.SoftLink):
                 sub.problems.append(f"{path}:/{full}: soft link; store the dataset itself (links are not followed)")
             elif isinstance(link, h5py.ExternalLink):
@@ -872,6 +880,7 @@ def _walk_h5_group(group: Any, prefix: str, path: Path, fd: int, layout: FileLay
                                     "outside itself")
             else:
                 sub.problems.append(f"{path}:/{full}: unsupported HDF5 link type")
+            _refuse_frame(sub, full)
             continue
         state["objects"] += 1
         if state["objects"] > MAX_SUBMISSION_ENTRIES:
@@ -882,14 +891,14 @@ def _walk_h5_group(group: Any, prefix: str, path: Path, fd: int, layout: FileLay
         metadata = object_problems(fd, layout, addr, f"{path}:/{full}")
         if metadata:
             sub.problems.extend(metadata)
-            sub.refused.add(full)
+            _refuse_frame(sub, full)
             continue
         obj = group[name]
         if isinstance(obj, h5py.Dataset):
             problems = _h5_dataset_problems(obj, f"{path}:/{full}")
             if problems:
                 sub.problems.extend(problems)
-                sub.refused.add(full)
+                _refuse_frame(sub, full)
             else:
                 names.append(full)
         elif prefix:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import io
+import os
 
 import numpy as np
 import pytest
@@ -125,4 +126,21 @@ def test_cli_render_end_to_end_on_a_tiny_synthetic_dataset(tmp_path) -> None:  #
                                    "--out", str(tmp_path / "x.png"), "--dataset", "synth-occscannet",
                                    "--data-root", str(root)])
     assert res.exit_code == 2 and "Traceback" not in res.output
+    assert not (tmp_path / "x.png").exists()
+    # a frame the scan refused says why (it used to say only "no prediction for frame ...")
+    outside = tmp_path / "outside.npy"
+    np.save(outside, gt)
+    pred_file.unlink()
+    pred_file.symlink_to(outside)
+    for reason in (f"{pred_file}: symlink pointing outside the submission (-> {outside})",
+                   f"{pred_file}: a FIFO (named pipe), not a regular file"):
+        if "FIFO" in reason:
+            pred_file.unlink()
+            os.mkfifo(pred_file)
+        res = CliRunner().invoke(cli, ["render", "--pred", str(tmp_path / "pred"), "--frame", frame_id, "--out",
+                                       str(tmp_path / "x.png"), "--dataset", "synth-occscannet", "--data-root",
+                                       str(root)])
+        assert res.exit_code == 2 and "Traceback" not in res.output
+        assert res.stderr.strip() == (f"error: {tmp_path / 'pred'}: no usable prediction for frame {frame_id!r}: "
+                                      f"{reason}")
     assert not (tmp_path / "x.png").exists()
