@@ -242,7 +242,7 @@ def _parse_npy_header(header: bytes, where: str, what: str = ".npy file") -> tup
     if len(shape) > MAX_NDIM:
         raise SubmissionError(f"{corrupt} ({len(shape)} dimensions; at most {MAX_NDIM})")
     if any(n < 0 for n in shape):
-        raise SubmissionError(f"{corrupt} (negative dimension in shape {shape})")
+        raise SubmissionError(f"{corrupt} (negative dimension in shape {_brief(shape)})")
     try:
         dtype = np.lib.format.descr_to_dtype(meta["descr"])
     except Exception:  # noqa: BLE001 - numpy raises several types for a bad descr; all mean "corrupt"
@@ -297,13 +297,32 @@ def _declared_problems(dtype: np.dtype, shape: tuple[int, ...], grid: tuple[int,
     if want is not None and tuple(shape) != want:
         problems.append(f"{where}: {_shape_problem(tuple(shape), want)}")
     elif want is None:
-        problems.append(f"{where}: shape {tuple(shape)} declares {_count(shape)} elements, more than any grid "
-                        f"({MAX_UNCHECKED_VOXELS})")
+        problems.append(f"{where}: shape {_brief(tuple(shape))} declares {_brief(_count(shape))} elements, more "
+                        f"than any grid ({MAX_UNCHECKED_VOXELS})")
     return problems
 
 
 def _count(shape: tuple[int, ...]) -> int:
     return math.prod(shape)  # Python ints: no overflow, however large the declared dimensions
+
+
+#: longest number and longest shape shown in a message (a header may declare dimensions of thousands of digits)
+MAX_SHOWN_NUMBER = 40
+MAX_SHOWN_SHAPE = 100
+
+
+def _brief(value: int | tuple[int, ...]) -> str:
+    """A declared number or shape for a message: each number cut to :data:`MAX_SHOWN_NUMBER` characters and a
+    shape to :data:`MAX_SHOWN_SHAPE`, then ``...`` (``str`` of an int of over 4300 digits even raises)."""
+    if isinstance(value, tuple):
+        text = "(" + ", ".join(_brief(n) for n in value) + ("," if len(value) == 1 else "") + ")"
+        return text if len(text) <= MAX_SHOWN_SHAPE else text[:MAX_SHOWN_SHAPE] + "..."
+    try:
+        text = str(value)
+    except ValueError:  # more digits than Python converts; only the leading ones are shown anyway
+        digits = int(abs(value).bit_length() * math.log10(2))
+        text = str(value // 10 ** (digits - MAX_SHOWN_NUMBER)) + "0" * 8  # still longer than the cut
+    return text if len(text) <= MAX_SHOWN_NUMBER else text[:MAX_SHOWN_NUMBER] + "..."
 
 
 def _checked_layout(dtype: np.dtype, shape: tuple[int, ...], grid: tuple[int, ...] | None,
@@ -339,7 +358,7 @@ def _load_npy(fd: int, size: int, where: str, grid: tuple[int, ...] | None) -> n
         nbytes = _count(shape) * dtype.itemsize
         if size - offset < nbytes:
             raise SubmissionError(f"{where}: not a readable .npy file, truncated or corrupt ({size - offset} of "
-                                  f"{nbytes} data bytes)")
+                                  f"{_brief(nbytes)} data bytes)")
         if size - offset > nbytes:
             raise SubmissionError(f"{where}: not a readable .npy file, corrupt ({size - offset - nbytes} bytes "
                                   "after the array data its header declares)")
@@ -1056,17 +1075,18 @@ def check_prediction(arr: np.ndarray, grid_shape: tuple[int, ...], where: str, *
 
 def _shape_problem(shape: tuple[int, ...], grid: tuple[int, ...]) -> str:
     name = GRID_NAMES.get(grid, "protocol")
-    base = f"shape {shape}, expected {grid}"
+    shown = _brief(shape)
+    base = f"shape {shown}, expected {grid}"
     if len(shape) == len(grid) and sorted(shape) == sorted(grid):
         swapped = [i for i in range(len(grid)) if shape[i] != grid[i]]
         if len(swapped) == 2:
             a, b = swapped
-            return f"shape {shape} looks like the {name} grid {grid} with axes {a} and {b} swapped"
-        return f"shape {shape} looks like the {name} grid {grid} with its axes permuted"
+            return f"shape {shown} looks like the {name} grid {grid} with axes {a} and {b} swapped"
+        return f"shape {shown} looks like the {name} grid {grid} with its axes permuted"
     if len(shape) == len(grid) + 1 and shape[0] == 1 and shape[1:] == grid:
         return f"{base}: drop the leading batch axis of length 1"
     if len(shape) == len(grid) + 1 and shape[1:] == grid:
-        return f"{base}: one file per frame, not a batch of {shape[0]}"
+        return f"{base}: one file per frame, not a batch of {_brief(shape[0])}"
     return base
 
 

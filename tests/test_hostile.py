@@ -77,8 +77,8 @@ def assert_refused(result: Result, expected: str, *, lines: int | None = None, s
 
 
 def eval_args(bench: MockBenchmark, pred: Path, out: Path, *extra: str | Path) -> list[str | Path]:
-    return ["eval", "--pred", pred, "--dataset", bench.name, "--split", "test", "--data-root", bench.root, "--out", out,
-            *extra]
+    return ["eval", "--pred", pred, "--dataset", bench.name, "--split", "test", "--data-root", bench.root,
+            "--out", out, *extra]
 
 
 def npy_bytes(arr: np.ndarray) -> bytes:
@@ -529,6 +529,30 @@ def test_npy_headers_are_checked_before_the_body(nyu: tuple[MockBenchmark, Path]
     out = tmp_path / "r.json"
     assert_refused(run(*eval_args(bench, pred, out)), expected, lines=1)
     assert not out.exists()
+
+
+def _raw_npy_header(shape_text: str) -> bytes:
+    """A version-2 ``.npy`` header declaring ``shape_text`` as it is (numpy would not write such a shape)."""
+    text = "{'descr': '|u1', 'fortran_order': False, 'shape': %s, }" % shape_text
+    text += " " * ((64 - (len(text) + 13) % 64) % 64) + "\n"
+    return b"\x93NUMPY\x02\x00" + struct.pack("<I", len(text)) + text.encode("latin1")
+
+
+@pytest.mark.parametrize(("shape", "expected"), [
+    (f"({'9' * 4000}, 36, 60)", "truncated or corrupt (100 of " + "2159" + "9" * 36 + "... data bytes)"),
+    (f"(-{'9' * 4000}, 36, 60)", "negative dimension in shape (-999999999999999999999999999999999999999..., 36, 60)"),
+    # the product has more digits than Python converts to text: this used to end in a traceback
+    (f"({'9' * 4000}, {'9' * 4000}, 60)", "(100 of 5999999999999999999999999999999999999999... data bytes)"),
+])
+def test_huge_declared_dimensions_give_a_short_line(nyu: tuple[MockBenchmark, Path], tmp_path: Path, shape: str,
+                                                    expected: str) -> None:
+    """A header declaring a 4000-digit dimension gave a 4 KB error line (and two of them a traceback): declared
+    numbers are shown cut to 40 characters."""
+    bench, pred = nyu
+    (pred / f"{FRAME}.npy").write_bytes(_raw_npy_header(shape) + bytes(100))
+    res = run(*eval_args(bench, pred, tmp_path / "r.json"))
+    assert_refused(res, expected, lines=1)
+    assert len(res.stderr) < 300
 
 
 def test_npz_layout_is_checked(nyu: tuple[MockBenchmark, Path], tmp_path: Path) -> None:
