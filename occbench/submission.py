@@ -14,7 +14,8 @@ A submission is one of (formats.md §5, design-notes.md §8.3):
 
 An optional manifest ``submission.json`` at the top describes it (``dataset``, ``protocol``, ``split``,
 ``method`` and free-form fields); an HDF5 file may carry it as a JSON string attribute ``submission.json``
-of its root group.
+of its root group. Its ``dataset``, ``protocol`` and ``split`` are declarations, checked against what the
+person running the evaluation chose (:mod:`occbench.evaluate`); they never choose anything.
 
 A prediction is an integer array in the protocol's grid (``protocol.grid_shape``) with class ids 0..11
 (any integer dtype; 255 "unknown" is a ground-truth value, never a prediction). :func:`check_prediction`
@@ -128,6 +129,10 @@ class Submission:
     #: frames present but refused while scanning (a FIFO, a symlink loop, an HDF5 external link ...): their
     #: problem is listed already, so coverage does not call them missing as well
     refused: set[str] = field(default_factory=set)
+    #: why each refused frame was refused (its problem line), for commands that ask for one frame
+    refusal_reasons: dict[str, str] = field(default_factory=dict)
+    #: where the manifest was read (``<dir>/submission.json`` or ``<file.h5>:@submission.json``), for messages
+    manifest_where: str | None = None
 
     def frame_ids(self) -> list[str]:
         """Frame ids present, sorted."""
@@ -237,7 +242,7 @@ def _parse_npy_header(header: bytes, where: str, what: str = ".npy file") -> tup
     if len(shape) > MAX_NDIM:
         raise SubmissionError(f"{corrupt} ({len(shape)} dimensions; at most {MAX_NDIM})")
     if any(n < 0 for n in shape):
-        raise SubmissionError(f"{corrupt} (negative dimension in shape {shape})")
+        raise SubmissionError(f"{corrupt} (negative dimension in shape {_brief(shape)})")
     try:
         dtype = np.lib.format.descr_to_dtype(meta["descr"])
     except Exception:  # noqa: BLE001 - numpy raises several types for a bad descr; all mean "corrupt"
@@ -292,13 +297,32 @@ def _declared_problems(dtype: np.dtype, shape: tuple[int, ...], grid: tuple[int,
     if want is not None and tuple(shape) != want:
         problems.append(f"{where}: {_shape_problem(tuple(shape), want)}")
     elif want is None:
-        problems.append(f"{where}: shape {tuple(shape)} declares {_count(shape)} elements, more than any grid "
-                        f"({MAX_UNCHECKED_VOXELS})")
+        problems.append(f"{where}: shape {_brief(tuple(shape))} declares {_brief(_count(shape))} elements, more "
+                        f"than any grid ({MAX_UNCHECKED_VOXELS})")
     return problems
 
 
 def _count(shape: tuple[int, ...]) -> int:
     return math.prod(shape)  # Python ints: no overflow, however large the declared dimensions
+
+
+#: longest number and longest shape shown in a message (a header may declare dimensions of thousands of digits)
+MAX_SHOWN_NUMBER = 40
+MAX_SHOWN_SHAPE = 100
+
+
+def _brief(value: int | tuple[int, ...]) -> str:
+    """A declared number or shape for a message: each number cut to :data:`MAX_SHOWN_NUMBER` characters and a
+    shape to :data:`MAX_SHOWN_SHAPE`, then ``...`` (``str`` of an int of over 4300 digits even raises)."""
+    if isinstance(value, tuple):
+        text = "(" + ", ".join(_brief(n) for n in value) + ("," if len(value) == 1 else "") + ")"
+        return text if len(text) <= MAX_SHOWN_SHAPE else text[:MAX_SHOWN_SHAPE] + "..."
+    try:
+        text = str(value)
+    except ValueError:  # more digits than Python converts; only the leading ones are shown anyway
+        digits = int(abs(value).bit_length() * math.log10(2))
+        text = str(value // 10 ** (digits - MAX_SHOWN_NUMBER)) + "0" * 8  # still longer than the cut
+    return text if len(text) <= MAX_SHOWN_NUMBER else text[:MAX_SHOWN_NUMBER] + "..."
 
 
 def _checked_layout(dtype: np.dtype, shape: tuple[int, ...], grid: tuple[int, ...] | None,
@@ -334,7 +358,7 @@ def _load_npy(fd: int, size: int, where: str, grid: tuple[int, ...] | None) -> n
         nbytes = _count(shape) * dtype.itemsize
         if size - offset < nbytes:
             raise SubmissionError(f"{where}: not a readable .npy file, truncated or corrupt ({size - offset} of "
-                                  f"{nbytes} data bytes)")
+                                  f"{_brief(nbytes)} data bytes)")
         if size - offset > nbytes:
             raise SubmissionError(f"{where}: not a readable .npy file, corrupt ({size - offset - nbytes} bytes "
                                   "after the array data its header declares)")
@@ -629,6 +653,7 @@ def open_submission(path: str | Path) -> Submission:
     if manifest_entry is not None:
         before = len(sub.problems)
         sub.manifest = _read_manifest(manifest_entry, sub.problems) if isinstance(manifest_entry, Path) else None
+        sub.manifest_where = str(manifest_entry) if isinstance(manifest_entry, Path) else None
         if manifest_entry is _UNREADABLE or len(sub.problems) > before:
             raise SubmissionError(sub.problems)
     h5_files = [(p, r) for p, r, _ in data_files if p.suffix.lower() in HDF5_SUFFIXES]
@@ -786,9 +811,16 @@ def _frame_id_of(rel: str) -> str:
 
 
 def _refuse(sub: Submission, rel: str) -> None:
-    """Note the frame a refused entry would have been."""
+    """Note the frame a refused entry would have been (its reason: the problem just appended)."""
     if os.path.splitext(rel)[1].lower() in ARRAY_SUFFIXES:
-        sub.refused.add(_frame_id_of(rel))
+        _refuse_frame(sub, _frame_id_of(rel))
+
+
+def _refuse_frame(sub: Submission, frame_id: str) -> None:
+    """Mark ``frame_id`` refused; called right after its problem was appended, which is kept as the reason."""
+    sub.refused.add(frame_id)
+    if sub.problems:
+        sub.refusal_reasons.setdefault(frame_id, sub.problems[-1])
 
 
 def _add_source(sub: Submission, source: FrameSource) -> None:
@@ -831,7 +863,8 @@ def _scan_hdf5(path: Path, sub: Submission) -> None:
         with h5py.File(path, "r") as fh:
             if sub.manifest is None and MANIFEST_FILE in fh.attrs:
                 before = len(sub.problems)
-                sub.manifest = _read_h5_manifest(fh, fd, layout, f"{path}:@{MANIFEST_FILE}", sub.problems)
+                sub.manifest_where = f"{path}:@{MANIFEST_FILE}"
+                sub.manifest = _read_h5_manifest(fh, fd, layout, sub.manifest_where, sub.problems)
                 bad_manifest = len(sub.problems) > before
             _walk_h5_group(fh, "", path, fd, layout, sub, names, {"objects": 0}, set())
     except (OSError, RuntimeError, ValueError, KeyError, TypeError) as exc:
@@ -859,7 +892,6 @@ def _walk_h5_group(group: Any, prefix: str, path: Path, fd: int, layout: FileLay
         full = f"{prefix}{name}"
         link = group.get(name, getlink=True)
         if not isinstance(link, h5py.HardLink):
-            sub.refused.add(full)
             if isinstance(link, h5py.SoftLink):
                 sub.problems.append(f"{path}:/{full}: soft link; store the dataset itself (links are not followed)")
             elif isinstance(link, h5py.ExternalLink):
@@ -867,6 +899,7 @@ def _walk_h5_group(group: Any, prefix: str, path: Path, fd: int, layout: FileLay
                                     "outside itself")
             else:
                 sub.problems.append(f"{path}:/{full}: unsupported HDF5 link type")
+            _refuse_frame(sub, full)
             continue
         state["objects"] += 1
         if state["objects"] > MAX_SUBMISSION_ENTRIES:
@@ -877,14 +910,14 @@ def _walk_h5_group(group: Any, prefix: str, path: Path, fd: int, layout: FileLay
         metadata = object_problems(fd, layout, addr, f"{path}:/{full}")
         if metadata:
             sub.problems.extend(metadata)
-            sub.refused.add(full)
+            _refuse_frame(sub, full)
             continue
         obj = group[name]
         if isinstance(obj, h5py.Dataset):
             problems = _h5_dataset_problems(obj, f"{path}:/{full}")
             if problems:
                 sub.problems.extend(problems)
-                sub.refused.add(full)
+                _refuse_frame(sub, full)
             else:
                 names.append(full)
         elif prefix:
@@ -969,7 +1002,8 @@ def _read_manifest(path: Path, problems: list[str]) -> dict[str, Any] | None:
 
 def _check_manifest(data: Any, where: str, problems: list[str]) -> dict[str, Any] | None:
     """Type-check a manifest; its ``protocol`` may only name registered protocols (by name or id, a comma
-    list, a list, or ``all``): the scoring rules come from the person running the command, never from the
+    list, a list, or ``all``). It is a declaration, checked against the protocols the person running the
+    command chose (:func:`occbench.evaluate.resolve_protocols`): the scoring rules never come from the
     submission. A protocol file path is refused here (it is accepted only as ``--protocol`` on the command
     line)."""
     if not isinstance(data, dict):
@@ -1041,17 +1075,18 @@ def check_prediction(arr: np.ndarray, grid_shape: tuple[int, ...], where: str, *
 
 def _shape_problem(shape: tuple[int, ...], grid: tuple[int, ...]) -> str:
     name = GRID_NAMES.get(grid, "protocol")
-    base = f"shape {shape}, expected {grid}"
+    shown = _brief(shape)
+    base = f"shape {shown}, expected {grid}"
     if len(shape) == len(grid) and sorted(shape) == sorted(grid):
         swapped = [i for i in range(len(grid)) if shape[i] != grid[i]]
         if len(swapped) == 2:
             a, b = swapped
-            return f"shape {shape} looks like the {name} grid {grid} with axes {a} and {b} swapped"
-        return f"shape {shape} looks like the {name} grid {grid} with its axes permuted"
+            return f"shape {shown} looks like the {name} grid {grid} with axes {a} and {b} swapped"
+        return f"shape {shown} looks like the {name} grid {grid} with its axes permuted"
     if len(shape) == len(grid) + 1 and shape[0] == 1 and shape[1:] == grid:
         return f"{base}: drop the leading batch axis of length 1"
     if len(shape) == len(grid) + 1 and shape[1:] == grid:
-        return f"{base}: one file per frame, not a batch of {shape[0]}"
+        return f"{base}: one file per frame, not a batch of {_brief(shape[0])}"
     return base
 
 

@@ -223,7 +223,7 @@ def test_prepare_reported_refusals() -> None:
     assert "missing --table" in text
     assert "names the paper" in text
     assert "scores dataset 'occscannet', not 'nyuv2'" in text
-    assert "miou must be a decimal number written as a string" in text
+    assert "miou must be a percentage in [0, 100] written as a decimal string" in text
     with pytest.raises(SubmissionError, match="'nyu-v9' is not a registered protocol"):
         prepare_reported({"miou": "1.0"}, {**REPORTED, "protocol": "nyu-v9"})
     with pytest.raises(SubmissionError, match="not a registered dataset"):
@@ -249,7 +249,9 @@ def test_submit_adds_a_reproduced_entry_and_ci_check_passes(board: tuple[Path, P
     folder = subs / "synth-my-method"
     assert sorted(p.name for p in folder.iterdir()) == ["meta.json", "results.json"]
     assert (folder / "results.json").read_text() == dumps_result(result)
-    assert "+ | " in res.output and "| My method | reproduced here (`submissions/synth-my-method`, 3 frames)" in res.output
+    # a result file sent in is labelled as what it is, not as reproduced by the project
+    assert "+ | " in res.output and "| My method | submitted result file (`submissions/synth-my-method`, 3 frames)" \
+        in res.output
     assert "| My method |" in md.read_text()
     assert check_leaderboard(subs, md) == []
     assert _ci_check(board).exit_code == 0
@@ -382,6 +384,26 @@ def test_submit_rerenders_the_site_when_asked(board: tuple[Path, Path], tmp_path
     check = CliRunner().invoke(cli, ["leaderboard", "render", "--check", "--submissions", str(subs), "--out", str(md),
                                      "--html", str(site)])
     assert check.exit_code == 0, check.output
+
+
+def test_submit_pred_refuses_a_protocol_only_the_manifest_names(board: tuple[Path, Path], tmp_path: Path) -> None:
+    """F12: `submit --pred` scores as `eval` does, so a submission.json naming a protocol does not choose it:
+    a one-line error, and no entry is written."""
+    from occbench.mocks import make_mock_benchmark, mock_dataset_registered, mock_predictions
+    from occbench.submission import write_submission
+
+    bench = make_mock_benchmark(tmp_path / "gt", "occscannet", n_frames=3)
+    with mock_dataset_registered(bench):
+        pred = write_submission(tmp_path / "pred", mock_predictions(bench),
+                                {"dataset": bench.name, "protocol": "mock-occscannet-embodiedocc"})
+        res = _submit(board, "--pred", str(pred), "--dataset", bench.name, "--split", "val", "--data-root",
+                      str(bench.root), *FIELDS, "--slug", "mock-entry")
+    assert res.exit_code == 2, res.output
+    assert res.stderr.strip() == (f"error: {pred / 'submission.json'}: declares protocol "
+                                  "'mock-occscannet-embodiedocc' but this evaluation uses 'mock-occscannet' (the "
+                                  "default of dataset mock-occscannet); pass --protocol mock-occscannet-embodiedocc "
+                                  "to score under the protocol it declares")
+    assert not (board[0] / "mock-entry").exists()
 
 
 @pytest.mark.slow
