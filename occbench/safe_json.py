@@ -10,7 +10,10 @@ through :func:`load_json_file` / :func:`loads_json`, which refuse, with one line
 * invalid JSON (message: the parser's reason with line and column, never the text);
 * nesting deeper than ``max_depth`` levels (checked without recursion; a structure so deep that the parser
   itself gives up is reported the same way instead of a ``RecursionError`` traceback);
-* ``NaN`` / ``Infinity`` (not JSON; a NaN score would pass every ``abs(a - b) > tol`` consistency check);
+* ``NaN`` / ``Infinity`` (not JSON; a NaN score would pass every ``abs(a - b) > tol`` consistency check),
+  and numbers too large for a float (``1e999``, which Python's parser would silently turn into infinity);
+* strings holding a lone UTF-16 surrogate (``"\\ud800"``: valid JSON, but not text that can be written as
+  UTF-8, so printing or hashing it would fail later);
 * integers longer than Python's conversion limit (4300 digits);
 * duplicate keys in one object (the second would silently win: ``{"protocol": "a", "protocol": "b"}``).
 
@@ -20,6 +23,8 @@ Messages never quote the file's text (no key, no value, no line).
 from __future__ import annotations
 
 import json
+import math
+import re
 from pathlib import Path
 from typing import Any
 
@@ -38,6 +43,36 @@ class _Refused(ValueError):
 
 def _no_constant(name: str) -> Any:
     raise _Refused(f"{name} is not a JSON number")
+
+
+def _finite_float(text: str) -> float:
+    """``float(text)``, refusing what overflows to infinity (the parser never calls ``parse_constant`` there)."""
+    value = float(text)
+    if not math.isfinite(value):
+        raise _Refused("a number too large for a float")
+    return value
+
+
+#: a ``\\uD800``-``\\uDFFF`` escape in JSON text: only then can a parsed string hold a lone surrogate
+_SURROGATE_ESCAPE = re.compile(r"\\u[dD][89a-fA-F]")
+
+
+def _has_lone_surrogate(value: Any) -> bool:
+    """Whether any string (key or value) in ``value`` cannot be encoded as UTF-8 (iterative)."""
+    stack = [value]
+    while stack:
+        item = stack.pop()
+        if isinstance(item, str):
+            try:
+                item.encode("utf-8")
+            except UnicodeEncodeError:
+                return True
+        elif isinstance(item, dict):
+            stack.extend(item)
+            stack.extend(item.values())
+        elif isinstance(item, list):
+            stack.extend(item)
+    return False
 
 
 def _pairs(pairs: list[tuple[str, Any]]) -> dict[str, Any]:
@@ -74,7 +109,7 @@ def loads_json(data: bytes | str, where: str, error: type[OccbenchError], *, pro
     if text.startswith("\ufeff"):
         text = text[1:]  # a byte-order mark, as some editors write one
     try:
-        value = json.loads(text, parse_constant=_no_constant, object_pairs_hook=_pairs)
+        value = json.loads(text, parse_constant=_no_constant, parse_float=_finite_float, object_pairs_hook=_pairs)
     except _Refused as exc:
         raise error(f"{where}: {problem} ({exc})") from None
     except json.JSONDecodeError as exc:
@@ -86,6 +121,9 @@ def loads_json(data: bytes | str, where: str, error: type[OccbenchError], *, pro
         raise error(f"{where}: {problem} ({reason})") from None
     if isinstance(value, (dict, list)) and _depth_exceeds(value, max_depth):
         raise error(f"{where}: {problem} (nested deeper than {max_depth} levels)")
+    # UTF-8 input holds no surrogates, so only an escape (or text handed in as str) can give one
+    if (_SURROGATE_ESCAPE.search(text) or not isinstance(data, bytes)) and _has_lone_surrogate(value):
+        raise error(f"{where}: {problem} (a string holds a lone UTF-16 surrogate escape, which is not text)")
     return value
 
 

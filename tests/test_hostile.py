@@ -706,6 +706,9 @@ def test_written_ids_are_read_back_unchanged(tmp_path: Path) -> None:
     (b'{"protocol": "a", "protocol": "b"}', "names the same key twice"), (b"1" * 5000, "too many digits"),
     (b'\xff{"a": 1}', "invalid byte at offset 0"), (b'{"a": [1, 2', "line 1 column"),
     (b"[" * 65 + b"]" * 65, "nested deeper than 64 levels"), (b"[" * 10**6, "nested deeper than 64 levels"),
+    # Python's parser turns an overflowing literal into inf without calling parse_constant
+    (b'{"a": 1e999}', "a number too large for a float"), (b"[-1.5e400]", "a number too large for a float"),
+    (b'{"a": ["\\ud800"]}', "lone UTF-16 surrogate"), (b'{"\\udfff": 1}', "lone UTF-16 surrogate"),
 ])
 def test_safe_json_refusals_quote_no_content(text: bytes, expected: str) -> None:
     from occbench.errors import ResultError
@@ -717,6 +720,7 @@ def test_safe_json_refusals_quote_no_content(text: bytes, expected: str) -> None
     assert line.startswith("f.json: not valid JSON (") and expected in line
     assert loads_json(b'\xef\xbb\xbf{"a": [1, {"b": null}]}', "f.json", ResultError) == {"a": [1, {"b": None}]}
     assert loads_json(b"[" * 64 + b"]" * 64, "f.json", ResultError) is not None
+    assert loads_json(b'["\\ud83d\\ude00", 1e308, 1e-999]', "f.json", ResultError) == ["\U0001f600", 1e308, 0.0]
 
 
 def test_printable_escapes_only_what_cannot_be_shown() -> None:
