@@ -313,6 +313,7 @@ def merge_breakdowns(parts: Sequence[dict[str, Any]], protocol: Protocol,
     if not parts:
         raise ResultError("no breakdowns to merge")
     first = parts[0]
+    current = origins[0]  # the part being read, for the message of a malformed one
     settings = lambda b: (b["visibility"]["tolerance_m"], b["distance"]["edges_m"],  # noqa: E731
                           b["height"]["edges_m"], b["room_size"]["edges_m2"])
     try:
@@ -326,7 +327,7 @@ def merge_breakdowns(parts: Sequence[dict[str, Any]], protocol: Protocol,
         if problems:
             raise ResultError(problems)
         n = acc.n_classes
-        for b in parts:
+        for b, current in zip(parts, origins, strict=True):
             for partition, names in (("visibility", acc.visibility_names), ("distance", acc.distance_names),
                                      ("height", acc.height_names)):
                 groups = b[partition]["groups"]
@@ -344,7 +345,7 @@ def merge_breakdowns(parts: Sequence[dict[str, Any]], protocol: Protocol,
                 acc.scene_floor_columns[scene] = max(acc.scene_floor_columns.get(scene, 0),
                                                      int(entry["floor_columns"]))
     except (KeyError, TypeError, ValueError) as exc:
-        raise ResultError(f"malformed breakdowns ({type(exc).__name__}: {exc})") from None
+        raise ResultError(f"{current}: malformed breakdowns ({type(exc).__name__}: {exc})") from None
     return acc.to_dict()
 
 

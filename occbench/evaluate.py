@@ -24,6 +24,7 @@ guessed dataset holding none of the submission's frames is one "pass --dataset" 
 from __future__ import annotations
 
 import concurrent.futures as cf
+import itertools
 import os
 from collections import deque
 from collections.abc import Callable, Iterable, Iterator, Sequence
@@ -38,6 +39,7 @@ from occbench.datasets import DatasetReader, dataset_info, list_datasets, open_d
 from occbench.errors import DataError, OccbenchError, ResultError, SubmissionError, UsageError
 from occbench.metrics import confusion_matrix, confusion_matrix_with_unknown
 from occbench.protocol import Protocol, frame_list_hash, load_protocol
+from occbench.result_schema import MAX_SHARD_COUNT, result_schema_problems
 from occbench.results import (
     SCHEMA_VERSION,
     decode_digests,
@@ -333,6 +335,8 @@ def evaluate(
         index, count = shard
         if count < 1 or not 0 <= index < count:
             raise UsageError(f"shard {index}/{count}: need 0 <= index < count")
+        if count > MAX_SHARD_COUNT:  # load_result refuses larger counts: never write a file it cannot read
+            raise UsageError(f"shard {index}/{count}: at most {MAX_SHARD_COUNT} shards")
     for proto in protos:
         proto.resolve_split(split)  # unknown split -> UsageError before touching data
     _check_manifest_split(sub, protos[0], split)
@@ -578,6 +582,13 @@ def add_confidence_intervals(result: dict[str, Any], *, n_resamples: int = 10000
 # ------------------------------------------------------------------------------------------------- merge
 
 
+#: top-level fields a shard must carry for merge_results (eval writes them all)
+_MERGED_FIELDS = ("dataset", "split", "n_frames_expected", "checkpoint_selected_on_eval_split", "voxels_masked",
+                  "per_class_iou", "per_frame")
+#: missing shard indices named in merge's message
+_MISSING_SHOWN = 10
+
+
 def merge_results(results: Sequence[dict[str, Any]], origins: Sequence[str] | None = None) -> dict[str, Any]:
     """Merge the shard results of one evaluation into the result an unsharded run gives.
 
@@ -596,11 +607,21 @@ def merge_results(results: Sequence[dict[str, Any]], origins: Sequence[str] | No
         raise ResultError("nothing to merge")
     problems: list[str] = []
     for res, origin in zip(results, origins, strict=True):
+        malformed = result_schema_problems(res, origin)
+        if malformed:  # the checks below read these fields
+            problems.extend(malformed)
+            continue
         if not res.get("shard"):
             problems.append(f"{origin}: not a shard result (no shard field)")
-        if "frame_digests" not in res.get("per_frame", {}):
+        absent = [key for key in _MERGED_FIELDS if res.get(key) is None]
+        if absent:
+            problems.append(f"{origin}: {', '.join(absent)} missing; re-run the shard with this occbench")
+        per_frame = res.get("per_frame") or {}
+        if per_frame and "scene_ids" not in per_frame:
+            problems.append(f"{origin}: per_frame.scene_ids missing; re-run the shard with this occbench")
+        if per_frame and "frame_digests" not in per_frame:
             problems.append(f"{origin}: per_frame.frame_digests missing; re-run the shard with this occbench")
-        elif "gt_frame_digests" not in res.get("per_frame", {}):
+        elif per_frame and "gt_frame_digests" not in per_frame:
             problems.append(f"{origin}: no ground-truth digests (a schema-{res.get('schema_version')} shard); "
                             "re-run the shard with this occbench")
         problems.extend(verify_result(res, origin))
@@ -612,21 +633,26 @@ def merge_results(results: Sequence[dict[str, Any]], origins: Sequence[str] | No
     if problems:
         raise ResultError(problems)
     first, first_origin = results[0], origins[0]
-    count = int(first["shard"]["count"])
+    # count and index are integers with 0 <= index < count <= MAX_SHARD_COUNT (result_schema_problems)
+    count = first["shard"]["count"]
     by_index: dict[int, tuple[dict[str, Any], str]] = {}
     for res, origin in zip(results, origins, strict=True):
         for key in ("dataset", "split", "n_frames_expected", "checkpoint_selected_on_eval_split", "protocol"):
             if res.get(key) != first.get(key):
                 problems.append(f"{origin}: {key} {res.get(key)!r} differs from {first_origin} ({first.get(key)!r})")
-        if int(res["shard"]["count"]) != count:
+        if res["shard"]["count"] != count:
             problems.append(f"{origin}: shard count {res['shard']['count']} differs from {first_origin} ({count})")
-        index = int(res["shard"]["index"])
+            continue
+        index = res["shard"]["index"]
         if index in by_index:
             problems.append(f"{origin}: shard {index}/{count} given twice (also {by_index[index][1]})")
         by_index[index] = (res, origin)
-    missing = sorted(set(range(count)) - set(by_index))
-    if missing:
-        problems.append(f"shards {', '.join(f'{i}/{count}' for i in missing)} missing")
+    if len(by_index) < count:
+        # named from a lazy walk of range(count): a large declared count allocates nothing
+        shown = list(itertools.islice((i for i in range(count) if i not in by_index), _MISSING_SHOWN))
+        more = count - len(by_index) - len(shown)
+        problems.append(f"shards {', '.join(f'{i}/{count}' for i in shown)}"
+                        f"{f' and {more} more' if more else ''} missing")
     if problems:
         raise ResultError(problems)
     shards = [by_index[i] for i in range(count)]
@@ -684,7 +710,7 @@ def merge_results(results: Sequence[dict[str, Any]], origins: Sequence[str] | No
         **scores_dict(cm, proto["classes"], empty_id=proto["empty_id"],
                       miou_classes=proto["miou_classes"], epsilon=proto["epsilon"]),
         "voxels_scored": int(cm.sum()),
-        "voxels_masked": int(sum(int(r["voxels_masked"]) for r, _ in shards)),
+        "voxels_masked": sum(r["voxels_masked"] for r, _ in shards),
         "predictions_digest": predictions_digest(digests),
         "gt_digest": gt_digest(gt_digests),
         "per_frame": {"frame_ids": frame_ids, "scene_ids": scene_ids, "confusion": encode_frame_confusions(cms)},

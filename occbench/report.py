@@ -79,11 +79,12 @@ class ReportEntry:
 
 
 def _describe(path: Path, result: dict[str, Any]) -> tuple[str, float]:
-    extra = result.get("extra") or {}
+    # ``extra`` is free-form (an object or null, result_schema): only a string names the row
+    extra = result.get("extra") if isinstance(result.get("extra"), dict) else {}
     run = extra.get("run") if isinstance(extra.get("run"), dict) else {}  # what run-baseline records
+    named = [v for v in (extra.get("method"), run.get("baseline")) if isinstance(v, str) and v]
     # a generic file name (results.json) says nothing: its folder names the run
-    label: str = (extra.get("method") or run.get("baseline")
-                  or (path.parent.resolve().name if path.stem == "results" else path.stem))
+    label: str = named[0] if named else (path.parent.resolve().name if path.stem == "results" else path.stem)
     fraction = extra.get("train_fraction", run.get("train_fraction", extra.get("training_data_fraction", 1.0)))
     meta_path = path.parent / "meta.json"
     if meta_path.is_file():
@@ -98,7 +99,7 @@ def _describe(path: Path, result: dict[str, Any]) -> tuple[str, float]:
             pass  # a broken meta.json is the leaderboard's business; the result itself is still usable
     try:
         fraction = float(fraction)
-    except (TypeError, ValueError):
+    except (TypeError, ValueError, OverflowError):  # OverflowError: an integer too large for a float
         fraction = 1.0
     return label, fraction
 

@@ -14,7 +14,8 @@ A result is a plain JSON object. Schema version 2 fields (version 1: the same wi
                               ``<semantics_hash>-<frames_hash>``
 ``complete``                  False when fewer frames than the protocol expects were scored, or a shard
 ``n_frames``                  distinct frames scored; ``n_frames_expected`` what the protocol expects
-``shard``                     null or ``{index, count}`` (``--shard i/N``; merge with ``occbench merge``)
+``shard``                     null or ``{index, count}`` (``--shard i/N``, N at most 200,000; merge with
+                              ``occbench merge``)
 ``iou precision recall miou`` fractions in [0, 1] (completion IoU/P/R, semantic mIoU over 1..11)
 ``per_class_iou``             class name -> fraction, all 12 classes; also ``per_class_precision/recall``
 ``confusion_matrix``          12x12 int64, rows = GT, columns = prediction, over the scored voxels
@@ -34,6 +35,15 @@ A result is a plain JSON object. Schema version 2 fields (version 1: the same wi
 ``axis_check``                optional: the axis-order check on square grids (``occbench.stats.AxisOrderCheck``)
 ``extra``                     optional free-form, not scored (e.g. the method's run settings)
 ============================  ====================================================================
+
+Every field is checked for its type and size when a file is loaded (:func:`load_result`) and when a dict is
+verified (:func:`verify_result`), by :func:`occbench.result_schema.result_schema_problems`: fields are checked
+where present (unknown fields are allowed), frame and scene ids are strings, ``ci`` intervals ``[lower,
+upper]`` fractions, counts integers below 2**63, ``shard.count`` at most 200,000
+(:data:`occbench.result_schema.MAX_SHARD_COUNT`; ``eval --shard`` refuses more) with ``0 <= index < count``,
+``per_frame`` at most 200,000 frames (:data:`MAX_RESULT_FRAMES`), breakdown band lists at most 100 edges
+(:data:`occbench.result_schema.MAX_BAND_EDGES`), ``extra`` an object or null. A file that fails is refused
+with one line per field, naming the file and the field.
 
 Results contain no timestamps, so the same inputs give byte-identical files (:func:`dumps_result`).
 Version-1 files load as they are (:func:`load_result` keeps their ``schema_version``) and verify under the
@@ -55,6 +65,7 @@ import numpy as np
 from occbench.errors import ResultError
 from occbench.labels import CLASS_NAMES
 from occbench.metrics import scores_from_confusion
+from occbench.result_schema import MAX_RESULT_FRAMES, result_schema_problems
 
 SCHEMA_VERSION = 2
 
@@ -69,10 +80,6 @@ def encode_frame_confusions(cms: np.ndarray) -> str:
     """(n, C, C) int64 -> base64(zlib(int64 little-endian bytes)), deterministic."""
     arr = np.ascontiguousarray(cms, dtype="<i8")
     return base64.b64encode(zlib.compress(arr.tobytes(), 1)).decode("ascii")
-
-
-#: most frames one result may hold: four times the largest split (Occ-ScanNet train, 45,755 frames)
-MAX_RESULT_FRAMES = 200_000
 
 
 def decode_frame_confusions(blob: str, n_frames: int, n_classes: int = 12) -> np.ndarray:
@@ -131,10 +138,13 @@ def load_result(path: str | Path) -> dict[str, Any]:
     """Load a result file of any known schema version.
 
     Versions in :data:`READABLE_VERSIONS` are returned as written (their ``schema_version`` tells
-    :func:`verify_result` which fingerprint rule applies); older ones would be upgraded.
+    :func:`verify_result` which fingerprint rule applies); older ones would be upgraded. Every field is then
+    checked for its type and size (:func:`occbench.result_schema.result_schema_problems`), so no command
+    meets a malformed one.
 
     Raises:
-        ResultError: unreadable, not a result, or from a newer schema.
+        ResultError: unreadable, not a result, from a newer schema, or a field of the wrong type or size
+            (one line per field, naming the file).
     """
     from occbench.safe_json import load_json_file
 
@@ -150,6 +160,9 @@ def load_result(path: str | Path) -> dict[str, Any]:
         raise ResultError(f"{p}: schema_version {version!r} is newer than this occbench ({SCHEMA_VERSION})")
     while data["schema_version"] not in READABLE_VERSIONS:
         data = _UPGRADERS[data["schema_version"]](data)
+    problems = result_schema_problems(data, str(p))
+    if problems:
+        raise ResultError(problems)
     return data
 
 
@@ -204,10 +217,11 @@ def expected_fingerprint(result: dict[str, Any]) -> str | None:
 def verify_result(result: dict[str, Any], origin: str = "<result>", tol: float = 1e-12) -> list[str]:
     """Problems with a result (empty list = fine): numbers that do not follow from its confusion matrix, and a
     protocol fingerprint, frame-list hash or ground-truth digest that does not follow from what it records
-    (:func:`_identity_problems`)."""
-    problems: list[str] = []
-    if not isinstance(result, dict):
-        return [f"{origin}: a result is a JSON object"]
+    (:func:`_identity_problems`). A field of the wrong type or size is reported alone
+    (:func:`occbench.result_schema.result_schema_problems`): the checks below rely on the types."""
+    problems = result_schema_problems(result, origin)
+    if problems:
+        return problems
     try:
         cm = np.asarray(result["confusion_matrix"], dtype=np.int64)
     except (KeyError, ValueError, TypeError, OverflowError):

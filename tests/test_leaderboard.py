@@ -266,6 +266,28 @@ def test_check_lists_every_problem_one_line_each(board: tuple[Path, Path]) -> No
     assert any("unknown field 'bogus'" in e for e in errors)
 
 
+@pytest.mark.parametrize(("edit", "message"), [
+    (lambda r: r["per_frame"]["frame_ids"].__setitem__(0, 7), "per_frame.frame_ids[0] must be a string"),
+    (lambda r: r.__setitem__("axis_check", {"n_frames": 3}), "axis_check.miou_as_given is missing"),
+    (lambda r: r.__setitem__("extra", [1]), "extra must be an object or null, got a list"),
+])
+def test_check_refuses_a_malformed_result_in_one_line(board: tuple[Path, Path], edit: Any, message: str) -> None:
+    """A frame id that is a number crashed ``render --check`` in ``verify_result`` (frame_list_hash)."""
+    subs, out = board
+    path = subs / "repro" / "results.json"
+    data = json.loads(path.read_text())
+    edit(data)
+    path.write_text(json.dumps(data))
+    before = out.read_text()
+    for args in (["--check"], []):
+        res = CliRunner().invoke(cli, ["leaderboard", "render", *args, "--submissions", str(subs), "--out", str(out)])
+        assert res.exit_code == 2 and "Traceback" not in res.output, res.output
+        lines = res.stderr.splitlines()
+        assert lines and all(line.startswith("error: ") for line in lines), lines
+        assert any(line.startswith(f"error: {path}: ") and message in line for line in lines), lines
+    assert out.read_text() == before
+
+
 def test_render_refuses_invalid_entries_and_writes_nothing(tmp_path: Path) -> None:
     subs = tmp_path / "s"
     _write_entry(subs, "repro", _meta(), result=_result(complete=False, n_frames_expected=99))

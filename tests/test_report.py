@@ -127,3 +127,19 @@ def test_meta_json_next_to_a_result_names_it(tmp_path: Path) -> None:
 def test_empty_input_is_an_error() -> None:
     with pytest.raises(ResultError):
         comparison_table([], fmt="markdown")
+
+
+@pytest.mark.parametrize("extra", [{"method": 5}, {"method": ["A"]}, {"run": {"baseline": {}}},
+                                   {"method": "", "train_fraction": 10**400}])
+def test_labels_come_only_from_strings_in_extra(tmp_path: Path, extra: dict[str, Any]) -> None:
+    """``extra`` is free-form: a method that is not a string fell into the label (a list is unhashable in the
+    plots' grouping, a number cannot take the ``(partial ...)`` suffix)."""
+    path = _write(tmp_path, "A", 1)
+    data = json.loads(path.read_text())
+    data["extra"] = extra
+    data["shard"], data["complete"] = {"index": 0, "count": 1}, False  # gets the "(partial: ...)" suffix
+    path.write_text(json.dumps(data))
+    (entry,) = load_report_entries([path])
+    assert entry.label.startswith(f"{path.stem} (partial: shard 0/1") and entry.training_fraction == 1.0
+    res = _run(str(path), str(_write(tmp_path, "B", 2)), "--plot-dir", str(tmp_path / "plots"))
+    assert res.exit_code == 0, res.output

@@ -319,6 +319,29 @@ def test_a_failed_check_rolls_everything_back(board: tuple[Path, Path], tmp_path
         assert _snapshot(subs) == before and md.read_text() == board_text
 
 
+@pytest.mark.parametrize(("literal", "expected"), [
+    ("1e999", "not a readable result file (a number too large for a float)"),  # dumps failed on the inf
+    ("[1, {}]", "frame_ids[0] must be a string"),
+])
+def test_submit_refuses_a_malformed_result_file_in_one_line(board: tuple[Path, Path], tmp_path: Path, literal: str,
+                                                          expected: str) -> None:
+    result = _synth_result()
+    if literal == "1e999":
+        result["extra"] = {"n": "X"}
+    else:
+        result["per_frame"]["frame_ids"][0] = "X"
+    path = tmp_path / "r.json"
+    path.write_text(dumps_result(result).replace('"X"', literal))
+    subs, md = board
+    before, board_text = _snapshot(subs), md.read_text()
+    res = _submit(board, "--result", str(path), *FIELDS, "--slug", "synth-my-method", input="")
+    assert res.exit_code == 2 and "Traceback" not in res.output, res.output
+    errors = [line for line in res.stderr.splitlines() if line.startswith("error: ")]
+    assert errors and all(line.startswith(f"error: {path}: ") for line in errors), errors
+    assert expected in errors[0], errors
+    assert _snapshot(subs) == before and md.read_text() == board_text
+
+
 def test_submit_without_a_terminal_lists_every_missing_field(board: tuple[Path, Path], tmp_path: Path) -> None:
     subs, _ = board
     write_result(_synth_result(), tmp_path / "r.json")

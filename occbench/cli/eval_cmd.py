@@ -25,6 +25,7 @@ import click
 
 from occbench.errors import DataError, UsageError, printable
 from occbench.labels import CLASS_NAMES
+from occbench.result_schema import MAX_SHARD_COUNT
 
 if TYPE_CHECKING:
     from occbench.submission import Submission
@@ -43,6 +44,8 @@ def parse_shard(text: str | None) -> tuple[int, int] | None:
         raise UsageError(f"--shard {text!r}: expected i/N, e.g. 0/4") from None
     if count < 1 or not 0 <= index < count:
         raise UsageError(f"--shard {text!r}: need 0 <= i < N")
+    if count > MAX_SHARD_COUNT:
+        raise UsageError(f"--shard {text!r}: N is at most {MAX_SHARD_COUNT}")
     return index, count
 
 
