@@ -11,7 +11,7 @@ deterministic function of the result files and ``--check`` can verify them byte 
 File format (unknown keys are refused; every problem is listed, one line each)::
 
     {
-      "n_resamples": 10000,            # bootstrap resamples (positive integer)
+      "n_resamples": 10000,            # bootstrap resamples (integer in 1..100,000)
       "seed": 0,                       # numpy default_rng seed
       "method": "bootstrap",           # or "permutation" (paired sign-flip test, bootstrap interval)
       "level": 0.95,                   # coverage of the interval, in (0, 1)
@@ -38,6 +38,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from occbench.errors import OccbenchError, ResultError
+from occbench.result_schema import describe_value, is_integer, is_number
 
 if TYPE_CHECKING:  # only for annotations: occbench.leaderboard imports this module
     from occbench.leaderboard import Collected
@@ -52,6 +53,12 @@ CLAIM_SCORES: tuple[str, ...] = ("miou", "iou", "precision", "recall")
 SHOWN_SCORES: tuple[str, ...] = ("miou", "iou")
 
 SCORE_LABELS: dict[str, str] = {"miou": "mIoU", "iou": "IoU", "precision": "precision", "recall": "recall"}
+
+#: most resamples the file may ask for: every render and ``--check`` computes each pair again (100,000 with
+#: 681 scenes take seconds per pair; the default is 10,000)
+MAX_N_RESAMPLES = 100_000
+#: bound of ``seed`` (numpy's SeedSequence takes any non-negative integer; 128 bits are plenty)
+MAX_SEED = 2**128 - 1
 
 _TOP_KEYS = {"n_resamples", "seed", "method", "level", "comparisons"}
 _PAIR_KEYS = {"a", "b", "claim", "score"}
@@ -134,6 +141,11 @@ class ComparisonRow:
         return "not separated"
 
 
+def _quoted(value: Any) -> str:
+    """A string as written (the CLI escapes it), anything else by its JSON type (never a whole structure)."""
+    return repr(value) if isinstance(value, str) and len(value) <= 80 else describe_value(value)
+
+
 def load_comparisons(path: str | Path) -> ComparisonsFile | None:
     """Read and validate a comparisons file; None when it does not exist.
 
@@ -152,17 +164,18 @@ def load_comparisons(path: str | Path) -> ComparisonsFile | None:
     known = ", ".join(sorted(_TOP_KEYS))
     problems = [f"{path}: unknown key {k!r} (known: {known})" for k in sorted(set(data) - _TOP_KEYS)]
     n_resamples = data.get("n_resamples", 10000)
-    if isinstance(n_resamples, bool) or not isinstance(n_resamples, int) or n_resamples < 1:
-        problems.append(f"{path}: n_resamples must be a positive integer, got {n_resamples!r}")
+    if not is_integer(n_resamples, 1, MAX_N_RESAMPLES):
+        problems.append(f"{path}: n_resamples must be a positive integer of at most {MAX_N_RESAMPLES}, "
+                        f"got {describe_value(n_resamples)}")
     seed = data.get("seed", 0)
-    if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
-        problems.append(f"{path}: seed must be a non-negative integer, got {seed!r}")
+    if not is_integer(seed, 0, MAX_SEED):
+        problems.append(f"{path}: seed must be a non-negative integer below 2**128, got {describe_value(seed)}")
     method = data.get("method", "bootstrap")
-    if method not in _METHODS:
-        problems.append(f"{path}: method must be one of {', '.join(_METHODS)}, got {method!r}")
+    if not isinstance(method, str) or method not in _METHODS:
+        problems.append(f"{path}: method must be one of {', '.join(_METHODS)}, got {_quoted(method)}")
     level = data.get("level", 0.95)
-    if isinstance(level, bool) or not isinstance(level, (int, float)) or not 0.0 < float(level) < 1.0:
-        problems.append(f"{path}: level must be a number in (0, 1), got {level!r}")
+    if not is_number(level) or not 0.0 < float(level) < 1.0:
+        problems.append(f"{path}: level must be a number in (0, 1), got {describe_value(level)}")
     items = data.get("comparisons")
     specs: list[ComparisonSpec] = []
     if not isinstance(items, list) or not items:
@@ -179,9 +192,10 @@ def load_comparisons(path: str | Path) -> ComparisonsFile | None:
         bad = [k for k in ("a", "b", "claim") if not isinstance(item.get(k), str) or not item.get(k, "").strip()]
         problems.extend(f"{where}: {k!r} must be a non-empty string" for k in bad)
         score = item.get("score", "miou")
-        if score not in CLAIM_SCORES:
-            problems.append(f"{where}: score must be one of {', '.join(CLAIM_SCORES)}, got {score!r}")
-        if bad or score not in CLAIM_SCORES:
+        known_score = isinstance(score, str) and score in CLAIM_SCORES
+        if not known_score:
+            problems.append(f"{where}: score must be one of {', '.join(CLAIM_SCORES)}, got {_quoted(score)}")
+        if bad or not known_score:
             continue
         if item["a"] == item["b"]:
             problems.append(f"{where}: compares {item['a']!r} with itself")

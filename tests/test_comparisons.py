@@ -99,6 +99,40 @@ def test_file_validation_lists_every_problem(subs: Path) -> None:
         load_comparisons(path)
 
 
+@pytest.mark.parametrize(("top", "expected"), [
+    ({"n_resamples": 10**12}, "n_resamples must be a positive integer of at most 100000, got 1000000000000"),
+    ({"n_resamples": 100_001}, "n_resamples must be a positive integer of at most 100000"),
+    ({"n_resamples": 10.0}, "n_resamples must be a positive integer"),
+    ({"n_resamples": True}, "n_resamples must be a positive integer"),
+    ({"seed": 2**128}, "seed must be a non-negative integer below 2**128, got a 39-digit integer"),
+    ({"seed": "0"}, "seed must be a non-negative integer"),
+    ({"level": [0.9]}, "level must be a number in (0, 1), got a list"),
+    ({"method": ["bootstrap"]}, "method must be one of bootstrap, permutation, got a list"),
+])
+def test_settings_are_checked_by_type_and_bounded(subs: Path, top: dict[str, Any], expected: str) -> None:
+    """F10: ``n_resamples`` had no upper bound, so ``leaderboard render --check`` ran for hours."""
+    path = _write_pairs(subs, _pairs({"a": "strong", "b": "weak", "claim": "x"}, **top))
+    with pytest.raises(ResultError) as err:
+        load_comparisons(path)
+    [line] = err.value.problems
+    assert line.startswith(f"{path}: {expected}"), line
+
+
+def test_an_unbounded_resample_count_is_refused_before_any_work(subs: Path, tmp_path: Path) -> None:
+    import time
+
+    _write_pairs(subs, _pairs({"a": "strong", "b": "weak", "claim": "x"}, n_resamples=10**12))
+    started = time.perf_counter()
+    res = CliRunner().invoke(cli, ["leaderboard", "render", "--check", "--submissions", str(subs),
+                                   "--out", str(tmp_path / "LB.md")])
+    assert time.perf_counter() - started < 30
+    assert res.exit_code == 2 and "Traceback" not in res.output, res.output
+    assert "comparisons.json: n_resamples must be a positive integer of at most 100000" in res.stderr
+    config = load_comparisons(_write_pairs(subs, _pairs({"a": "strong", "b": "weak", "claim": "x"},
+                                                        n_resamples=100_000, seed=2**128 - 1)))
+    assert config is not None and config.n_resamples == 100_000
+
+
 def test_rows_are_compare_results_of_the_two_result_files(subs: Path) -> None:
     _write_pairs(subs, _pairs({"a": "strong", "b": "weak", "claim": "Strong beats Weak"},
                               {"a": "weak", "b": "weak-10pct", "claim": "more data", "score": "iou"}))
