@@ -388,3 +388,15 @@ def test_format_axis_check_line() -> None:
                                              "iou_as_given": 0.1, "iou_axes_swapped": 0.5, "warning": "swap!"}})
     assert text == ("axis-order check over 3 frames: mIoU 5.00 as given, 30.00 with axes 0 and 1 swapped\n"
                     "warning: swap!")
+
+
+@pytest.mark.parametrize("command", [["compare", "a.json", "b.json"], ["breakdown", "--ci", "a.json"],
+                                     ["eval", "--pred", "p", "--split", "val", "--ci"]])
+def test_a_negative_seed_is_refused_by_the_option(command: list[str]) -> None:
+    """numpy's default_rng raised ValueError on a negative seed: a traceback after the files were read."""
+    from occbench.cli import cli
+
+    res = CliRunner().invoke(cli, [*command, "--seed", "-1"])
+    assert res.exit_code == 2 and "'--seed': -1 is not in the range x>=0" in res.output, res.output
+    assert res.exception is None or isinstance(res.exception, SystemExit)
+

@@ -236,7 +236,7 @@ def register(cli: click.Group, data: click.Group) -> None:
     @click.option("--ci", is_flag=True, help="Add scene-clustered bootstrap confidence intervals.")
     @click.option("--n-resamples", default=10000, show_default=True, type=click.IntRange(1),
                   help="Bootstrap resamples for --ci.")
-    @click.option("--seed", default=0, show_default=True, type=int, help="Bootstrap seed for --ci.")
+    @click.option("--seed", default=0, show_default=True, type=click.IntRange(min=0), help="Bootstrap seed for --ci.")
     @click.option("--breakdowns", is_flag=True, help="Add per-distance / per-visibility breakdowns.")
     def eval_command(pred: Path, split: str, dataset: str | None, data_root: str | None, protocol: str | None,
                      partial: bool, out: Path | None, fmt: str, workers: int, shard: str | None, ci: bool,
