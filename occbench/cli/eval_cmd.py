@@ -27,6 +27,7 @@ import click
 
 from occbench.errors import DataError, UsageError, printable
 from occbench.labels import CLASS_NAMES
+from occbench.result_schema import MAX_SHARD_COUNT
 
 if TYPE_CHECKING:
     from occbench.submission import Submission
@@ -45,6 +46,8 @@ def parse_shard(text: str | None) -> tuple[int, int] | None:
         raise UsageError(f"--shard {text!r}: expected i/N, e.g. 0/4") from None
     if count < 1 or not 0 <= index < count:
         raise UsageError(f"--shard {text!r}: need 0 <= i < N")
+    if count > MAX_SHARD_COUNT:
+        raise UsageError(f"--shard {text!r}: N is at most {MAX_SHARD_COUNT}")
     return index, count
 
 
@@ -242,7 +245,7 @@ def register(cli: click.Group, data: click.Group) -> None:
     @click.option("--ci", is_flag=True, help="Add scene-clustered bootstrap confidence intervals.")
     @click.option("--n-resamples", default=10000, show_default=True, type=click.IntRange(1),
                   help="Bootstrap resamples for --ci.")
-    @click.option("--seed", default=0, show_default=True, type=int, help="Bootstrap seed for --ci.")
+    @click.option("--seed", default=0, show_default=True, type=click.IntRange(min=0), help="Bootstrap seed for --ci.")
     @click.option("--breakdowns", is_flag=True, help="Add per-distance / per-visibility breakdowns.")
     def eval_command(pred: Path, split: str, dataset: str | None, data_root: str | None, protocol: str | None,
                      partial: bool, out: Path | None, fmt: str, workers: int, shard: str | None, ci: bool,
