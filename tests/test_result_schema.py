@@ -42,7 +42,8 @@ def files(tmp_path_factory: pytest.TempPathFactory) -> Iterator[dict[str, Path]]
         with mock_dataset_registered(bench):
             pred = write_submission(tmp / "pred", mock_predictions(bench), {"dataset": bench.name})
             out = {"full": tmp / "full.json", "s0": tmp / "s0.json", "s1": tmp / "s1.json"}
-            common = ["eval", "--pred", pred, "--split", "val", "--data-root", bench.root, "--breakdowns"]
+            common = ["eval", "--pred", pred, "--dataset", bench.name, "--split", "val", "--data-root", bench.root,
+                      "--breakdowns"]
             for name, extra in (("full", ["--ci", "--n-resamples", "20"]), ("s0", ["--shard", "0/2"]),
                                 ("s1", ["--shard", "1/2"])):
                 res = run(*common, *extra, "--out", out[name])
