@@ -307,6 +307,7 @@ def merge_breakdowns(parts: Sequence[dict[str, Any]], protocol: Protocol,
         ResultError: the parts use different band edges or tolerances, or are malformed.
     """
     from occbench.errors import ResultError
+    from occbench.result_schema import MAX_MATRIX_TOTAL
     from occbench.results import decode_frame_confusions
 
     origins = list(origins) if origins is not None else [f"<breakdowns {i}>" for i in range(len(parts))]
@@ -337,7 +338,8 @@ def merge_breakdowns(parts: Sequence[dict[str, Any]], protocol: Protocol,
             acc.n_frames += int(b["n_frames"])
             acc.n_frames_without_depth += int(b["visibility"]["n_frames_without_depth"])
             per_scene = b["scenes"]["per_scene"]
-            cms = decode_frame_confusions(b["scenes"]["confusion"], len(per_scene), n)
+            # a scene matrix spans many frames: bounded by the whole-result total, not one frame's grid
+            cms = decode_frame_confusions(b["scenes"]["confusion"], len(per_scene), n, max_total=MAX_MATRIX_TOTAL)
             for entry, cm in zip(per_scene, cms, strict=True):
                 scene = entry["scene"]
                 acc.scene_cms[scene] = acc.scene_cms.get(scene, 0) + cm.reshape(n * n)

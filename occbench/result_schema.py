@@ -12,7 +12,10 @@ fields). Whether the numbers *follow* from the confusion matrices is not checked
 :func:`occbench.results.verify_result`. Messages show numbers and JSON types, never a string's text.
 
 Limits (docs/evaluator.md): at most :data:`MAX_RESULT_FRAMES` frames, a shard count of at most
-:data:`MAX_SHARD_COUNT`, at most :data:`MAX_BAND_EDGES` edges per breakdown band list, counts below 2**63.
+:data:`MAX_SHARD_COUNT`, at most :data:`MAX_BAND_EDGES` edges per breakdown band list. Confusion counts are
+bounded so that no sum of them can wrap int64: a matrix's total is at most :data:`MAX_FRAME_VOXELS` times its
+result's ``n_frames`` (breakdowns: ``breakdowns.n_frames``) and never above :data:`MAX_MATRIX_TOTAL`, so even a
+merge of :data:`MAX_SHARD_COUNT` shards sums below 2**63; other counts are below 2**63.
 """
 
 from __future__ import annotations
@@ -29,6 +32,11 @@ MAX_SHARD_COUNT = MAX_RESULT_FRAMES
 MAX_BAND_EDGES = 100
 #: counts (voxels, frames) are int64 in the confusion matrices
 _MAX_COUNT = 2**63 - 1
+#: most voxels one frame may score: the registered grids hold 60*60*36 = 129,600; 2**24 leaves room for a 256**3 grid
+MAX_FRAME_VOXELS = 2**24
+#: most voxels one confusion matrix may hold (about 3.4e12): MAX_RESULT_FRAMES full frames. A merge sums at most
+#: MAX_SHARD_COUNT such matrices, 6.7e17 < 2**63, so no sum in scores_from_confusion or merge can wrap
+MAX_MATRIX_TOTAL = MAX_FRAME_VOXELS * MAX_RESULT_FRAMES
 #: classes of every result's confusion matrices (occbench.labels.CLASS_NAMES)
 _N_CLASSES = 12
 
@@ -135,15 +143,25 @@ class _Checker:
                 return False
         return True
 
-    def matrix(self, value: Any, where: str) -> bool:
-        """A 12x12 list of lists of counts."""
+    def matrix(self, value: Any, where: str, n_frames: Any = None) -> bool:
+        """A 12x12 list of lists of counts whose total is at most :data:`MAX_MATRIX_TOTAL` and, when
+        ``n_frames`` is a frame count, at most ``MAX_FRAME_VOXELS * n_frames`` (no later sum can wrap int64)."""
         if (isinstance(value, list) and len(value) == _N_CLASSES
                 and all(isinstance(row, list) and len(row) == _N_CLASSES for row in value)):
             for i, row in enumerate(value):
                 for j, count in enumerate(row):
-                    if not is_integer(count):
-                        self.fail(f"{where}[{i}][{j}]", f"must be a count, got {describe_value(count)}")
+                    if not is_integer(count, 0, MAX_MATRIX_TOTAL):
+                        self.fail(f"{where}[{i}][{j}]", f"must be a count (0..{MAX_MATRIX_TOTAL}), "
+                                                        f"got {describe_value(count)}")
                         return False
+            total = sum(sum(row) for row in value)  # Python ints: exact
+            bound = MAX_MATRIX_TOTAL
+            if is_integer(n_frames, 0, MAX_RESULT_FRAMES):
+                bound = min(bound, MAX_FRAME_VOXELS * n_frames)
+            if total > bound:
+                self.fail(where, f"holds {describe_value(total)} voxels, more than {bound} "
+                                 f"({MAX_FRAME_VOXELS} per frame, {describe_value(n_frames)} frames)")
+                return False
             return True
         self.fail(where, f"must be a {_N_CLASSES}x{_N_CLASSES} list of lists of counts")
         return False
@@ -171,7 +189,8 @@ def _is_edges(value: Any) -> bool:
             and all(a < b for a, b in zip(value, value[1:])))
 
 
-def _check_scores(c: _Checker, obj: dict[str, Any], where: str, *, required: bool = False) -> None:
+def _check_scores(c: _Checker, obj: dict[str, Any], where: str, *, required: bool = False,
+                  n_frames: Any = None) -> None:
     """The score fields of a result or a breakdown group: fractions, class-name objects of fractions, matrix."""
     for key in _SCALAR_SCORES:
         c.field(obj, key, where, _is_fraction, "a number in [0, 1]", required=required)
@@ -179,7 +198,7 @@ def _check_scores(c: _Checker, obj: dict[str, Any], where: str, *, required: boo
         if key in obj:
             c.mapping(obj[key], f"{where}{key}", _is_fraction, "a number in [0, 1]")
     if "confusion_matrix" in obj or required:
-        c.matrix(obj.get("confusion_matrix"), f"{where}confusion_matrix")
+        c.matrix(obj.get("confusion_matrix"), f"{where}confusion_matrix", n_frames)
 
 
 def _check_protocol(c: _Checker, result: dict[str, Any]) -> None:
@@ -249,7 +268,7 @@ def _check_axis_check(c: _Checker, result: dict[str, Any]) -> None:
     c.field(check, "warning", "axis_check.", lambda v: v is None or _is_text(v), "a string or null")
 
 
-def _check_groups(c: _Checker, groups: Any, where: str, *, room: bool = False) -> None:
+def _check_groups(c: _Checker, groups: Any, where: str, n_frames: Any, *, room: bool = False) -> None:
     """A partition's groups: name -> scores, matrix and voxel counts (room-size groups add ``n_scenes``)."""
     if not isinstance(groups, dict):
         c.fail(where, f"must be an object of groups, got {describe_value(groups)}")
@@ -262,7 +281,7 @@ def _check_groups(c: _Checker, groups: Any, where: str, *, room: bool = False) -
         if not isinstance(group, dict):
             c.fail(at, f"must be an object, got {describe_value(group)}")
             continue
-        _check_scores(c, group, f"{at}.", required=True)
+        _check_scores(c, group, f"{at}.", required=True, n_frames=n_frames)
         for key in ("voxels", "gt_occupied", "pred_occupied", *(("n_scenes",) if room else ())):
             c.field(group, key, f"{at}.", is_integer, "a count", required=True)
 
@@ -279,20 +298,22 @@ def _check_breakdowns(c: _Checker, result: dict[str, Any]) -> None:
     if b is None:
         return
     c.field(b, "n_frames", "breakdowns.", is_integer, "a count", required=True)
-    c.matrix(b.get("confusion_matrix"), "breakdowns.confusion_matrix")
+    n_frames = b.get("n_frames")
+    c.matrix(b.get("confusion_matrix"), "breakdowns.confusion_matrix", n_frames)
     vis = c.object(b, "visibility", "breakdowns.", required=True)
     if vis is not None:
         c.field(vis, "tolerance_m", "breakdowns.visibility.", lambda v: is_number(v, 0.0), "a non-negative number",
                 required=True)
         c.field(vis, "n_frames_without_depth", "breakdowns.visibility.", is_integer, "a count", required=True)
-        _check_groups(c, vis.get("groups"), "breakdowns.visibility.groups")
+        _check_groups(c, vis.get("groups"), "breakdowns.visibility.groups", n_frames)
     for partition, edges_key in (("distance", "edges_m"), ("height", "edges_m"), ("room_size", "edges_m2")):
         part = c.object(b, partition, "breakdowns.", required=True)
         if part is None:
             continue
         c.field(part, edges_key, f"breakdowns.{partition}.", _is_edges,
                 f"a list of at most {MAX_BAND_EDGES} positive, increasing numbers", required=True)
-        _check_groups(c, part.get("groups"), f"breakdowns.{partition}.groups", room=partition == "room_size")
+        _check_groups(c, part.get("groups"), f"breakdowns.{partition}.groups", n_frames,
+                      room=partition == "room_size")
     scenes = c.object(b, "scenes", "breakdowns.", required=True)
     if scenes is not None:
         c.field(scenes, "n_scenes", "breakdowns.scenes.", is_integer, "a count", required=True)
@@ -323,7 +344,7 @@ def result_schema_problems(result: Any, origin: str = "<result>") -> list[str]:
             f"an integer in 0..{MAX_RESULT_FRAMES}")
     for key in ("n_frames_expected", "voxels_scored", "voxels_masked"):
         c.field(result, key, "", is_integer, "a count (integer 0..2**63-1)")
-    _check_scores(c, result, "")
+    _check_scores(c, result, "", n_frames=result.get("n_frames"))
     _check_protocol(c, result)
     _check_shard(c, result)
     _check_per_frame(c, result)
@@ -335,5 +356,5 @@ def result_schema_problems(result: Any, origin: str = "<result>") -> list[str]:
     return c.problems
 
 
-__all__ = ["MAX_BAND_EDGES", "MAX_RESULT_FRAMES", "MAX_SHARD_COUNT", "describe_value", "is_integer", "is_number",
+__all__ = ["MAX_BAND_EDGES", "MAX_FRAME_VOXELS", "MAX_MATRIX_TOTAL", "MAX_RESULT_FRAMES", "MAX_SHARD_COUNT", "describe_value", "is_integer", "is_number",
            "result_schema_problems"]

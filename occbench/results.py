@@ -39,7 +39,8 @@ A result is a plain JSON object. Schema version 2 fields (version 1: the same wi
 Every field is checked for its type and size when a file is loaded (:func:`load_result`) and when a dict is
 verified (:func:`verify_result`), by :func:`occbench.result_schema.result_schema_problems`: fields are checked
 where present (unknown fields are allowed), frame and scene ids are strings, ``ci`` intervals ``[lower,
-upper]`` fractions, counts integers below 2**63, ``shard.count`` at most 200,000
+upper]`` fractions, counts integers below 2**63, a confusion matrix at most 2**24 voxels per frame
+(:data:`occbench.result_schema.MAX_FRAME_VOXELS` times ``n_frames``, so no sum wraps int64), ``shard.count`` at most 200,000
 (:data:`occbench.result_schema.MAX_SHARD_COUNT`; ``eval --shard`` refuses more) with ``0 <= index < count``,
 ``per_frame`` at most 200,000 frames (:data:`MAX_RESULT_FRAMES`), breakdown band lists at most 100 edges
 (:data:`occbench.result_schema.MAX_BAND_EDGES`), ``extra`` an object or null. A file that fails is refused
@@ -65,7 +66,7 @@ import numpy as np
 from occbench.errors import ResultError
 from occbench.labels import CLASS_NAMES
 from occbench.metrics import scores_from_confusion
-from occbench.result_schema import MAX_RESULT_FRAMES, result_schema_problems
+from occbench.result_schema import MAX_FRAME_VOXELS, MAX_MATRIX_TOTAL, MAX_RESULT_FRAMES, result_schema_problems
 
 SCHEMA_VERSION = 2
 
@@ -82,13 +83,17 @@ def encode_frame_confusions(cms: np.ndarray) -> str:
     return base64.b64encode(zlib.compress(arr.tobytes(), 1)).decode("ascii")
 
 
-def decode_frame_confusions(blob: str, n_frames: int, n_classes: int = 12) -> np.ndarray:
+def decode_frame_confusions(blob: str, n_frames: int, n_classes: int = 12,
+                            max_total: int = MAX_FRAME_VOXELS) -> np.ndarray:
     """Inverse of :func:`encode_frame_confusions`, inflated with a bound: the zlib stream must give exactly
     ``n_frames * n_classes**2 * 8`` bytes and is never inflated past that (a decompression bomb in a result
-    file stops there), with ``n_frames`` at most :data:`MAX_RESULT_FRAMES`.
+    file stops there), with ``n_frames`` at most :data:`MAX_RESULT_FRAMES`. Every count must be non-negative
+    and every matrix hold at most ``max_total`` voxels (one frame's grid by default; per-scene matrices pass
+    :data:`MAX_MATRIX_TOTAL`), so no sum over them wraps int64.
 
     Raises:
-        ResultError: not base64 of a zlib stream of that size (one line, without the file name).
+        ResultError: not base64 of a zlib stream of that size, or counts out of bounds (one line, without the
+            file name).
     """
     if not isinstance(blob, str) or isinstance(n_frames, bool) or not isinstance(n_frames, int) \
             or not 0 <= n_frames <= MAX_RESULT_FRAMES:
@@ -102,7 +107,12 @@ def decode_frame_confusions(blob: str, n_frames: int, n_classes: int = 12) -> np
     if len(raw) != want or not inflater.eof or inflater.unconsumed_tail:
         raise ResultError(f"per-frame confusion matrices do not inflate to {n_frames} x {n_classes} x "
                           f"{n_classes} int64 (at most {want} bytes are inflated)")
-    return np.frombuffer(raw, dtype="<i8").reshape(n_frames, n_classes, n_classes).astype(np.int64)
+    cms = np.frombuffer(raw, dtype="<i8").reshape(n_frames, n_classes, n_classes).astype(np.int64)
+    # per-count bound first, so the per-matrix sums below cannot wrap either
+    if (cms < 0).any() or (cms > max_total).any() or (cms.sum(axis=(1, 2)) > max_total).any():
+        raise ResultError(f"per-frame confusion matrices hold negative counts or more than {max_total} voxels "
+                          "in one matrix")
+    return cms
 
 
 def scores_dict(cm: np.ndarray, class_names: Sequence[str] = CLASS_NAMES, *, empty_id: int = 0,

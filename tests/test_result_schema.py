@@ -9,11 +9,13 @@ axis check; a mock Occ-ScanNet) edited one field at a time.
 from __future__ import annotations
 
 import json
+import shutil
 import time
 from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import pytest
 from click.testing import CliRunner, Result
 
@@ -21,7 +23,7 @@ from occbench.cli import cli
 from occbench.errors import ResultError
 from occbench.evaluate import merge_results
 from occbench.mocks import make_mock_benchmark, mock_dataset_registered, mock_predictions
-from occbench.result_schema import MAX_SHARD_COUNT, result_schema_problems
+from occbench.result_schema import MAX_FRAME_VOXELS, MAX_MATRIX_TOTAL, MAX_SHARD_COUNT, result_schema_problems
 from occbench.results import load_result, verify_result
 from occbench.submission import write_submission
 
@@ -265,3 +267,54 @@ def test_every_bad_field_is_listed() -> None:
         "r.json: shard.index must be a non-negative integer, got -1",
         "r.json: per_frame.confusion must be a string (base64), got 5",
     ]
+
+
+def _overflowing(data: dict[str, Any]) -> None:
+    """F6: counts whose int64 sum wraps to 0 (iou then divided by zero)."""
+    cm = [[0] * 12 for _ in range(12)]
+    cm[1][1] = cm[0][3] = 1
+    cm[0][1] = cm[0][2] = 2**63 - 1
+    data["confusion_matrix"] = cm
+
+
+def _too_many_voxels(data: dict[str, Any]) -> None:
+    """Each count within the per-count bound, the total more than n_frames full grids."""
+    data["confusion_matrix"][0][0] += MAX_FRAME_VOXELS * data["n_frames"]
+
+
+@pytest.mark.parametrize(("edit", "expected"), [
+    (_overflowing, f"confusion_matrix[0][1] must be a count (0..{MAX_MATRIX_TOTAL})"),
+    (_too_many_voxels, "confusion_matrix holds"),
+])
+def test_counts_that_could_wrap_int64_are_one_line_for_every_command(tmp_path: Path, edit: Callable[[dict[str, Any]],
+                                                                     Any], expected: str) -> None:
+    """F6: ``breakdown``, ``compare``, ``report``, ``leaderboard render`` and ``submit`` refuse the file in one
+    line (they crashed with ZeroDivisionError)."""
+    subs = tmp_path / "submissions"
+    shutil.copytree(REPO / "submissions", subs)
+    bad = _edited(subs / "synth-prior" / "results.json", tmp_path, edit)
+    for args in (["breakdown", bad], ["compare", bad, bad, "--n-resamples", "5"], ["report", bad]):
+        assert_one_line(run(*args), bad, expected)
+    board = tmp_path / "LEADERBOARD.md"
+    shutil.copy(REPO / "LEADERBOARD.md", board)
+    res = run("submit", "--result", bad, "--method", "M", "--paper", "none", "--input-modality", "rgb",
+              "--depth-prior", "none", "--extra-data", "none", "--slug", "synth-m", "--submissions", subs,
+              "--leaderboard", board)
+    assert_one_line(res, bad, expected)
+    entry = subs / "synth-prior" / "results.json"
+    shutil.copy(bad, entry)
+    assert_one_line(run("leaderboard", "render", "--submissions", subs, "--out", tmp_path / "LB.md"), entry, expected)
+
+
+def test_per_frame_counts_that_could_wrap_are_refused() -> None:
+    """The per-frame blob: a negative count or a frame over one grid is refused (their sum could wrap to the
+    matrix)."""
+    from occbench.results import decode_frame_confusions, encode_frame_confusions
+
+    cms = np.zeros((2, 12, 12), dtype=np.int64)
+    cms[0, 0, 0] = MAX_FRAME_VOXELS
+    assert decode_frame_confusions(encode_frame_confusions(cms), 2).sum() == MAX_FRAME_VOXELS
+    for value in (MAX_FRAME_VOXELS + 1, -1, 2**62):
+        cms[1, 0, 1] = value
+        with pytest.raises(ResultError, match="negative counts or more than"):
+            decode_frame_confusions(encode_frame_confusions(cms), 2)

@@ -28,7 +28,8 @@ def _random_cm(seed: int) -> np.ndarray:
 
 
 def test_frame_confusions_round_trip() -> None:
-    cms = np.random.default_rng(1).integers(0, 2**40, size=(7, 12, 12)).astype(np.int64)
+    """Counts as large as a frame can hold (at most 2**24 voxels per frame, occbench.result_schema)."""
+    cms = np.random.default_rng(1).integers(0, 2**16, size=(7, 12, 12)).astype(np.int64)
     blob = encode_frame_confusions(cms)
     np.testing.assert_array_equal(decode_frame_confusions(blob, 7), cms)
     assert encode_frame_confusions(cms) == blob  # deterministic
