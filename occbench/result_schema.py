@@ -356,5 +356,6 @@ def result_schema_problems(result: Any, origin: str = "<result>") -> list[str]:
     return c.problems
 
 
-__all__ = ["MAX_BAND_EDGES", "MAX_FRAME_VOXELS", "MAX_MATRIX_TOTAL", "MAX_RESULT_FRAMES", "MAX_SHARD_COUNT", "describe_value", "is_integer", "is_number",
+__all__ = ["MAX_BAND_EDGES", "MAX_FRAME_VOXELS", "MAX_MATRIX_TOTAL", "MAX_RESULT_FRAMES", "MAX_SHARD_COUNT",
+           "describe_value", "is_integer", "is_number",
            "result_schema_problems"]
