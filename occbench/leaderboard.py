@@ -589,6 +589,11 @@ def build_leaderboard(submissions_dir: str | Path, *, data_roots: Mapping[str, s
 #: same predictions gives them again, bit for bit (``extra`` and ``ci`` record the run, not the scoring)
 VERIFIED_FIELDS: tuple[str, ...] = ("predictions_digest", "gt_digest", "dataset", "split", "n_frames",
                                     "confusion_matrix", "per_frame")
+#: scored fields a re-scoring gives again too, compared where the result records them (an older result may
+#: lack some): every number a page shows, so none is shown that the predictions did not give
+RESCORED_FIELDS: tuple[str, ...] = ("iou", "precision", "recall", "miou", "per_class_iou", "per_class_precision",
+                                    "per_class_recall", "voxels_scored", "voxels_masked", "n_frames_expected",
+                                    "complete")
 
 
 @dataclass
@@ -608,7 +613,8 @@ def verify_reproduced(submissions_dir: str | Path, runs_dir: str | Path, *,
     ``runs_dir/<slug>/predictions`` (where ``scripts/reproduce_submissions.sh`` leaves them, ``RUNS``);
     they are scored as ``occbench eval`` scores them, under the result's dataset, split and protocol, on the
     ground truth of ``data_roots[dataset]`` (else the dataset's root variable, else the synthetic default),
-    and the result must equal the re-scoring in :data:`VERIFIED_FIELDS` and the protocol fingerprint. This
+    and the result must equal the re-scoring in :data:`VERIFIED_FIELDS`, :data:`RESCORED_FIELDS` (where it
+    records them) and the protocol fingerprint. This
     is what ties an entry's confusion matrices to predictions: the render check cannot, since predictions
     are not shipped. Entries without predictions there are listed as not checked.
     """
@@ -642,6 +648,7 @@ def verify_reproduced(submissions_dir: str | Path, runs_dir: str | Path, *,
             out.problems.extend(exc.problems)
             continue
         differ = [key for key in VERIFIED_FIELDS if result.get(key) != fresh.get(key)]
+        differ += [key for key in RESCORED_FIELDS if key in result and result[key] != fresh.get(key)]
         if proto.get("fingerprint") != fresh["protocol"]["fingerprint"]:
             differ.append("protocol fingerprint")
         if differ:

@@ -40,7 +40,8 @@ Every field is checked for its type and size when a file is loaded (:func:`load_
 verified (:func:`verify_result`), by :func:`occbench.result_schema.result_schema_problems`: fields are checked
 where present (unknown fields are allowed), frame and scene ids are strings, ``ci`` intervals ``[lower,
 upper]`` fractions, counts integers below 2**63, a confusion matrix at most 2**24 voxels per frame
-(:data:`occbench.result_schema.MAX_FRAME_VOXELS` times ``n_frames``, so no sum wraps int64), ``shard.count`` at most 200,000
+(:data:`occbench.result_schema.MAX_FRAME_VOXELS` times ``n_frames``, so no sum wraps int64),
+``shard.count`` at most 200,000
 (:data:`occbench.result_schema.MAX_SHARD_COUNT`; ``eval --shard`` refuses more) with ``0 <= index < count``,
 ``per_frame`` at most 200,000 frames (:data:`MAX_RESULT_FRAMES`), breakdown band lists at most 100 edges
 (:data:`occbench.result_schema.MAX_BAND_EDGES`), ``extra`` an object or null. A file that fails is refused
@@ -75,6 +76,8 @@ READABLE_VERSIONS: tuple[int, ...] = (1, 2)
 
 #: scalar fields recomputed from the confusion matrix by :func:`verify_result`
 DERIVED_FIELDS = ("iou", "precision", "recall", "miou")
+#: class name -> fraction fields recomputed from the confusion matrix by :func:`verify_result`
+PER_CLASS_FIELDS = ("per_class_iou", "per_class_precision", "per_class_recall")
 
 
 def encode_frame_confusions(cms: np.ndarray) -> str:
@@ -225,7 +228,9 @@ def expected_fingerprint(result: dict[str, Any]) -> str | None:
 
 
 def verify_result(result: dict[str, Any], origin: str = "<result>", tol: float = 1e-12) -> list[str]:
-    """Problems with a result (empty list = fine): numbers that do not follow from its confusion matrix, and a
+    """Problems with a result (empty list = fine): numbers that do not follow from its confusion matrix (the
+    scores of :data:`DERIVED_FIELDS` and :data:`PER_CLASS_FIELDS`, ``voxels_scored`` = the matrix total,
+    per-frame matrices summing to it; ``ci`` intervals ordered), and a
     protocol fingerprint, frame-list hash or ground-truth digest that does not follow from what it records
     (:func:`_identity_problems`). A field of the wrong type or size is reported alone
     (:func:`occbench.result_schema.result_schema_problems`): the checks below rely on the types."""
@@ -244,12 +249,13 @@ def verify_result(result: dict[str, Any], origin: str = "<result>", tol: float =
         if got is None or abs(got - expected[key]) > tol:
             problems.append(f"{origin}: {key} = {_shown(result.get(key))} does not follow from the confusion "
                             f"matrix ({expected[key]!r})")
-    per_class = result.get("per_class_iou") if isinstance(result.get("per_class_iou"), dict) else {}
-    for name, value in expected["per_class_iou"].items():
-        got = _number(per_class.get(name))
-        if got is None or abs(got - value) > tol:
-            problems.append(f"{origin}: per_class_iou[{name}] = {_shown(per_class.get(name))} does not follow "
-                            "from the confusion matrix")
+    for key in PER_CLASS_FIELDS:
+        if key == "per_class_iou" or key in result:  # IoU is required; precision/recall where recorded
+            problems.extend(_per_class_problems(result.get(key), expected[key], key, origin, tol))
+    if "voxels_scored" in result and result["voxels_scored"] != int(cm.sum()):
+        problems.append(f"{origin}: voxels_scored = {_shown(result['voxels_scored'])} is not the confusion "
+                        f"matrix total ({int(cm.sum())})")
+    problems.extend(_ci_problems(result, origin))
     per_frame = result.get("per_frame")
     if per_frame:
         try:
@@ -264,6 +270,29 @@ def verify_result(result: dict[str, Any], origin: str = "<result>", tol: float =
                 problems.append(f"{origin}: per-frame confusion matrices do not sum to confusion_matrix")
     problems.extend(_identity_problems(result, origin))
     return problems
+
+
+def _per_class_problems(recorded: Any, expected: dict[str, float], key: str, origin: str,
+                        tol: float) -> list[str]:
+    """``recorded`` (class name -> fraction) holds every class of ``expected`` with its value, and no other."""
+    per_class = recorded if isinstance(recorded, dict) else {}
+    problems = [f"{origin}: {key}[{name}] = {_shown(per_class.get(name))} does not follow from the confusion "
+                "matrix" for name, value in expected.items()
+                if (got := _number(per_class.get(name))) is None or abs(got - value) > tol]
+    if set(per_class) - set(expected):
+        problems.append(f"{origin}: {key} holds {len(set(per_class) - set(expected))} names that are not classes")
+    return problems
+
+
+def _ci_problems(result: dict[str, Any], origin: str) -> list[str]:
+    """Every interval of ``ci`` is ``lower <= upper`` (the schema has checked both are in [0, 1]). A bootstrap
+    interval need not contain the point estimate, so nothing more follows from the matrices."""
+    ci = result.get("ci") if isinstance(result.get("ci"), dict) else {}
+    intervals = [(k, ci[k]) for k in ("iou", "precision", "recall", "miou") if k in ci]
+    if isinstance(ci.get("per_class_iou"), dict):
+        intervals += [(f"per_class_iou[{name}]", v) for name, v in ci["per_class_iou"].items()]
+    return [f"{origin}: ci.{name} = [{v[0]!r}, {v[1]!r}] has its lower bound above its upper bound"
+            for name, v in intervals if v[0] > v[1]]
 
 
 def _number(value: Any) -> float | None:

@@ -537,7 +537,7 @@ def test_verify_rescores_predictions_and_catches_a_forged_result(tmp_path: Path,
     with mock_dataset_registered(bench):
         preds = mock_predictions(bench)
         manifest = {"dataset": bench.name, "protocol": bench.name}
-        for slug in ("honest", "forged", "swapped"):
+        for slug in ("honest", "forged", "swapped", "relabelled"):
             write_submission(runs / slug / "predictions", preds, manifest)
         [result] = evaluate(runs / "honest" / "predictions", dataset=bench.name, split="val",
                             data_root=bench.root)
@@ -545,6 +545,9 @@ def test_verify_rescores_predictions_and_catches_a_forged_result(tmp_path: Path,
         _write_entry(subs, "honest", meta, result=result)
         _write_entry(subs, "forged", meta, result=_forge_perfect(result))
         _write_entry(subs, "swapped", meta, result=result)
+        # fields the matrices do not give: only a re-scoring can catch them (RESCORED_FIELDS)
+        _write_entry(subs, "relabelled", meta, result={**result, "voxels_masked": result["voxels_masked"] + 1,
+                                                        "n_frames_expected": 3})
         _write_entry(subs, "no-run", meta, result=result)
         _write_entry(subs, "paper", _meta(source="reported", reported_in="a paper, Table 1"),
                      reported={"miou": "9.00"})
@@ -557,15 +560,19 @@ def test_verify_rescores_predictions_and_catches_a_forged_result(tmp_path: Path,
     assert res.exit_code == 2 and "Traceback" not in res.output
     assert res.stdout.startswith("ok: honest: 4 frames of ") and res.stdout.count("ok: ") == 1
     errors = [line for line in res.stderr.splitlines() if line.startswith("error: ")]
+    scores = "iou, precision, recall, miou, per_class_iou, per_class_precision, per_class_recall"
     assert errors == [
         f"error: {subs / 'forged' / 'results.json'}: does not match the re-scoring of "
-        f"{runs / 'forged' / 'predictions'} (predictions_digest, confusion_matrix, per_frame differ); these "
-        "predictions did not give this result",
+        f"{runs / 'forged' / 'predictions'} (predictions_digest, confusion_matrix, per_frame, {scores} differ); "
+        "these predictions did not give this result",
+        f"error: {subs / 'relabelled' / 'results.json'}: does not match the re-scoring of "
+        f"{runs / 'relabelled' / 'predictions'} (voxels_masked, n_frames_expected differ); these predictions did "
+        "not give this result",
         f"error: {subs / 'swapped' / 'results.json'}: does not match the re-scoring of "
-        f"{runs / 'swapped' / 'predictions'} (predictions_digest, confusion_matrix, per_frame differ); these "
-        "predictions did not give this result"]
+        f"{runs / 'swapped' / 'predictions'} (predictions_digest, confusion_matrix, per_frame, miou, per_class_iou, "
+        "per_class_precision, per_class_recall differ); these predictions did not give this result"]
     assert f"note: no-run: not checked (no predictions at {runs / 'no-run' / 'predictions'})" in res.stderr
-    for slug in ("forged", "swapped"):
+    for slug in ("forged", "swapped", "relabelled"):
         shutil.rmtree(subs / slug)
     with mock_dataset_registered(bench):
         assert _verify(subs, runs, bench).exit_code == 0

@@ -91,3 +91,29 @@ def test_load_refuses_non_results(tmp_path) -> None:
     (tmp_path / "z.json").write_text(json.dumps({"schema_version": 99}))
     with pytest.raises(ResultError, match="newer"):
         load_result(tmp_path / "z.json")
+
+
+def _shipped_prior() -> dict:
+    from pathlib import Path
+
+    return json.loads((Path(__file__).resolve().parents[1] / "submissions" / "synth-prior" / "results.json")
+                      .read_text())
+
+
+@pytest.mark.parametrize(("edit", "expected"), [
+    (lambda r: r["per_class_precision"].__setitem__("floor", 0.99),
+     "per_class_precision[floor] = 0.99 does not follow"),
+    (lambda r: r["per_class_recall"].__setitem__("wall", 0.5), "per_class_recall[wall] = 0.5 does not follow"),
+    (lambda r: r["per_class_recall"].__setitem__("extra", 0.5), "per_class_recall holds 1 names that are not classes"),
+    (lambda r: r.__setitem__("voxels_scored", r["voxels_scored"] + 1), "is not the confusion matrix total"),
+    (lambda r: r.__setitem__("ci", {"miou": [0.6, 0.4]}), "ci.miou = [0.6, 0.4] has its lower bound above"),
+    (lambda r: r.__setitem__("ci", {"per_class_iou": {"floor": [0.9, 0.1]}}), "ci.per_class_iou[floor] = [0.9, 0.1]"),
+])
+def test_verify_result_checks_every_field_that_follows_from_the_matrix(edit, expected: str) -> None:
+    """F1: per-class precision / recall, voxels_scored and the ci bounds' order were never checked, so a page
+    could show precision 99.00 under "every number below follows from the confusion matrix"."""
+    result = _shipped_prior()
+    assert verify_result(result, "r.json") == []
+    edit(result)
+    problems = verify_result(result, "r.json")
+    assert len(problems) == 1 and problems[0].startswith("r.json: ") and expected in problems[0], problems
