@@ -290,7 +290,8 @@ def _is_scene_entry(value: Any) -> bool:
     return (isinstance(value, dict) and _is_text(value.get("scene")) and is_integer(value.get("n_frames"))
             and is_integer(value.get("floor_columns")) and is_number(value.get("floor_area_m2"), 0.0)
             and _is_fraction(value.get("miou")) and _is_fraction(value.get("iou"))
-            and (value.get("miou_present") is None or _is_fraction(value["miou_present"])))
+            # the key is required (format_breakdowns reads it); null: no class 1..11 in the scene's GT
+            and "miou_present" in value and (value["miou_present"] is None or _is_fraction(value["miou_present"])))
 
 
 def _check_breakdowns(c: _Checker, result: dict[str, Any]) -> None:

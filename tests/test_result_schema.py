@@ -108,6 +108,8 @@ CASES: list[tuple[str, Callable[[dict[str, Any]], Any], tuple[str, ...], str]] =
      ("breakdown",), "breakdowns.distance.edges_m must be a list of at most 100"),
     ("F2 worst scene entry", _set("breakdowns", "scenes", "worst", value=[{"scene": 1}]), ("breakdown",),
      "breakdowns.scenes.worst[0] must be a scene entry"),
+    ("F7 worst scene without miou_present", lambda d: d["breakdowns"]["scenes"]["worst"][0].pop("miou_present"),
+     ("breakdown",), "breakdowns.scenes.worst[0] must be a scene entry"),
     ("F2 scene ids objects", _all_scenes({}), ("breakdown --ci", "compare"),
      "per_frame.scene_ids[0] must be a string (UTF-8 text), got an object"),
     ("F2 scene ids a number", _set("per_frame", "scene_ids", value=5), ("compare", "breakdown --ci"),
