@@ -80,8 +80,7 @@ class PriorBaseline:
         mode = voxel_mode((reader.load_target(f) for f in chosen), grid,  # type: ignore[arg-type]
                           unknown_as_empty=protocol.unknown_policy == "as_empty")
         pred = np.transpose(mode, protocol.gt_axes_transform) if protocol.gt_axes_transform else mode
-        eval_split = protocol.resolve_split("val" if "val" in protocol.splits or "val" in protocol.split_aliases
-                                            else "test")
+        eval_split = protocol.resolve_split(protocol.evaluation_split)
         pred_dir = out_dir / "predictions"
         manifest = {"dataset": options.dataset, "split": eval_split.name, "method": self.name,
                     "protocol": protocol.name}

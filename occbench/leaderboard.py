@@ -135,8 +135,8 @@ def check_result(result: dict[str, Any], meta: SubmissionMeta, origin: str) -> l
 
     Checks: numbers follow from the confusion matrix; the protocol is a registered one (not a
     ``--protocol path.json`` file: ``protocol.registered`` is absent or true); protocol and dataset match the
-    meta; the protocol semantics hash equals the current protocol file's; the result is complete and not a
-    shard.
+    meta; the protocol semantics hash equals the current protocol file's; the result is scored on the
+    protocol's evaluation split, the one meta.json names; the result is complete and not a shard.
     """
     problems = list(verify_result(result, origin))
     proto_info = result.get("protocol") if isinstance(result.get("protocol"), dict) else {}
@@ -150,19 +150,35 @@ def check_result(result: dict[str, Any], meta: SubmissionMeta, origin: str) -> l
     if result.get("dataset") != meta.dataset:
         problems.append(f"{origin}: dataset {result.get('dataset')!r} differs from meta.json's {meta.dataset!r}")
     try:
-        current = load_protocol(str(name)).semantics_hash()
+        protocol = load_protocol(str(name))
     except OccbenchError as exc:
         problems.append(f"{origin}: cannot load its protocol ({exc.problems[0]})")
     else:
+        current = protocol.semantics_hash()
         if proto_info.get("semantics_hash") != current:
             problems.append(f"{origin}: protocol semantics hash {proto_info.get('semantics_hash')!r} does not "
                             f"match the current protocol file of {name!r} ({current}); re-evaluate")
+        problems.extend(_split_problems(result, meta, protocol, origin))
     if result.get("complete") is not True:
         problems.append(f"{origin}: incomplete result ({result.get('n_frames')} of "
                         f"{result.get('n_frames_expected')} expected frames); only complete results are ranked")
     if result.get("shard"):
         problems.append(f"{origin}: a partial (shard) result; merge the shards with `occbench merge` first")
     problems.extend(_synthetic_data_drift(result, origin))
+    return problems
+
+
+def _split_problems(result: dict[str, Any], meta: SubmissionMeta, protocol: Protocol, origin: str) -> list[str]:
+    """A ranked result is scored on its protocol's evaluation split (:attr:`Protocol.evaluation_split`), the split
+    its meta.json names: a table ranks one split, and a result on the training frames must not enter it."""
+    split = str(result.get("split"))
+    ranked = protocol.canonical_split(protocol.evaluation_split)
+    problems = []
+    if protocol.canonical_split(split) != protocol.canonical_split(str(meta.split)):
+        problems.append(f"{origin}: scored on split {split!r}, but meta.json says {meta.split!r}")
+    if protocol.canonical_split(split) != ranked:
+        problems.append(f"{origin}: scored on split {split!r}; protocol {protocol.name!r} ranks results on "
+                        f"{protocol.evaluation_split!r} only")
     return problems
 
 

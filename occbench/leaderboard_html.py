@@ -348,6 +348,17 @@ def _pct(x: Any) -> str:
     return f"{100.0 * float(x):.2f}"
 
 
+def _entry_intro(row: Row) -> str:
+    """The entry page's first sentence: what its source label means (the page of a result-file row)."""
+    where = f"<code>submissions/{escape(row.meta.slug)}</code>"
+    if source_kind(row) == "reproduced here":
+        return (f"Reproduced here, {where}: an entry the project regenerates itself "
+                "(<code>scripts/reproduce_submissions.sh</code>), scored by <code>occbench eval</code> from its "
+                "predictions; <code>occbench leaderboard verify</code> re-scores a run's predictions against it.")
+    return (f"Submitted result file, {where}: scored by <code>occbench eval</code> from predictions that are not "
+            "shipped, so nothing here ties its confusion matrices to them.")
+
+
 def _entry_html(row: Row, result: dict[str, Any]) -> bytes:
     meta = row.meta
     none = "-"
@@ -393,9 +404,8 @@ def _entry_html(row: Row, result: dict[str, Any]) -> bytes:
     back = f'<a href="../index.html#{_anchor(meta.dataset, meta.protocol, "")}">← leaderboard</a>'
     body_html = "\n".join([
         f"<header><p>{back}</p><h1>{escape(meta.method)}</h1>",
-        f'<p class="intro">Reproduced entry <code>submissions/{escape(meta.slug)}</code>: scored by '
-        "<code>occbench eval</code> from its predictions; every number below follows from the confusion matrix "
-        "in the result file (checked by <code>occbench leaderboard render --check</code>). Scores in %.</p>"
+        f'<p class="intro">{_entry_intro(row)} Every number below follows from the confusion matrix in the '
+        "result file (checked by <code>occbench leaderboard render --check</code>). Scores in %.</p>"
         "</header><main>",
         scores, f'<dl class="meta">{dl}</dl>',
         f'<div class="charts"><figure class="bars">{bars}</figure><figure class="heatmap">{heatmap}</figure></div>',

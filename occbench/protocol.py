@@ -96,6 +96,16 @@ class Protocol:
             raise UsageError(f"unknown split {split!r} for protocol {self.name!r}; known: {', '.join(known)}")
         return self.splits[name]
 
+    def canonical_split(self, split: str) -> str:
+        """``split`` with an alias resolved (``val`` -> ``test`` on NYUv2); unknown names are returned as given."""
+        return self.split_aliases.get(split, split)
+
+    @property
+    def evaluation_split(self) -> str:
+        """The split a result is ranked on and ``run-baseline`` predicts: ``val`` where the protocol has it (as a
+        split or an alias), else ``test``."""
+        return "val" if "val" in self.splits or "val" in self.split_aliases else "test"
+
     def semantics_hash(self) -> str:
         """SHA-256 (hex, first 16) of the canonical JSON of the scoring semantics (``SEMANTIC_FIELDS``)."""
         semantic = {k: self.raw.get(k) for k in SEMANTIC_FIELDS}

@@ -513,6 +513,10 @@ def test_only_entries_the_project_regenerates_are_labelled_reproduced_here(tmp_p
     assert 'submitted result file (<a href="entries/forged.html">' in index
     assert 'reproduced here (<a href="entries/synth-prior.html">' in index
     assert b"<dt>source</dt><dd>submitted result file</dd>" in site["entries/forged.html"]
+    # the page's first sentence says the same as its source label (it used to call every page "Reproduced entry")
+    assert b'<p class="intro">Submitted result file, <code>submissions/forged</code>' in site["entries/forged.html"]
+    assert b"Reproduced" not in site["entries/forged.html"]
+    assert b'<p class="intro">Reproduced here, <code>submissions/synth-prior</code>' in site["entries/synth-prior.html"]
     assert {p.parent.name for p in SUBMISSIONS.glob("*/results.json")} == set(reproducible_slugs())
 
 
@@ -579,3 +583,25 @@ def test_verify_rescores_predictions_and_catches_a_forged_result(tmp_path: Path,
         # nothing to re-score is not a pass
         res = _verify(subs, tmp_path / "empty", bench)
     assert res.exit_code == 2 and "nothing verified" in res.stderr
+
+
+def test_a_result_on_another_split_than_the_ranked_one_is_refused(tmp_path: Path) -> None:
+    """Audit round 2, F5: a result scored on the training frames was ranked in the val table (neither its
+    split nor meta.json's was compared with the split the protocol ranks)."""
+    subs, out = tmp_path / "submissions", tmp_path / "LB.md"
+    prior = json.loads((SUBMISSIONS / "synth-prior" / "results.json").read_text())
+    meta = json.loads((SUBMISSIONS / "synth-prior" / "meta.json").read_text())
+    meta.pop("floor")
+    on_train = {**prior, "split": "train"}
+    _write_entry(subs, "says-val", {**meta, "method": "Says val"}, result=on_train)
+    _write_entry(subs, "says-train", {**meta, "method": "Says train", "split": "train"}, result=on_train)
+    problems = collect_entries(subs).problems
+    assert any("says-val/results.json: scored on split 'train', but meta.json says 'val'" in p for p in problems)
+    assert any("says-train/results.json: scored on split 'train'; protocol 'synth-occscannet' ranks results on "
+               "'val' only" in p for p in problems), problems
+    res = CliRunner().invoke(cli, ["leaderboard", "render", "--submissions", str(subs), "--out", str(out)])
+    assert res.exit_code == 2 and not out.exists()
+    # the shipped entry itself, on val, is fine
+    _write_entry(tmp_path / "ok", "synth-prior", json.loads((SUBMISSIONS / "synth-prior" / "meta.json").read_text()),
+                 result=prior)
+    assert collect_entries(tmp_path / "ok").problems == []

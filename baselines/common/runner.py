@@ -294,7 +294,7 @@ def run_torch_baseline(spec: TorchBaseline, options: RunOptions, *, show_progres
     reader, root, protocol = open_data(options.dataset, options.data_root)
     cache_dir = Path(root) / ".occbench-cache" if _writable(root) else out_dir / "cache"
     train_split = protocol.resolve_split("train")
-    eval_split_name = "val" if "val" in protocol.splits or "val" in protocol.split_aliases else "test"
+    eval_split_name = protocol.evaluation_split
     eval_split = protocol.resolve_split(eval_split_name)
     data_cfg = preset.data
     if protocol.unknown_policy == "as_empty" and not data_cfg.unknown_as_empty and "data.unknown_as_empty" \
