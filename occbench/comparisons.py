@@ -40,7 +40,7 @@ from typing import TYPE_CHECKING, Any
 
 from occbench.errors import OccbenchError, ResultError
 from occbench.io_utils import is_inside
-from occbench.result_schema import describe_value, is_integer, is_number
+from occbench.result_schema import MAX_SEED, describe_value, is_integer, is_number
 
 if TYPE_CHECKING:  # only for annotations: occbench.leaderboard imports this module
     from occbench.leaderboard import Collected
@@ -59,8 +59,6 @@ SCORE_LABELS: dict[str, str] = {"miou": "mIoU", "iou": "IoU", "precision": "prec
 #: most resamples the file may ask for: every render and ``--check`` computes each pair again (100,000 with
 #: 681 scenes take seconds per pair; the default is 10,000)
 MAX_N_RESAMPLES = 100_000
-#: bound of ``seed`` (numpy's SeedSequence takes any non-negative integer; 128 bits are plenty)
-MAX_SEED = 2**128 - 1
 
 _TOP_KEYS = {"n_resamples", "seed", "method", "level", "comparisons"}
 _PAIR_KEYS = {"a", "b", "claim", "score"}
@@ -177,7 +175,7 @@ def load_comparisons(path: str | Path) -> ComparisonsFile | None:
                         f"got {describe_value(n_resamples)}")
     seed = data.get("seed", 0)
     if not is_integer(seed, 0, MAX_SEED):
-        problems.append(f"{path}: seed must be a non-negative integer below 2**128, got {describe_value(seed)}")
+        problems.append(f"{path}: seed must be an integer in [0, 2**63 - 1], got {describe_value(seed)}")
     method = data.get("method", "bootstrap")
     if not isinstance(method, str) or method not in _METHODS:
         problems.append(f"{path}: method must be one of {', '.join(_METHODS)}, got {_quoted(method)}")

@@ -29,6 +29,9 @@ MAX_SHARD_COUNT = MAX_RESULT_FRAMES
 MAX_BAND_EDGES = 100
 #: counts (voxels, frames) are int64 in the confusion matrices
 _MAX_COUNT = 2**63 - 1
+#: largest bootstrap seed: the one bound of ``--seed`` (eval, compare, breakdown), of a result's ``ci.seed`` and of
+#: comparisons.json's ``seed``, so whatever one command writes the others read back
+MAX_SEED = 2**63 - 1
 #: classes of every result's confusion matrices (occbench.labels.CLASS_NAMES)
 _N_CLASSES = 12
 
@@ -233,7 +236,7 @@ def _check_ci(c: _Checker, result: dict[str, Any]) -> None:
     c.field(ci, "level", "ci.", lambda v: is_number(v) and 0 < v < 1, "a number in (0, 1)")
     for key in ("n_resamples", "n_scenes", "n_frames"):
         c.field(ci, key, "ci.", is_integer, "a count")
-    c.field(ci, "seed", "ci.", lambda v: is_integer(v, -_MAX_COUNT), "an integer")
+    c.field(ci, "seed", "ci.", lambda v: is_integer(v, 0, MAX_SEED), "an integer in [0, 2**63 - 1]")
     for key in ("unit", "method"):
         c.field(ci, key, "ci.", _is_text, "a string")
 

@@ -116,8 +116,8 @@ def test_file_validation_lists_every_problem(subs: Path) -> None:
     ({"n_resamples": 100_001}, "n_resamples must be a positive integer of at most 100000"),
     ({"n_resamples": 10.0}, "n_resamples must be a positive integer"),
     ({"n_resamples": True}, "n_resamples must be a positive integer"),
-    ({"seed": 2**128}, "seed must be a non-negative integer below 2**128, got a 39-digit integer"),
-    ({"seed": "0"}, "seed must be a non-negative integer"),
+    ({"seed": 2**63}, "seed must be an integer in [0, 2**63 - 1], got 9223372036854775808"),
+    ({"seed": "0"}, "seed must be an integer in [0, 2**63 - 1]"),
     ({"level": [0.9]}, "level must be a number in (0, 1), got a list"),
     ({"method": ["bootstrap"]}, "method must be one of bootstrap, permutation, got a list"),
 ])
@@ -141,7 +141,7 @@ def test_an_unbounded_resample_count_is_refused_before_any_work(subs: Path, tmp_
     assert res.exit_code == 2 and "Traceback" not in res.output, res.output
     assert "comparisons.json: n_resamples must be a positive integer of at most 100000" in res.stderr
     config = load_comparisons(_write_pairs(subs, _pairs({"a": "strong", "b": "weak", "claim": "x"},
-                                                        n_resamples=100_000, seed=2**128 - 1)))
+                                                        n_resamples=100_000, seed=2**63 - 1)))
     assert config is not None and config.n_resamples == 100_000
 
 

@@ -265,3 +265,31 @@ def test_every_bad_field_is_listed() -> None:
         "r.json: shard.index must be a non-negative integer, got -1",
         "r.json: per_frame.confusion must be a string (base64), got 5",
     ]
+
+
+def test_the_largest_seed_eval_takes_is_read_back_and_one_more_is_refused(tmp_path: Path,
+                                                                           monkeypatch: pytest.MonkeyPatch) -> None:
+    """``eval --ci --seed 2**64`` wrote a result that ``breakdown`` then refused ("ci.seed must be an integer"):
+    the option, the schema and comparisons.json now share result_schema.MAX_SEED."""
+    from occbench.result_schema import MAX_SEED
+
+    monkeypatch.setenv("OCCBENCH_CACHE", str(tmp_path / "cache"))
+    bench = make_mock_benchmark(tmp_path / "gt", "occscannet", n_frames=4, seed=3)
+    with mock_dataset_registered(bench):
+        pred = write_submission(tmp_path / "pred", mock_predictions(bench), {"dataset": bench.name})
+        common = ["eval", "--pred", pred, "--dataset", bench.name, "--split", "val", "--data-root", bench.root,
+                  "--ci", "--n-resamples", "5"]
+        too_big = run(*common, "--seed", MAX_SEED + 1, "--out", tmp_path / "big.json")
+        assert too_big.exit_code == 2 and not (tmp_path / "big.json").exists()
+        assert "Traceback" not in too_big.output and "'--seed'" in too_big.output
+        assert f"{MAX_SEED + 1} is not in the range 0<=x<={MAX_SEED}" in too_big.output
+        res = run(*common, "--seed", MAX_SEED, "--out", tmp_path / "r.json")
+        assert res.exit_code == 0, res.output
+    assert load_result(tmp_path / "r.json")["ci"]["seed"] == MAX_SEED
+    res = run("breakdown", tmp_path / "r.json", "--ci", "--n-resamples", "5", "--seed", MAX_SEED)
+    assert res.exit_code == 0, res.output
+    data = json.loads((tmp_path / "r.json").read_text())
+    assert result_schema_problems(data, "r.json") == []
+    data["ci"]["seed"] = MAX_SEED + 1
+    assert result_schema_problems(data, "r.json") == [
+        "r.json: ci.seed must be an integer in [0, 2**63 - 1], got 9223372036854775808"]

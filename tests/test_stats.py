@@ -397,6 +397,6 @@ def test_a_negative_seed_is_refused_by_the_option(command: list[str]) -> None:
     from occbench.cli import cli
 
     res = CliRunner().invoke(cli, [*command, "--seed", "-1"])
-    assert res.exit_code == 2 and "'--seed': -1 is not in the range x>=0" in res.output, res.output
+    assert res.exit_code == 2 and "'--seed': -1 is not in the range 0<=x<=9223372036854775807" in res.output, res.output
     assert res.exception is None or isinstance(res.exception, SystemExit)
 

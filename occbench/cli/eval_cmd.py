@@ -27,7 +27,7 @@ import click
 
 from occbench.errors import DataError, UsageError, printable
 from occbench.labels import CLASS_NAMES
-from occbench.result_schema import MAX_SHARD_COUNT
+from occbench.result_schema import MAX_SEED, MAX_SHARD_COUNT
 
 if TYPE_CHECKING:
     from occbench.submission import Submission
@@ -245,7 +245,8 @@ def register(cli: click.Group, data: click.Group) -> None:
     @click.option("--ci", is_flag=True, help="Add scene-clustered bootstrap confidence intervals.")
     @click.option("--n-resamples", default=10000, show_default=True, type=click.IntRange(1),
                   help="Bootstrap resamples for --ci.")
-    @click.option("--seed", default=0, show_default=True, type=click.IntRange(min=0), help="Bootstrap seed for --ci.")
+    @click.option("--seed", default=0, show_default=True, type=click.IntRange(0, MAX_SEED),
+                  help="Bootstrap seed for --ci (0 to 2**63 - 1).")
     @click.option("--breakdowns", is_flag=True, help="Add per-distance / per-visibility breakdowns.")
     def eval_command(pred: Path, split: str, dataset: str | None, data_root: str | None, protocol: str | None,
                      partial: bool, out: Path | None, fmt: str, workers: int, shard: str | None, ci: bool,

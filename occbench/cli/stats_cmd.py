@@ -7,6 +7,7 @@ from pathlib import Path
 import click
 
 from occbench.errors import ResultError
+from occbench.result_schema import MAX_SEED
 
 
 def _load_checked(path: str) -> dict:
@@ -30,8 +31,8 @@ def register(cli: click.Group, data: click.Group) -> None:
                   help="Write the comparison as JSON (atomically) to this file (never one of the inputs).")
     @click.option("--n-resamples", type=click.IntRange(min=1), default=10000, show_default=True,
                   help="Bootstrap resamples / permutations.")
-    @click.option("--seed", type=click.IntRange(min=0), default=0, show_default=True,
-                  help="Random seed (non-negative, as numpy's default_rng takes).")
+    @click.option("--seed", type=click.IntRange(0, MAX_SEED), default=0, show_default=True,
+                  help="Random seed (0 to 2**63 - 1, the bound a result's ci.seed is read back with).")
     @click.option("--method", type=click.Choice(["bootstrap", "permutation"]), default="bootstrap",
                   show_default=True, help="Paired scene bootstrap or paired sign-flip permutation test.")
     @click.option("--level", type=click.FloatRange(0, 1, min_open=True, max_open=True), default=0.95,
@@ -64,7 +65,7 @@ def register(cli: click.Group, data: click.Group) -> None:
     @click.option("--ci", "compute_ci", is_flag=True,
                   help="Compute a scene bootstrap interval from the per-frame matrices when the result has none.")
     @click.option("--n-resamples", type=click.IntRange(min=1), default=10000, show_default=True)
-    @click.option("--seed", type=click.IntRange(min=0), default=0, show_default=True)
+    @click.option("--seed", type=click.IntRange(0, MAX_SEED), default=0, show_default=True)
     @click.option("--level", type=click.FloatRange(0, 1, min_open=True, max_open=True), default=0.95,
                   show_default=True)
     def breakdown_cmd(result: str, compute_ci: bool, n_resamples: int, seed: int, level: float) -> None:
