@@ -36,11 +36,12 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from occbench.errors import OccbenchError, ResultError
+from occbench.errors import OccbenchError, ResultError, UsageError, printable
 from occbench.protocol import Protocol, load_protocol
 from occbench.report import escape_markdown_cell
 from occbench.results import load_result, verify_result
 from occbench.submission_meta import (
+    META_FILE,
     SEMANTIC_CLASSES,
     ReportedScores,
     SubmissionMeta,
@@ -600,13 +601,32 @@ class Verification:
     problems: list[str] = field(default_factory=list)
 
 
+def _registered_protocol(meta: SubmissionMeta) -> Protocol:
+    """The registered protocol an entry's meta.json names: the files are untrusted, so never a protocol file,
+    a comma list or ``all`` (what ``--protocol`` on the command line may be).
+
+    Raises:
+        ResultError: meta.json names no registered protocol.
+    """
+    name = meta.protocol
+    try:
+        # even a registry file's path is refused: a result records its protocol's name, never a path
+        if not isinstance(name, str) or name == "all" or any(c in name for c in ",/\\") or name.endswith(".json"):
+            raise UsageError(f"protocol {name!r} is not one registered protocol")
+        return load_protocol(name)
+    except UsageError:
+        raise ResultError(f"{meta.folder / META_FILE}: protocol {printable(str(name))[:120]!r} is not a registered "
+                          "protocol; an entry is re-scored under one registered protocol only") from None
+
+
 def verify_reproduced(submissions_dir: str | Path, runs_dir: str | Path, *,
                       data_roots: Mapping[str, str | Path] | None = None) -> Verification:
     """Re-score the predictions of each result-file entry and compare them with its result file.
 
     For every entry whose ``meta.json`` says source "reproduced", the predictions are looked for in
     ``runs_dir/<slug>/predictions`` (where ``scripts/reproduce_submissions.sh`` leaves them, ``RUNS``);
-    they are scored as ``occbench eval`` scores them, under the result's dataset, split and protocol, on the
+    they are scored as ``occbench eval`` scores them, under the result's dataset and split and the registered
+    protocol meta.json names (never a path, comma list or ``all``; the result must name the same one), on the
     ground truth of ``data_roots[dataset]`` (else the dataset's root variable, else the synthetic default),
     and the result must equal the re-scoring in :data:`VERIFIED_FIELDS` and the protocol fingerprint. This
     is what ties an entry's confusion matrices to predictions: the render check cannot, since predictions
@@ -619,7 +639,7 @@ def verify_reproduced(submissions_dir: str | Path, runs_dir: str | Path, *,
     roots = dict(data_roots or {})
     for folder in list_entries(submissions_dir):
         try:
-            meta = load_meta(folder)
+            meta = load_meta(folder, submissions_dir)  # refuses an entry folder symlinked out of submissions/
             if meta.source != "reproduced":
                 continue
             result = load_result(meta.result_path)
@@ -632,12 +652,17 @@ def verify_reproduced(submissions_dir: str | Path, runs_dir: str | Path, *,
             continue
         proto = result.get("protocol") if isinstance(result.get("protocol"), dict) else {}
         try:
+            scoring = _registered_protocol(meta)
+            if proto.get("name") != meta.protocol:
+                raise ResultError(f"{meta.result_path}: protocol {printable(str(proto.get('name')))[:120]!r} "
+                                  f"differs from meta.json's {meta.protocol!r}")
             root = resolve_root(str(result.get("dataset")), roots.get(str(result.get("dataset"))))
             if root is None:
                 raise ResultError(f"{meta.result_path}: no ground truth of dataset {result.get('dataset')!r} "
                                   "here to re-score against (pass --data-root DATASET=PATH)")
+            # a list of one registered name: resolve_protocols then never splits it, expands "all" or opens a path
             [fresh] = evaluate(predictions, split=str(result.get("split")), dataset=str(result.get("dataset")),
-                               data_root=root, protocols=str(proto.get("name")))
+                               data_root=root, protocols=[scoring.name])
         except OccbenchError as exc:
             out.problems.extend(exc.problems)
             continue

@@ -521,12 +521,89 @@ def _verify(subs: Path, runs: Path, bench: Any) -> Any:
                                     "--data-root", f"{bench.name}={bench.root}"])
 
 
+def _honest_run(tmp_path: Path, bench: Any, slug: str = "honest") -> tuple[Path, Path, dict[str, Any]]:
+    """An entry ``slug`` of submissions/ and its predictions in runs/ (under ``mock_dataset_registered``)."""
+    from occbench.evaluate import evaluate
+    from occbench.mocks import mock_predictions
+    from occbench.submission import write_submission
+
+    subs, runs = tmp_path / "submissions", tmp_path / "runs"
+    write_submission(runs / slug / "predictions", mock_predictions(bench), {"dataset": bench.name})
+    [result] = evaluate(runs / slug / "predictions", dataset=bench.name, split="val", data_root=bench.root)
+    return subs, runs, result
+
+
+def test_verify_never_opens_a_protocol_path_named_by_the_entry(tmp_path: Path,
+                                                                monkeypatch: pytest.MonkeyPatch) -> None:
+    """`leaderboard verify` passed the result's protocol.name to evaluate(), which loads protocol files
+    (allow_path=True): an entry naming a path made verify open it. It re-scores under meta.json's protocol,
+    registered only, and the result must name that one."""
+    import occbench.evaluate
+    from occbench.mocks import make_mock_benchmark, mock_dataset_registered
+
+    monkeypatch.setenv("OCCBENCH_CACHE", str(tmp_path / "cache"))
+    bench = make_mock_benchmark(tmp_path / "gt", "occscannet", n_frames=4, seed=3)
+    secret = tmp_path / "secret.json"
+    secret.write_text("{}")
+    asked: list[str] = []
+    real_load = occbench.evaluate.load_protocol
+
+    def spy(name: str, **kw: Any) -> Any:
+        asked.append(name)
+        return real_load(name, **kw)
+
+    monkeypatch.setattr(occbench.evaluate, "load_protocol", spy)
+    with mock_dataset_registered(bench):
+        subs, runs, result = _honest_run(tmp_path, bench)
+        _write_entry(subs, "honest", _meta(dataset=bench.name, protocol=bench.name),
+                     result={**result, "protocol": {**result["protocol"], "name": str(secret)}})
+        res = _verify(subs, runs, bench)
+        assert res.exit_code == 2 and "Traceback" not in res.output, res.output
+        assert res.stderr.splitlines() == [
+            f"error: {subs / 'honest' / 'results.json'}: protocol {str(secret)!r} differs from meta.json's "
+            f"{bench.name!r}"]
+        for bad in (str(secret), f"{bench.name},{bench.name}", "all"):
+            shutil.rmtree(subs / "honest")
+            _write_entry(subs, "honest", _meta(dataset=bench.name, protocol=bad),
+                         result={**result, "protocol": {**result["protocol"], "name": bad}})
+            res = _verify(subs, runs, bench)
+            assert res.exit_code == 2 and "Traceback" not in res.output, res.output
+            assert res.stderr.splitlines() == [
+                f"error: {subs / 'honest' / 'meta.json'}: protocol {bad!r} is not a registered protocol; "
+                "an entry is re-scored under one registered protocol only"]
+        shutil.rmtree(subs / "honest")
+        _write_entry(subs, "honest", _meta(dataset=bench.name, protocol=bench.name), result=result)
+        asked.clear()
+        res = _verify(subs, runs, bench)
+    assert res.exit_code == 0, res.output
+    assert asked == [bench.name]  # the registered name, never secret.json
+
+
+def test_verify_refuses_an_entry_folder_symlinked_out_of_submissions(tmp_path: Path,
+                                                                     monkeypatch: pytest.MonkeyPatch) -> None:
+    """verify_reproduced called load_meta(folder) without submissions_dir: a symlinked entry was followed."""
+    from occbench.mocks import make_mock_benchmark, mock_dataset_registered
+
+    monkeypatch.setenv("OCCBENCH_CACHE", str(tmp_path / "cache"))
+    bench = make_mock_benchmark(tmp_path / "gt", "occscannet", n_frames=4, seed=3)
+    with mock_dataset_registered(bench):
+        subs, runs, result = _honest_run(tmp_path, bench, "outside")
+        _write_entry(tmp_path / "elsewhere", "outside", _meta(dataset=bench.name, protocol=bench.name),
+                     result=result)
+        subs.mkdir()
+        (subs / "outside").symlink_to(tmp_path / "elsewhere" / "outside")
+        res = _verify(subs, runs, bench)
+    assert res.exit_code == 2 and "Traceback" not in res.output and "ok: " not in res.stdout, res.output
+    assert res.stderr.splitlines()[0] == (
+        f"error: {subs / 'outside' / 'meta.json'}: the entry folder outside resolves to "
+        f"{tmp_path / 'elsewhere' / 'outside'}, outside the submissions folder {subs}; an entry's files must lie "
+        "inside it")
+
+
 def test_verify_rescores_predictions_and_catches_a_forged_result(tmp_path: Path,
                                                                  monkeypatch: pytest.MonkeyPatch) -> None:
     """F11: `leaderboard verify --runs DIR` ties a result file to predictions: DIR/<slug>/predictions are
     re-scored and must give the entry's digests and per-frame matrices."""
-    import numpy as np
-
     from occbench.evaluate import evaluate
     from occbench.mocks import make_mock_benchmark, mock_dataset_registered, mock_predictions
     from occbench.submission import write_submission
