@@ -359,19 +359,99 @@ def protocol_footnote(name: str) -> str:
             f"{transform}; frame lists: {'; '.join(splits)}{selected}.")
 
 
+#: the fields of one line of :data:`REPRODUCED_ENTRIES_FILE`, in order
+REPRODUCED_FIELDS: tuple[str, ...] = ("slug", "baseline", "train_fraction", "seed", "method", "input_modality",
+                                      "depth_prior", "extra_data", "floor")
+
+
+@dataclass(frozen=True)
+class ReproducedEntry:
+    """One line of :data:`REPRODUCED_ENTRIES_FILE`: the fields trimmed, in :data:`REPRODUCED_FIELDS` order."""
+
+    fields: tuple[str, ...]
+
+    @property
+    def slug(self) -> str:
+        return self.fields[0]
+
+    @property
+    def run(self) -> dict[str, Any]:
+        """What ``run-baseline`` records of this run in a result's ``extra.run``."""
+        return {"baseline": self.fields[1], "train_fraction": float(self.fields[2]), "seed": int(self.fields[3])}
+
+
+def parse_reproduced_entries(text: str, origin: str) -> dict[str, ReproducedEntry]:
+    """The entries table: slug -> entry; blank lines and ``#`` comments skipped, every field trimmed.
+
+    Raises:
+        SubmissionError: a line without 9 non-empty fields, a bad fraction, seed, floor or JSON field, a
+            slug listed twice (one line each, naming ``origin`` and the line number).
+    """
+    import json
+
+    from occbench.errors import SubmissionError
+    from occbench.result_schema import MAX_SEED, is_integer, is_number
+
+    out: dict[str, ReproducedEntry] = {}
+    problems: list[str] = []
+    for number, line in enumerate(text.splitlines(), 1):
+        if not line.strip() or line.startswith("#"):
+            continue
+        fields = tuple(f.strip() for f in line.split("|"))
+        where = f"{origin}: line {number}"
+        if len(fields) != len(REPRODUCED_FIELDS) or not all(fields):
+            problems.append(f"{where}: needs {len(REPRODUCED_FIELDS)} non-empty fields separated by '|' "
+                            f"({' | '.join(REPRODUCED_FIELDS)}), got {len(fields)}")
+            continue
+        try:
+            fraction: Any = float(fields[2])
+            seed: Any = int(fields[3])
+            json.loads(fields[6]), json.loads(fields[7])
+        except ValueError:
+            fraction = seed = None
+        if not (is_number(fraction, 0, 1) and fraction > 0 and is_integer(seed, 0, MAX_SEED)
+                and fields[8] in ("true", "false")):
+            problems.append(f"{where}: train fraction must be in (0, 1], seed an integer in [0, 2**63 - 1], "
+                            "depth prior and extra data JSON, floor true or false")
+        elif fields[0] in out:
+            problems.append(f"{where}: slug {fields[0]!r} is listed twice")
+        else:
+            out[fields[0]] = ReproducedEntry(fields)
+    if problems:
+        raise SubmissionError(problems)
+    return out
+
+
 @functools.cache
+def reproduced_entries() -> dict[str, ReproducedEntry]:
+    """The entries scripts/reproduce_submissions.sh regenerates (:data:`REPRODUCED_ENTRIES_FILE`; the script
+    reads them from ``occbench leaderboard reproduced-entries``, so both read the same parse)."""
+    text = REPRODUCED_ENTRIES_FILE.read_text(encoding="utf-8")
+    return parse_reproduced_entries(text, str(REPRODUCED_ENTRIES_FILE))
+
+
 def reproducible_slugs() -> frozenset[str]:
-    """The slugs of the entries scripts/reproduce_submissions.sh regenerates (first field of each line of
-    :data:`REPRODUCED_ENTRIES_FILE`; blank lines and ``#`` comments skipped)."""
-    lines = REPRODUCED_ENTRIES_FILE.read_text(encoding="utf-8").splitlines()
-    return frozenset(line.split("|", 1)[0].strip() for line in lines if line.strip() and not line.startswith("#"))
+    """The slugs of :func:`reproduced_entries`."""
+    return frozenset(reproduced_entries())
 
 
-def reproduced_here(meta: SubmissionMeta) -> bool:
-    """True for an entry the project itself regenerates: ``source`` "reproduced" and listed in
-    :data:`REPRODUCED_ENTRIES_FILE`. A result file anyone else sends in proves only that its numbers follow
-    from the confusion matrices it carries (predictions are not shipped), so it is not labelled so."""
-    return meta.source == "reproduced" and meta.slug in reproducible_slugs()
+def matches_reproduced_entry(slug: str, result: Mapping[str, Any] | None) -> bool:
+    """True when the result's ``extra.run`` (written by ``run-baseline``) is the run the entries table lists
+    for ``slug``: baseline, train fraction and seed."""
+    entry = reproduced_entries().get(slug)
+    extra = result.get("extra") if isinstance(result, Mapping) else None
+    run = extra.get("run") if isinstance(extra, Mapping) else None
+    if entry is None or not isinstance(run, Mapping):
+        return False
+    return all(run.get(key) == value and type(run.get(key)) is type(value) for key, value in entry.run.items())
+
+
+def reproduced_here(meta: SubmissionMeta, result: Mapping[str, Any] | None) -> bool:
+    """True for an entry the project itself regenerates: ``source`` "reproduced", listed in
+    :data:`REPRODUCED_ENTRIES_FILE`, and its result records that line's run (a result file sent in under a
+    listed slug does not). A result file anyone else sends in proves only that its numbers follow from the
+    confusion matrices it carries (predictions are not shipped), so it is not labelled so."""
+    return meta.source == "reproduced" and matches_reproduced_entry(meta.slug, result)
 
 
 #: the source label of a result-file row the project does not regenerate
@@ -382,7 +462,7 @@ def source_kind(row: Row) -> str:
     """``reproduced here``, ``submitted result file`` or ``reported``: what a row's numbers are."""
     if row.meta.source != "reproduced":
         return "reported"
-    return "reproduced here" if reproduced_here(row.meta) else SUBMITTED_RESULT
+    return "reproduced here" if reproduced_here(row.meta, row.result) else SUBMITTED_RESULT
 
 
 def _source_cell(row: Row) -> str:

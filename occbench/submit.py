@@ -520,6 +520,25 @@ def _disk_problems(entry: EntryFiles, subs: Path, leaderboard: Path, replace: bo
     return problems
 
 
+def _check_reserved_slug(entry: EntryFiles) -> None:
+    """Refuse a slug of occbench/reproduced_entries.txt unless the entry is that line's run: otherwise
+    ``--slug synth-iso --replace`` would put anyone's result where the project's reproduced entry was.
+
+    Raises:
+        SubmissionError: the slug is reserved and the entry does not record the listed run.
+    """
+    from occbench.leaderboard import REPRODUCED_ENTRIES_FILE, matches_reproduced_entry, reproducible_slugs
+
+    if entry.slug not in reproducible_slugs():
+        return
+    data = entry.files.get(str(entry.meta.get("result_file", "results.json")))
+    result = json.loads(data) if entry.source == "reproduced" and data is not None else None
+    if not matches_reproduced_entry(entry.slug, result):
+        raise SubmissionError(f"--slug {entry.slug}: reserved for the project's reproduced entries "
+                              f"({REPRODUCED_ENTRIES_FILE.name}); this entry is not its listed run, "
+                              "choose another slug")
+
+
 def submit_entry(entry: EntryFiles, submissions_dir: str | Path, leaderboard: str | Path, *,
                  replace: bool = False, html_dir: str | Path | None = None, inputs: Sequence[str | Path] = (),
                  input_dirs: Sequence[str | Path] = ()) -> SubmitOutcome:
@@ -540,6 +559,7 @@ def submit_entry(entry: EntryFiles, submissions_dir: str | Path, leaderboard: st
     from occbench.leaderboard import collect_entries, render_leaderboard
     from occbench.leaderboard import input_dirs as leaderboard_inputs
 
+    _check_reserved_slug(entry)
     subs, md = Path(submissions_dir), Path(leaderboard)
     site_dir = Path(html_dir) if html_dir is not None else None
     problems = _disk_problems(entry, subs, md, replace, site_dir, inputs, input_dirs)

@@ -40,7 +40,7 @@ def baseline_table(submissions: Path) -> tuple[str, object]:
     collected = collect_entries(submissions)
     if collected.problems:
         raise OccbenchError(collected.problems)
-    rows = [r for r in collected.rows if reproduced_here(r.meta) and r.meta.dataset == DATASET]
+    rows = [r for r in collected.rows if reproduced_here(r.meta, r.result) and r.meta.dataset == DATASET]
     rows.sort(key=lambda r: (r.meta.floor, -r.meta.training_data_fraction, r.meta.method))
     head = ["command", "train data", "steps", "IoU", "mIoU [95 % CI]",
             *(CLASS_HEADERS[c] for c in SEMANTIC_CLASSES)]

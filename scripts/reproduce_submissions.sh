@@ -52,13 +52,11 @@ PROTOCOL=synth-occscannet
 
 # The entries (slug | baseline | train fraction | seed | method shown | input modality | depth prior (JSON) |
 # extra data (JSON) | floor) are data: occbench/reproduced_entries.txt, which the leaderboard reads as well (an
-# entry is "reproduced here" only when it is listed there). Blank lines and '#' comments are skipped.
-ENTRIES_FILE=occbench/reproduced_entries.txt
-ENTRIES=()
-while IFS= read -r line || [[ -n "$line" ]]; do
-  if [[ -z "${line//[[:space:]]/}" || "$line" == \#* ]]; then continue; fi
-  ENTRIES+=("$line")
-done < "$ENTRIES_FILE"
+# entry is "reproduced here" only when it is listed there and its result records that line's run). The file is
+# parsed by the leaderboard's own parser (`occbench leaderboard reproduced-entries`: fields trimmed, a line
+# without 9 non-empty fields refused), so the script runs exactly the entries the leaderboard labels.
+ENTRIES_TEXT=$("$OCCBENCH" leaderboard reproduced-entries)
+mapfile -t ENTRIES <<< "$ENTRIES_TEXT"
 
 write_meta() {  # slug method modality depth fraction floor extra
   cat > "$SUBMISSIONS/$1/meta.json.tmp" <<JSON

@@ -649,3 +649,55 @@ def test_verify_rescores_predictions_and_catches_a_forged_result(tmp_path: Path,
         # nothing to re-score is not a pass
         res = _verify(subs, tmp_path / "empty", bench)
     assert res.exit_code == 2 and "nothing verified" in res.stderr
+
+
+def test_a_listed_slug_is_reproduced_here_only_with_the_listed_run(tmp_path: Path) -> None:
+    """The label depended on the slug only: any result copied in as submissions/synth-prior was "reproduced
+    here". The result's extra.run (run-baseline's baseline, train fraction, seed) must be the listed run."""
+    subs, out = tmp_path / "submissions", tmp_path / "LB.md"
+    shutil.copytree(SUBMISSIONS / "synth-prior", subs / "synth-prior")
+    path = subs / "synth-prior" / "results.json"
+    honest = json.loads(path.read_text())
+    for change in ({"seed": 1}, {"baseline": "iso"}, {"train_fraction": 0.5}, {"seed": 0.0}, None):
+        run = None if change is None else {**honest["extra"]["run"], **change}
+        write_result({**honest, "extra": {**honest["extra"], "run": run}}, path)
+        assert CliRunner().invoke(cli, ["leaderboard", "render", "--submissions", str(subs), "--out",
+                                        str(out)]).exit_code == 0
+        assert "| floor | prior (non-learned) | submitted result file (`submissions/synth-prior`" in out.read_text()
+    write_result(honest, path)
+    res = CliRunner().invoke(cli, ["leaderboard", "render", "--submissions", str(subs), "--out", str(out)])
+    assert res.exit_code == 0, res.output
+    assert "| floor | prior (non-learned) | reproduced here (`submissions/synth-prior`" in out.read_text()
+
+
+@pytest.mark.parametrize("line, message", [
+    ("a|prior|1.0|0|m|none|null|[]", "line 2: needs 9 non-empty fields separated by '|'"),
+    ("a|prior|1.0|0|m|none|null|[]|true|x", "got 10"),
+    ("a|prior|1.0|0|m|none|null|[]|", "got 9"),  # an empty floor
+    ("a|prior|2|0|m|none|null|[]|true", "line 2: train fraction must be in (0, 1]"),
+    ("a|prior|1.0|-1|m|none|null|[]|true", "seed an integer"),
+    ("a|prior|1.0|0|m|none|{|[]|true", "JSON"),
+    ("a|prior|1.0|0|m|none|null|[]|yes", "floor true or false"),
+    ("b|prior|1.0|0|m|none|null|[]|true", "line 2: slug 'b' is listed twice"),
+])
+def test_malformed_lines_of_the_entries_table_are_refused(line: str, message: str) -> None:
+    from occbench.errors import SubmissionError
+    from occbench.leaderboard import parse_reproduced_entries
+
+    with pytest.raises(SubmissionError) as err:
+        parse_reproduced_entries(f"b|prior|1.0|0|m|none|null|[]|true\n{line}\n", "entries.txt")
+    assert len(err.value.problems) == 1 and err.value.problems[0].startswith("entries.txt: line 2: ")
+    assert message in err.value.problems[0], err.value.problems
+
+
+def test_entries_are_trimmed_and_printed_for_the_script() -> None:
+    """The script reads the parse of the leaderboard (`leaderboard reproduced-entries`): fields trimmed."""
+    from occbench.leaderboard import parse_reproduced_entries, reproduced_entries
+
+    [entry] = parse_reproduced_entries("# c\n\n  a | prior | 1.0 | 0 | m | none | null | [] | true \n", "e").values()
+    assert entry.fields == ("a", "prior", "1.0", "0", "m", "none", "null", "[]", "true")
+    assert entry.run == {"baseline": "prior", "train_fraction": 1.0, "seed": 0}
+    res = CliRunner().invoke(cli, ["leaderboard", "reproduced-entries"])
+    assert res.exit_code == 0
+    assert res.output.splitlines() == ["|".join(e.fields) for e in reproduced_entries().values()]
+    assert len(res.output.splitlines()) == 9

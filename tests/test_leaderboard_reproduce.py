@@ -30,7 +30,8 @@ if args and args[0] == "run-baseline":
     frames = ["scene0000_00/00000", "scene0001_00/00000"]
     result = mh.build_result("synth-occscannet", "synth-occscannet", "val", frames,
                              mh.frame_confusions(2, int(frac * 10)),
-                             extra={{"run": {{"baseline": args[1], "train_fraction": frac}}}})
+                             extra={{"run": {{"baseline": args[1], "train_fraction": frac,
+                                              "seed": int(args[args.index("--seed") + 1])}}}})
     write_result(result, out / "results.json")
 else:
     from occbench.cli import main

@@ -284,9 +284,13 @@ def test_submit_scores_options_and_file_must_not_overlap(board: tuple[Path, Path
     assert res.exit_code == 2 and "miou is also given as an option" in res.output
 
 
+#: what run-baseline records in extra.run for the synth-prior line of occbench/reproduced_entries.txt
+PRIOR_RUN = {"baseline": "prior", "dataset": "synth-occscannet", "seed": 0, "train_fraction": 1.0}
+
+
 def test_submit_refuses_an_existing_slug_and_replaces_it_with_replace(board: tuple[Path, Path], tmp_path: Path) -> None:
     subs, md = board
-    write_result(_synth_result(seed=7), tmp_path / "r.json")
+    write_result({**_synth_result(seed=7), "extra": {"run": PRIOR_RUN}}, tmp_path / "r.json")
     before, board_text = _snapshot(subs / "synth-prior"), md.read_text()
     res = _submit(board, "--result", str(tmp_path / "r.json"), *FIELDS, "--slug", "synth-prior", "--floor")
     assert res.exit_code == 2 and "an entry of this name exists; pass --replace" in res.output
@@ -313,7 +317,8 @@ def test_a_failed_check_rolls_everything_back(board: tuple[Path, Path], tmp_path
     data["miou"] += 0.01
     broken.write_text(json.dumps(data))
     before, board_text = _snapshot(subs), md.read_text()
-    write_result(_synth_result(), tmp_path / "r.json")
+    # the run synth-iso lists (a slug of reproduced_entries.txt takes only its own run)
+    write_result({**_synth_result(), "extra": {"run": {**PRIOR_RUN, "baseline": "iso"}}}, tmp_path / "r.json")
     for extra in ([], ["--slug", "synth-iso", "--replace"]):
         res = _submit(board, "--result", str(tmp_path / "r.json"), *FIELDS, *extra)
         assert res.exit_code == 2, res.output
@@ -559,3 +564,25 @@ def test_submit_refuses_an_existing_leaderboard_that_is_not_text(board: tuple[Pa
                                    "--submissions", str(subs), "--leaderboard", str(binary)])
     _refused_once(res, f"--leaderboard {binary}: not a leaderboard (not UTF-8 text at byte offset 0)")
     assert binary.read_bytes() == before and _snapshot(subs) == entries
+
+
+@pytest.mark.parametrize("run", [None, {**PRIOR_RUN, "seed": 1}, {**PRIOR_RUN, "baseline": "iso"},
+                                 {**PRIOR_RUN, "train_fraction": 0.5}])
+def test_a_slug_of_the_reproduced_entries_is_reserved_for_their_runs(board: tuple[Path, Path], tmp_path: Path,
+                                                                    run: dict[str, Any] | None) -> None:
+    """`submit --result mine.json --slug synth-prior --replace` put anyone's result under a slug the
+    leaderboard labels "reproduced here"; the slug is now reserved unless the result records the listed run."""
+    subs, md = board
+    result = _synth_result(seed=7) if run is None else {**_synth_result(seed=7), "extra": {"run": run}}
+    write_result(result, tmp_path / "r.json")
+    before, board_text = _snapshot(subs / "synth-prior"), md.read_text()
+    res = _submit(board, "--result", str(tmp_path / "r.json"), *FIELDS, "--slug", "synth-prior", "--replace")
+    assert res.exit_code == 2 and res.stdout == "" and "Traceback" not in res.output, res.output
+    assert res.stderr == ("error: --slug synth-prior: reserved for the project's reproduced entries "
+                          "(reproduced_entries.txt); this entry is not its listed run, choose another slug\n")
+    assert _snapshot(subs / "synth-prior") == before and md.read_text() == board_text
+    res = _submit(board, "--reported", "--slug", "synth-iso", "--replace", "--dataset", "nyuv2", "--split", "test",
+                  "--protocol", "nyuv2", "--method", "Paper method", "--paper", "Paper (CVPR 2025)", "--table",
+                  "Paper Table 2", "--input-modality", "rgb", "--depth-prior", "none", "--extra-data", "none",
+                  "--miou", "9.00")
+    assert res.exit_code == 2 and "--slug synth-iso: reserved for the project's reproduced entries" in res.output

@@ -124,6 +124,18 @@ def register(cli: click.Group, data: click.Group) -> None:
         if report.problems:
             raise ResultError(report.problems)
 
+    @leaderboard.command("reproduced-entries", hidden=True)
+    def leaderboard_reproduced_entries() -> None:
+        """Print the parsed lines of occbench/reproduced_entries.txt, fields trimmed and joined by '|'.
+
+        For scripts/reproduce_submissions.sh: it runs what the leaderboard labels, read by the same parser
+        (a malformed line is one error line, exit 2, before anything runs).
+        """
+        from occbench.leaderboard import reproduced_entries
+
+        for entry in reproduced_entries().values():
+            click.echo("|".join(entry.fields))
+
     @cli.command("report")
     @click.argument("results", nargs=-1, required=True, type=click.Path(dir_okay=False, path_type=Path))
     @click.option("--format", "fmt", type=click.Choice(["markdown", "csv", "latex"]), default="markdown",
