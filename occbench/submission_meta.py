@@ -48,6 +48,7 @@ resolves (symlinks followed) outside its entry folder; the readers accept regula
 
 from __future__ import annotations
 
+import math
 import os
 import re
 from dataclasses import dataclass, field
@@ -57,6 +58,7 @@ from typing import Any
 from occbench.errors import SubmissionError, printable
 from occbench.io_utils import is_inside
 from occbench.labels import CLASS_NAMES
+from occbench.result_schema import describe_value, is_number
 
 META_FILE = "meta.json"
 REPORTED_FILE = "reported.json"
@@ -189,9 +191,11 @@ def parse_meta(data: Any, origin: Path) -> SubmissionMeta:
     for key in ("extra_data", "cited_in_mixed_tables", "flags"):
         if not all(isinstance(v, str) for v in data.get(key, [])):
             problems.append(f"{origin}: field {key!r} must be a list of strings")
-    fraction = float(data["training_data_fraction"])
+    raw_fraction = data["training_data_fraction"]
+    # is_number first: float() of an integer like 10**400 raises OverflowError
+    fraction = float(raw_fraction) if is_number(raw_fraction, 0, 1) else math.nan
     if not 0.0 < fraction <= 1.0:
-        problems.append(f"{origin}: training_data_fraction must be in (0, 1], got {fraction}")
+        problems.append(f"{origin}: training_data_fraction must be in (0, 1], got {describe_value(raw_fraction)}")
     source = data["source"]
     if source not in ("reproduced", "reported"):
         problems.append(f"{origin}: source must be 'reproduced' or 'reported', got {source!r}")

@@ -701,3 +701,15 @@ def test_entries_are_trimmed_and_printed_for_the_script() -> None:
     assert res.exit_code == 0
     assert res.output.splitlines() == ["|".join(e.fields) for e in reproduced_entries().values()]
     assert len(res.output.splitlines()) == 9
+
+
+@pytest.mark.parametrize("fraction", [10**400, 0, 1.5])
+def test_a_training_fraction_out_of_range_is_one_line(tmp_path: Path, fraction: Any) -> None:
+    """meta.json "training_data_fraction": 10**400 was an OverflowError traceback in `render --check`."""
+    subs = tmp_path / "submissions"
+    shutil.copytree(SUBMISSIONS / "synth-prior", subs / "synth-prior")
+    meta_path = subs / "synth-prior" / "meta.json"
+    meta_path.write_text(json.dumps({**json.loads(meta_path.read_text()), "training_data_fraction": fraction}))
+    res = _check(subs, tmp_path / "LB.md")
+    assert res.exit_code == 2 and "Traceback" not in res.output, res.output
+    assert f"error: {meta_path}: training_data_fraction must be in (0, 1], got " in res.stderr
