@@ -36,11 +36,12 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from occbench.errors import OccbenchError, ResultError
+from occbench.errors import OccbenchError, ResultError, UsageError, printable
 from occbench.protocol import Protocol, load_protocol
 from occbench.report import escape_markdown_cell
 from occbench.results import load_result, verify_result
 from occbench.submission_meta import (
+    META_FILE,
     SEMANTIC_CLASSES,
     ReportedScores,
     SubmissionMeta,
@@ -374,19 +375,99 @@ def protocol_footnote(name: str) -> str:
             f"{transform}; frame lists: {'; '.join(splits)}{selected}.")
 
 
+#: the fields of one line of :data:`REPRODUCED_ENTRIES_FILE`, in order
+REPRODUCED_FIELDS: tuple[str, ...] = ("slug", "baseline", "train_fraction", "seed", "method", "input_modality",
+                                      "depth_prior", "extra_data", "floor")
+
+
+@dataclass(frozen=True)
+class ReproducedEntry:
+    """One line of :data:`REPRODUCED_ENTRIES_FILE`: the fields trimmed, in :data:`REPRODUCED_FIELDS` order."""
+
+    fields: tuple[str, ...]
+
+    @property
+    def slug(self) -> str:
+        return self.fields[0]
+
+    @property
+    def run(self) -> dict[str, Any]:
+        """What ``run-baseline`` records of this run in a result's ``extra.run``."""
+        return {"baseline": self.fields[1], "train_fraction": float(self.fields[2]), "seed": int(self.fields[3])}
+
+
+def parse_reproduced_entries(text: str, origin: str) -> dict[str, ReproducedEntry]:
+    """The entries table: slug -> entry; blank lines and ``#`` comments skipped, every field trimmed.
+
+    Raises:
+        SubmissionError: a line without 9 non-empty fields, a bad fraction, seed, floor or JSON field, a
+            slug listed twice (one line each, naming ``origin`` and the line number).
+    """
+    import json
+
+    from occbench.errors import SubmissionError
+    from occbench.result_schema import MAX_SEED, is_integer, is_number
+
+    out: dict[str, ReproducedEntry] = {}
+    problems: list[str] = []
+    for number, line in enumerate(text.splitlines(), 1):
+        if not line.strip() or line.startswith("#"):
+            continue
+        fields = tuple(f.strip() for f in line.split("|"))
+        where = f"{origin}: line {number}"
+        if len(fields) != len(REPRODUCED_FIELDS) or not all(fields):
+            problems.append(f"{where}: needs {len(REPRODUCED_FIELDS)} non-empty fields separated by '|' "
+                            f"({' | '.join(REPRODUCED_FIELDS)}), got {len(fields)}")
+            continue
+        try:
+            fraction: Any = float(fields[2])
+            seed: Any = int(fields[3])
+            json.loads(fields[6]), json.loads(fields[7])
+        except ValueError:
+            fraction = seed = None
+        if not (is_number(fraction, 0, 1) and fraction > 0 and is_integer(seed, 0, MAX_SEED)
+                and fields[8] in ("true", "false")):
+            problems.append(f"{where}: train fraction must be in (0, 1], seed an integer in [0, 2**63 - 1], "
+                            "depth prior and extra data JSON, floor true or false")
+        elif fields[0] in out:
+            problems.append(f"{where}: slug {fields[0]!r} is listed twice")
+        else:
+            out[fields[0]] = ReproducedEntry(fields)
+    if problems:
+        raise SubmissionError(problems)
+    return out
+
+
 @functools.cache
+def reproduced_entries() -> dict[str, ReproducedEntry]:
+    """The entries scripts/reproduce_submissions.sh regenerates (:data:`REPRODUCED_ENTRIES_FILE`; the script
+    reads them from ``occbench leaderboard reproduced-entries``, so both read the same parse)."""
+    text = REPRODUCED_ENTRIES_FILE.read_text(encoding="utf-8")
+    return parse_reproduced_entries(text, str(REPRODUCED_ENTRIES_FILE))
+
+
 def reproducible_slugs() -> frozenset[str]:
-    """The slugs of the entries scripts/reproduce_submissions.sh regenerates (first field of each line of
-    :data:`REPRODUCED_ENTRIES_FILE`; blank lines and ``#`` comments skipped)."""
-    lines = REPRODUCED_ENTRIES_FILE.read_text(encoding="utf-8").splitlines()
-    return frozenset(line.split("|", 1)[0].strip() for line in lines if line.strip() and not line.startswith("#"))
+    """The slugs of :func:`reproduced_entries`."""
+    return frozenset(reproduced_entries())
 
 
-def reproduced_here(meta: SubmissionMeta) -> bool:
-    """True for an entry the project itself regenerates: ``source`` "reproduced" and listed in
-    :data:`REPRODUCED_ENTRIES_FILE`. A result file anyone else sends in proves only that its numbers follow
-    from the confusion matrices it carries (predictions are not shipped), so it is not labelled so."""
-    return meta.source == "reproduced" and meta.slug in reproducible_slugs()
+def matches_reproduced_entry(slug: str, result: Mapping[str, Any] | None) -> bool:
+    """True when the result's ``extra.run`` (written by ``run-baseline``) is the run the entries table lists
+    for ``slug``: baseline, train fraction and seed."""
+    entry = reproduced_entries().get(slug)
+    extra = result.get("extra") if isinstance(result, Mapping) else None
+    run = extra.get("run") if isinstance(extra, Mapping) else None
+    if entry is None or not isinstance(run, Mapping):
+        return False
+    return all(run.get(key) == value and type(run.get(key)) is type(value) for key, value in entry.run.items())
+
+
+def reproduced_here(meta: SubmissionMeta, result: Mapping[str, Any] | None) -> bool:
+    """True for an entry the project itself regenerates: ``source`` "reproduced", listed in
+    :data:`REPRODUCED_ENTRIES_FILE`, and its result records that line's run (a result file sent in under a
+    listed slug does not). A result file anyone else sends in proves only that its numbers follow from the
+    confusion matrices it carries (predictions are not shipped), so it is not labelled so."""
+    return meta.source == "reproduced" and matches_reproduced_entry(meta.slug, result)
 
 
 #: the source label of a result-file row the project does not regenerate
@@ -397,7 +478,7 @@ def source_kind(row: Row) -> str:
     """``reproduced here``, ``submitted result file`` or ``reported``: what a row's numbers are."""
     if row.meta.source != "reproduced":
         return "reported"
-    return "reproduced here" if reproduced_here(row.meta) else SUBMITTED_RESULT
+    return "reproduced here" if reproduced_here(row.meta, row.result) else SUBMITTED_RESULT
 
 
 def _source_cell(row: Row) -> str:
@@ -621,13 +702,32 @@ class Verification:
     problems: list[str] = field(default_factory=list)
 
 
+def _registered_protocol(meta: SubmissionMeta) -> Protocol:
+    """The registered protocol an entry's meta.json names: the files are untrusted, so never a protocol file,
+    a comma list or ``all`` (what ``--protocol`` on the command line may be).
+
+    Raises:
+        ResultError: meta.json names no registered protocol.
+    """
+    name = meta.protocol
+    try:
+        # even a registry file's path is refused: a result records its protocol's name, never a path
+        if not isinstance(name, str) or name == "all" or any(c in name for c in ",/\\") or name.endswith(".json"):
+            raise UsageError(f"protocol {name!r} is not one registered protocol")
+        return load_protocol(name)
+    except UsageError:
+        raise ResultError(f"{meta.folder / META_FILE}: protocol {printable(str(name))[:120]!r} is not a registered "
+                          "protocol; an entry is re-scored under one registered protocol only") from None
+
+
 def verify_reproduced(submissions_dir: str | Path, runs_dir: str | Path, *,
                       data_roots: Mapping[str, str | Path] | None = None) -> Verification:
     """Re-score the predictions of each result-file entry and compare them with its result file.
 
     For every entry whose ``meta.json`` says source "reproduced", the predictions are looked for in
     ``runs_dir/<slug>/predictions`` (where ``scripts/reproduce_submissions.sh`` leaves them, ``RUNS``);
-    they are scored as ``occbench eval`` scores them, under the result's dataset, split and protocol, on the
+    they are scored as ``occbench eval`` scores them, under the result's dataset and split and the registered
+    protocol meta.json names (never a path, comma list or ``all``; the result must name the same one), on the
     ground truth of ``data_roots[dataset]`` (else the dataset's root variable, else the synthetic default),
     and the result must equal the re-scoring in :data:`VERIFIED_FIELDS`, :data:`RESCORED_FIELDS` (where it
     records them) and the protocol fingerprint. This
@@ -641,7 +741,7 @@ def verify_reproduced(submissions_dir: str | Path, runs_dir: str | Path, *,
     roots = dict(data_roots or {})
     for folder in list_entries(submissions_dir):
         try:
-            meta = load_meta(folder)
+            meta = load_meta(folder, submissions_dir)  # refuses an entry folder symlinked out of submissions/
             if meta.source != "reproduced":
                 continue
             result = load_result(meta.result_path)
@@ -654,12 +754,17 @@ def verify_reproduced(submissions_dir: str | Path, runs_dir: str | Path, *,
             continue
         proto = result.get("protocol") if isinstance(result.get("protocol"), dict) else {}
         try:
+            scoring = _registered_protocol(meta)
+            if proto.get("name") != meta.protocol:
+                raise ResultError(f"{meta.result_path}: protocol {printable(str(proto.get('name')))[:120]!r} "
+                                  f"differs from meta.json's {meta.protocol!r}")
             root = resolve_root(str(result.get("dataset")), roots.get(str(result.get("dataset"))))
             if root is None:
                 raise ResultError(f"{meta.result_path}: no ground truth of dataset {result.get('dataset')!r} "
                                   "here to re-score against (pass --data-root DATASET=PATH)")
+            # a list of one registered name: resolve_protocols then never splits it, expands "all" or opens a path
             [fresh] = evaluate(predictions, split=str(result.get("split")), dataset=str(result.get("dataset")),
-                               data_root=root, protocols=str(proto.get("name")))
+                               data_root=root, protocols=[scoring.name])
         except OccbenchError as exc:
             out.problems.extend(exc.problems)
             continue

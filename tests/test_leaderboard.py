@@ -525,12 +525,89 @@ def _verify(subs: Path, runs: Path, bench: Any) -> Any:
                                     "--data-root", f"{bench.name}={bench.root}"])
 
 
+def _honest_run(tmp_path: Path, bench: Any, slug: str = "honest") -> tuple[Path, Path, dict[str, Any]]:
+    """An entry ``slug`` of submissions/ and its predictions in runs/ (under ``mock_dataset_registered``)."""
+    from occbench.evaluate import evaluate
+    from occbench.mocks import mock_predictions
+    from occbench.submission import write_submission
+
+    subs, runs = tmp_path / "submissions", tmp_path / "runs"
+    write_submission(runs / slug / "predictions", mock_predictions(bench), {"dataset": bench.name})
+    [result] = evaluate(runs / slug / "predictions", dataset=bench.name, split="val", data_root=bench.root)
+    return subs, runs, result
+
+
+def test_verify_never_opens_a_protocol_path_named_by_the_entry(tmp_path: Path,
+                                                                monkeypatch: pytest.MonkeyPatch) -> None:
+    """`leaderboard verify` passed the result's protocol.name to evaluate(), which loads protocol files
+    (allow_path=True): an entry naming a path made verify open it. It re-scores under meta.json's protocol,
+    registered only, and the result must name that one."""
+    import occbench.evaluate
+    from occbench.mocks import make_mock_benchmark, mock_dataset_registered
+
+    monkeypatch.setenv("OCCBENCH_CACHE", str(tmp_path / "cache"))
+    bench = make_mock_benchmark(tmp_path / "gt", "occscannet", n_frames=4, seed=3)
+    secret = tmp_path / "secret.json"
+    secret.write_text("{}")
+    asked: list[str] = []
+    real_load = occbench.evaluate.load_protocol
+
+    def spy(name: str, **kw: Any) -> Any:
+        asked.append(name)
+        return real_load(name, **kw)
+
+    monkeypatch.setattr(occbench.evaluate, "load_protocol", spy)
+    with mock_dataset_registered(bench):
+        subs, runs, result = _honest_run(tmp_path, bench)
+        _write_entry(subs, "honest", _meta(dataset=bench.name, protocol=bench.name),
+                     result={**result, "protocol": {**result["protocol"], "name": str(secret)}})
+        res = _verify(subs, runs, bench)
+        assert res.exit_code == 2 and "Traceback" not in res.output, res.output
+        assert res.stderr.splitlines() == [
+            f"error: {subs / 'honest' / 'results.json'}: protocol {str(secret)!r} differs from meta.json's "
+            f"{bench.name!r}"]
+        for bad in (str(secret), f"{bench.name},{bench.name}", "all"):
+            shutil.rmtree(subs / "honest")
+            _write_entry(subs, "honest", _meta(dataset=bench.name, protocol=bad),
+                         result={**result, "protocol": {**result["protocol"], "name": bad}})
+            res = _verify(subs, runs, bench)
+            assert res.exit_code == 2 and "Traceback" not in res.output, res.output
+            assert res.stderr.splitlines() == [
+                f"error: {subs / 'honest' / 'meta.json'}: protocol {bad!r} is not a registered protocol; "
+                "an entry is re-scored under one registered protocol only"]
+        shutil.rmtree(subs / "honest")
+        _write_entry(subs, "honest", _meta(dataset=bench.name, protocol=bench.name), result=result)
+        asked.clear()
+        res = _verify(subs, runs, bench)
+    assert res.exit_code == 0, res.output
+    assert asked == [bench.name]  # the registered name, never secret.json
+
+
+def test_verify_refuses_an_entry_folder_symlinked_out_of_submissions(tmp_path: Path,
+                                                                     monkeypatch: pytest.MonkeyPatch) -> None:
+    """verify_reproduced called load_meta(folder) without submissions_dir: a symlinked entry was followed."""
+    from occbench.mocks import make_mock_benchmark, mock_dataset_registered
+
+    monkeypatch.setenv("OCCBENCH_CACHE", str(tmp_path / "cache"))
+    bench = make_mock_benchmark(tmp_path / "gt", "occscannet", n_frames=4, seed=3)
+    with mock_dataset_registered(bench):
+        subs, runs, result = _honest_run(tmp_path, bench, "outside")
+        _write_entry(tmp_path / "elsewhere", "outside", _meta(dataset=bench.name, protocol=bench.name),
+                     result=result)
+        subs.mkdir()
+        (subs / "outside").symlink_to(tmp_path / "elsewhere" / "outside")
+        res = _verify(subs, runs, bench)
+    assert res.exit_code == 2 and "Traceback" not in res.output and "ok: " not in res.stdout, res.output
+    assert res.stderr.splitlines()[0] == (
+        f"error: {subs / 'outside' / 'meta.json'}: the entry folder outside resolves to "
+        f"{tmp_path / 'elsewhere' / 'outside'}, outside the submissions folder {subs}; an entry's files must lie "
+        "inside it")
+
+
 def test_verify_rescores_predictions_and_catches_a_forged_result(tmp_path: Path,
                                                                  monkeypatch: pytest.MonkeyPatch) -> None:
     """F11: `leaderboard verify --runs DIR` ties a result file to predictions: DIR/<slug>/predictions are
     re-scored and must give the entry's digests and per-frame matrices."""
-    import numpy as np
-
     from occbench.evaluate import evaluate
     from occbench.mocks import make_mock_benchmark, mock_dataset_registered, mock_predictions
     from occbench.submission import write_submission
@@ -605,3 +682,67 @@ def test_a_result_on_another_split_than_the_ranked_one_is_refused(tmp_path: Path
     _write_entry(tmp_path / "ok", "synth-prior", json.loads((SUBMISSIONS / "synth-prior" / "meta.json").read_text()),
                  result=prior)
     assert collect_entries(tmp_path / "ok").problems == []
+
+
+def test_a_listed_slug_is_reproduced_here_only_with_the_listed_run(tmp_path: Path) -> None:
+    """The label depended on the slug only: any result copied in as submissions/synth-prior was "reproduced
+    here". The result's extra.run (run-baseline's baseline, train fraction, seed) must be the listed run."""
+    subs, out = tmp_path / "submissions", tmp_path / "LB.md"
+    shutil.copytree(SUBMISSIONS / "synth-prior", subs / "synth-prior")
+    path = subs / "synth-prior" / "results.json"
+    honest = json.loads(path.read_text())
+    for change in ({"seed": 1}, {"baseline": "iso"}, {"train_fraction": 0.5}, {"seed": 0.0}, None):
+        run = None if change is None else {**honest["extra"]["run"], **change}
+        write_result({**honest, "extra": {**honest["extra"], "run": run}}, path)
+        assert CliRunner().invoke(cli, ["leaderboard", "render", "--submissions", str(subs), "--out",
+                                        str(out)]).exit_code == 0
+        assert "| floor | prior (non-learned) | submitted result file (`submissions/synth-prior`" in out.read_text()
+    write_result(honest, path)
+    res = CliRunner().invoke(cli, ["leaderboard", "render", "--submissions", str(subs), "--out", str(out)])
+    assert res.exit_code == 0, res.output
+    assert "| floor | prior (non-learned) | reproduced here (`submissions/synth-prior`" in out.read_text()
+
+
+@pytest.mark.parametrize("line, message", [
+    ("a|prior|1.0|0|m|none|null|[]", "line 2: needs 9 non-empty fields separated by '|'"),
+    ("a|prior|1.0|0|m|none|null|[]|true|x", "got 10"),
+    ("a|prior|1.0|0|m|none|null|[]|", "got 9"),  # an empty floor
+    ("a|prior|2|0|m|none|null|[]|true", "line 2: train fraction must be in (0, 1]"),
+    ("a|prior|1.0|-1|m|none|null|[]|true", "seed an integer"),
+    ("a|prior|1.0|0|m|none|{|[]|true", "JSON"),
+    ("a|prior|1.0|0|m|none|null|[]|yes", "floor true or false"),
+    ("b|prior|1.0|0|m|none|null|[]|true", "line 2: slug 'b' is listed twice"),
+])
+def test_malformed_lines_of_the_entries_table_are_refused(line: str, message: str) -> None:
+    from occbench.errors import SubmissionError
+    from occbench.leaderboard import parse_reproduced_entries
+
+    with pytest.raises(SubmissionError) as err:
+        parse_reproduced_entries(f"b|prior|1.0|0|m|none|null|[]|true\n{line}\n", "entries.txt")
+    assert len(err.value.problems) == 1 and err.value.problems[0].startswith("entries.txt: line 2: ")
+    assert message in err.value.problems[0], err.value.problems
+
+
+def test_entries_are_trimmed_and_printed_for_the_script() -> None:
+    """The script reads the parse of the leaderboard (`leaderboard reproduced-entries`): fields trimmed."""
+    from occbench.leaderboard import parse_reproduced_entries, reproduced_entries
+
+    [entry] = parse_reproduced_entries("# c\n\n  a | prior | 1.0 | 0 | m | none | null | [] | true \n", "e").values()
+    assert entry.fields == ("a", "prior", "1.0", "0", "m", "none", "null", "[]", "true")
+    assert entry.run == {"baseline": "prior", "train_fraction": 1.0, "seed": 0}
+    res = CliRunner().invoke(cli, ["leaderboard", "reproduced-entries"])
+    assert res.exit_code == 0
+    assert res.output.splitlines() == ["|".join(e.fields) for e in reproduced_entries().values()]
+    assert len(res.output.splitlines()) == 9
+
+
+@pytest.mark.parametrize("fraction", [10**400, 0, 1.5])
+def test_a_training_fraction_out_of_range_is_one_line(tmp_path: Path, fraction: Any) -> None:
+    """meta.json "training_data_fraction": 10**400 was an OverflowError traceback in `render --check`."""
+    subs = tmp_path / "submissions"
+    shutil.copytree(SUBMISSIONS / "synth-prior", subs / "synth-prior")
+    meta_path = subs / "synth-prior" / "meta.json"
+    meta_path.write_text(json.dumps({**json.loads(meta_path.read_text()), "training_data_fraction": fraction}))
+    res = _check(subs, tmp_path / "LB.md")
+    assert res.exit_code == 2 and "Traceback" not in res.output, res.output
+    assert f"error: {meta_path}: training_data_fraction must be in (0, 1], got " in res.stderr
