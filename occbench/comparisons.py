@@ -301,7 +301,7 @@ def comparisons_intro(rows: Sequence[ComparisonRow]) -> str:
             else "paired sign-flip permutation test (bootstrap interval)")
     units = sorted({(r.n_scenes, r.n_frames) for r in rows})
     where = "; ".join(f"{s} scenes, {f} frames" for s, f in units)
-    return (f"Each claim as a paired comparison of two reproduced entries on the same frames, computed at render "
+    return (f"Each claim as a paired comparison of two entries scored from result files, on the same frames, computed at render "
             f"time by `occbench compare` ({test}, {first.n_resamples:,} resamples, seed {first.seed}; {where}): "
             f"delta = A - B in points, its {100.0 * first.level:g} % interval and two-sided p-value. *supported* "
             f"when the interval of the claim's score excludes 0. The intervals cover the choice of evaluation "

@@ -239,7 +239,8 @@ def register(cli: click.Group, data: click.Group) -> None:
         outcome = sb.submit_entry(entry, submissions_dir, leaderboard, replace=replace, html_dir=html_dir,
                                   inputs=inputs, input_dirs=input_dirs)
         what = "replaced" if outcome.replaced else "added"
-        click.echo(f"{what} {outcome.folder}/ ({entry.source} entry); wrote {leaderboard}"
+        kind = "result-file" if entry.source == "reproduced" else entry.source  # its label: the table's source cell
+        click.echo(f"{what} {outcome.folder}/ ({kind} entry); wrote {leaderboard}"
                    + (f" and {html_dir} ({outcome.site_pages} pages)" if outcome.site_pages is not None else ""))
         if outcome.changed_rows:
             click.echo("rows changed:")
