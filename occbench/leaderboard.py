@@ -451,23 +451,27 @@ def reproducible_slugs() -> frozenset[str]:
     return frozenset(reproduced_entries())
 
 
-def matches_reproduced_entry(slug: str, result: Mapping[str, Any] | None) -> bool:
-    """True when the result's ``extra.run`` (written by ``run-baseline``) is the run the entries table lists
-    for ``slug``: baseline, train fraction and seed."""
+def matches_reproduced_entry(slug: str, result: Mapping[str, Any] | None, *, method: Any, floor: Any) -> bool:
+    """True when the entry is the one the entries table lists for ``slug``: the result's ``extra.run``
+    (written by ``run-baseline``) has its baseline, train fraction and seed, and the meta.json its method shown
+    and floor flag (as the script writes them: a listed run under another name is not that entry)."""
     entry = reproduced_entries().get(slug)
     extra = result.get("extra") if isinstance(result, Mapping) else None
     run = extra.get("run") if isinstance(extra, Mapping) else None
     if entry is None or not isinstance(run, Mapping):
+        return False
+    if method != entry.fields[4] or floor is not (entry.fields[8] == "true"):
         return False
     return all(run.get(key) == value and type(run.get(key)) is type(value) for key, value in entry.run.items())
 
 
 def reproduced_here(meta: SubmissionMeta, result: Mapping[str, Any] | None) -> bool:
     """True for an entry the project itself regenerates: ``source`` "reproduced", listed in
-    :data:`REPRODUCED_ENTRIES_FILE`, and its result records that line's run (a result file sent in under a
-    listed slug does not). A result file anyone else sends in proves only that its numbers follow from the
+    :data:`REPRODUCED_ENTRIES_FILE`, and its result and meta are that line's run (a result file sent in under a
+    listed slug is not). A result file anyone else sends in proves only that its numbers follow from the
     confusion matrices it carries (predictions are not shipped), so it is not labelled so."""
-    return meta.source == "reproduced" and matches_reproduced_entry(meta.slug, result)
+    return meta.source == "reproduced" and matches_reproduced_entry(meta.slug, result, method=meta.method,
+                                                                   floor=meta.floor)
 
 
 #: the source label of a result-file row the project does not regenerate

@@ -533,7 +533,8 @@ def _check_reserved_slug(entry: EntryFiles) -> None:
         return
     data = entry.files.get(str(entry.meta.get("result_file", "results.json")))
     result = json.loads(data) if entry.source == "reproduced" and data is not None else None
-    if not matches_reproduced_entry(entry.slug, result):
+    if not matches_reproduced_entry(entry.slug, result, method=entry.meta.get("method"),
+                                    floor=entry.meta.get("floor", False)):
         raise SubmissionError(f"--slug {entry.slug}: reserved for the project's reproduced entries "
                               f"({REPRODUCED_ENTRIES_FILE.name}); this entry is not its listed run, "
                               "choose another slug")

@@ -701,6 +701,14 @@ def test_a_listed_slug_is_reproduced_here_only_with_the_listed_run(tmp_path: Pat
     res = CliRunner().invoke(cli, ["leaderboard", "render", "--submissions", str(subs), "--out", str(out)])
     assert res.exit_code == 0, res.output
     assert "| floor | prior (non-learned) | reproduced here (`submissions/synth-prior`" in out.read_text()
+    # the listed run under another method name or without its floor flag is not the listed entry either
+    meta_path = subs / "synth-prior" / "meta.json"
+    meta = json.loads(meta_path.read_text())
+    for changed in ({**meta, "method": "My method", "floor": False}, {**meta, "method": "My method"}):
+        meta_path.write_text(json.dumps(changed))
+        res = CliRunner().invoke(cli, ["leaderboard", "render", "--submissions", str(subs), "--out", str(out)])
+        assert res.exit_code == 0, res.output
+        assert "| My method | submitted result file (`submissions/synth-prior`" in out.read_text()
 
 
 @pytest.mark.parametrize("line, message", [

@@ -36,6 +36,11 @@ SUBMISSIONS = REPO / "submissions"
 FRAMES = ["scene0000_00/00000", "scene0001_00/00000", "scene0002_00/00000"]
 FIELDS = ["--method", "My method", "--paper", "none", "--input-modality", "rgb", "--depth-prior", "none",
           "--extra-data", "none"]
+
+
+def _fields(method: str) -> list[str]:
+    """FIELDS under another method name (a slug of reproduced_entries.txt takes only its listed method)."""
+    return ["--method", method, *FIELDS[2:]]
 CLASS_VALUES = {"ceiling": "14.21", "floor": "93.47", "wall": "15.89", "window": "15.14", "chair": "18.35",
                 "bed": "50.01", "sofa": "40.82", "table": "18.25", "tvs": "25.90", "furniture": "34.08",
                 "objects": "17.67"}  # the ISO paper's NYUv2 row: mean 31.254 -> printed mIoU 31.25
@@ -292,18 +297,19 @@ def test_submit_refuses_an_existing_slug_and_replaces_it_with_replace(board: tup
     subs, md = board
     write_result({**_synth_result(seed=7), "extra": {"run": PRIOR_RUN}}, tmp_path / "r.json")
     before, board_text = _snapshot(subs / "synth-prior"), md.read_text()
-    res = _submit(board, "--result", str(tmp_path / "r.json"), *FIELDS, "--slug", "synth-prior", "--floor")
+    prior = _fields("prior (non-learned)")  # the listed entry's own method: only --replace stands between
+    res = _submit(board, "--result", str(tmp_path / "r.json"), *prior, "--slug", "synth-prior", "--floor")
     assert res.exit_code == 2 and "an entry of this name exists; pass --replace" in res.output
     assert _snapshot(subs / "synth-prior") == before and md.read_text() == board_text
 
-    res = _submit(board, "--result", str(tmp_path / "r.json"), *FIELDS, "--slug", "synth-prior", "--floor",
+    res = _submit(board, "--result", str(tmp_path / "r.json"), *prior, "--slug", "synth-prior", "--floor",
                   "--replace")
     assert res.exit_code == 0, res.output
     assert res.output.startswith("replaced ")
     meta = json.loads((subs / "synth-prior" / "meta.json").read_text())
-    assert meta["method"] == "My method" and meta["floor"] is True
+    assert meta["method"] == "prior (non-learned)" and meta["floor"] is True
     assert (subs / "synth-prior" / "results.json").read_text() == (tmp_path / "r.json").read_text()
-    assert "| floor | My method |" in md.read_text()
+    assert "| floor | prior (non-learned) | reproduced here" in md.read_text()
     assert _ci_check(board).exit_code == 0
     assert not [p for p in subs.iterdir() if p.name.startswith(".")]
 
@@ -319,8 +325,8 @@ def test_a_failed_check_rolls_everything_back(board: tuple[Path, Path], tmp_path
     before, board_text = _snapshot(subs), md.read_text()
     # the run synth-iso lists (a slug of reproduced_entries.txt takes only its own run)
     write_result({**_synth_result(), "extra": {"run": {**PRIOR_RUN, "baseline": "iso"}}}, tmp_path / "r.json")
-    for extra in ([], ["--slug", "synth-iso", "--replace"]):
-        res = _submit(board, "--result", str(tmp_path / "r.json"), *FIELDS, *extra)
+    for fields, extra in ((FIELDS, []), (_fields("ISO (re-implemented)"), ["--slug", "synth-iso", "--replace"])):
+        res = _submit(board, "--result", str(tmp_path / "r.json"), *fields, *extra)
         assert res.exit_code == 2, res.output
         assert "synth-prior/results.json: miou" in res.output and "Traceback" not in res.output
         assert _snapshot(subs) == before and md.read_text() == board_text
@@ -567,7 +573,8 @@ def test_submit_refuses_an_existing_leaderboard_that_is_not_text(board: tuple[Pa
 
 
 @pytest.mark.parametrize("run", [None, {**PRIOR_RUN, "seed": 1}, {**PRIOR_RUN, "baseline": "iso"},
-                                 {**PRIOR_RUN, "train_fraction": 0.5}])
+                                 {**PRIOR_RUN, "train_fraction": 0.5},
+                                 PRIOR_RUN])  # the listed run itself, but under another method name (FIELDS)
 def test_a_slug_of_the_reproduced_entries_is_reserved_for_their_runs(board: tuple[Path, Path], tmp_path: Path,
                                                                     run: dict[str, Any] | None) -> None:
     """`submit --result mine.json --slug synth-prior --replace` put anyone's result under a slug the
