@@ -174,3 +174,14 @@ def test_ground_truth_dirs_name_the_root_and_the_cache(monkeypatch: pytest.Monke
     assert ground_truth_dirs("occscannet", tmp_path / "r") == [tmp_path / "r", tmp_path / "c" / "gt"]
     assert ground_truth_dirs("not-registered", tmp_path / "r") == [tmp_path / "r", tmp_path / "c" / "gt"]
     assert ground_truth_dirs("not-registered") == [tmp_path / "c" / "gt"]
+
+
+def test_the_gt_cache_and_the_synthetic_data_share_one_cache_root(monkeypatch: pytest.MonkeyPatch) -> None:
+    """`OCCBENCH_CACHE=~/c` (a literal tilde) put the synthetic data under the home folder but the packed ground
+    truth under a folder named "~", so the output checks guarded another folder than the one read."""
+    from occbench.datasets import default_cache_root, ground_truth_cache_dir
+    from occbench.synth import cache_dir
+
+    monkeypatch.setenv("OCCBENCH_CACHE", "~/occbench-test-cache")
+    assert default_cache_root() == cache_dir() == Path.home() / "occbench-test-cache"
+    assert ground_truth_cache_dir() == Path.home() / "occbench-test-cache" / "gt"

@@ -89,9 +89,10 @@ def resolve_root(name: str, data_root: str | Path | None, *, generate: bool = Tr
 
 
 def default_cache_root() -> Path:
-    """``$OCCBENCH_CACHE`` or ``~/.cache/occbench``."""
+    """``$OCCBENCH_CACHE`` (``~`` expanded) or ``~/.cache/occbench``: the one cache root of the packed ground
+    truth and the synthetic data sets (:func:`occbench.synth.cache_dir`)."""
     env = os.environ.get("OCCBENCH_CACHE")
-    return Path(env) if env else Path.home() / ".cache" / "occbench"
+    return Path(env).expanduser() if env else Path.home() / ".cache" / "occbench"
 
 
 def ground_truth_cache_dir(cache_dir: str | Path | None = None) -> Path:

@@ -14,7 +14,6 @@ baseline runs on a fresh machine without a download.
 from __future__ import annotations
 
 import fcntl
-import os
 import shutil
 from dataclasses import asdict
 from pathlib import Path
@@ -41,9 +40,10 @@ DEFAULT_CONFIGS: dict[str, SynthConfig] = {
 
 
 def cache_dir() -> Path:
-    """``$OCCBENCH_CACHE`` or ``~/.cache/occbench``."""
-    env = os.environ.get("OCCBENCH_CACHE")
-    return Path(env).expanduser() if env else Path.home() / ".cache" / "occbench"
+    """``$OCCBENCH_CACHE`` or ``~/.cache/occbench`` (:func:`occbench.datasets.default_cache_root`)."""
+    from occbench.datasets import default_cache_root  # lazily: occbench.datasets imports this package
+
+    return default_cache_root()
 
 
 def default_root_path(name: str) -> Path:
