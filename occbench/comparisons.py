@@ -39,7 +39,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from occbench.errors import OccbenchError, ResultError
-from occbench.io_utils import is_inside
+from occbench.io_utils import resolves_below
 from occbench.result_schema import MAX_SEED, describe_value, is_integer, is_number
 
 if TYPE_CHECKING:  # only for annotations: occbench.leaderboard imports this module
@@ -156,9 +156,9 @@ def load_comparisons(path: str | Path) -> ComparisonsFile | None:
     if not path.is_file() and not path.is_symlink():
         return None
     # nothing outside the submissions folder is read: a link leaving it is refused, never followed
-    real, real_folder = os.path.realpath(path), os.path.realpath(path.parent)
-    if not is_inside(real, real_folder) or real == real_folder:
-        raise ResultError(f"{path}: is a symlink to {real}, outside the submissions folder {path.parent}")
+    if not resolves_below(path, path.parent):
+        raise ResultError(f"{path}: is a symlink to {os.path.realpath(path)}, outside the submissions folder "
+                          f"{path.parent}")
     if not path.is_file():
         return None  # a dangling link inside the folder: no comparisons, as with no file
     from occbench.safe_json import load_json_file
@@ -301,8 +301,8 @@ def comparisons_intro(rows: Sequence[ComparisonRow]) -> str:
             else "paired sign-flip permutation test (bootstrap interval)")
     units = sorted({(r.n_scenes, r.n_frames) for r in rows})
     where = "; ".join(f"{s} scenes, {f} frames" for s, f in units)
-    return (f"Each claim as a paired comparison of two entries scored from result files, on the same frames, computed at render "
-            f"time by `occbench compare` ({test}, {first.n_resamples:,} resamples, seed {first.seed}; {where}): "
+    return (f"Each claim as a paired comparison of two entries scored from result files, on the same frames, "
+            f"computed at render time by `occbench compare` ({test}, {first.n_resamples:,} resamples, seed {first.seed}; {where}): "
             f"delta = A - B in points, its {100.0 * first.level:g} % interval and two-sided p-value. *supported* "
             f"when the interval of the claim's score excludes 0. The intervals cover the choice of evaluation "
             f"scenes, not training randomness (each entry is one training run). Pairs: "

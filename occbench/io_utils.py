@@ -59,6 +59,13 @@ def is_inside(path: str, folder: str) -> bool:
     return path == folder or path.startswith(folder.rstrip(os.sep) + os.sep)
 
 
+def resolves_below(path: str | Path, folder: str | Path) -> bool:
+    """True when ``path``, symlinks followed (dangling ones too), lies strictly below ``folder`` (also resolved):
+    the confinement of an entry's files and of a submissions folder's entries."""
+    real, real_folder = os.path.realpath(path), os.path.realpath(folder)
+    return real != real_folder and is_inside(real, real_folder)
+
+
 def _nearest_existing(path: str) -> str:
     """``path`` or its nearest ancestor that exists (``lexists``: a dangling link counts as existing)."""
     current = path

@@ -56,7 +56,7 @@ from pathlib import Path
 from typing import Any
 
 from occbench.errors import SubmissionError, printable
-from occbench.io_utils import is_inside
+from occbench.io_utils import resolves_below
 from occbench.labels import CLASS_NAMES
 from occbench.result_schema import describe_value, is_number
 
@@ -241,12 +241,11 @@ def _result_file_problems(name: str, origin: Path) -> list[str]:
 def _outside(path: Path, folder: Path, meta_path: Path, what: str) -> str | None:
     """A problem line when ``path`` (symlinks followed, whether it exists or not) does not lie inside
     ``folder``, else None; ``what`` names the file in the message."""
-    real, real_folder = os.path.realpath(path), os.path.realpath(folder)
-    if real != real_folder and is_inside(real, real_folder):
+    if resolves_below(path, folder):
         return None
     how = "is a symlink to" if os.path.islink(path) else "resolves to"
-    return (f"{meta_path}: {what} {how} {real}, outside the entry folder {folder}; an entry's files must lie "
-            "inside its folder")
+    return (f"{meta_path}: {what} {how} {os.path.realpath(path)}, outside the entry folder {folder}; an entry's "
+            "files must lie inside its folder")
 
 
 #: largest meta.json / reported.json
@@ -277,10 +276,10 @@ def load_meta(folder: str | Path, submissions_dir: str | Path | None = None) -> 
     folder = Path(folder)
     path = folder / META_FILE
     if submissions_dir is not None:
-        real, real_subs = os.path.realpath(folder), os.path.realpath(submissions_dir)
-        if real == real_subs or not is_inside(real, real_subs):
-            raise SubmissionError(f"{path}: the entry folder {folder.name} resolves to {real}, outside the "
-                                  f"submissions folder {submissions_dir}; an entry's files must lie inside it")
+        if not resolves_below(folder, submissions_dir):
+            raise SubmissionError(f"{path}: the entry folder {folder.name} resolves to {os.path.realpath(folder)}, "
+                                  f"outside the submissions folder {submissions_dir}; an entry's files must lie "
+                                  "inside it")
     outside = _outside(path, folder, path, META_FILE)
     if outside is not None:
         raise SubmissionError(outside)

@@ -85,10 +85,10 @@ def register(cli: click.Group, data: click.Group) -> None:
         text = render_leaderboard(collected.rows, collected.comparisons)
         site = None
         if html_dir is not None:
-            from occbench.leaderboard_html import check_site_dir, render_site, write_site
+            from occbench.leaderboard_html import render_site, write_site
 
-            site = render_site(collected.rows, collected.comparisons)  # all rendered, folder checked, before any write
-            check_site_dir(html_dir, inputs=[*inputs, out])
+            # all rendered (the folder was checked before any work) before anything is written
+            site = render_site(collected.rows, collected.comparisons)
         atomic_write_text(out, text)
         click.echo(f"wrote {out}")
         if site is not None and html_dir is not None:
