@@ -31,10 +31,10 @@ from __future__ import annotations
 
 import functools
 from collections import defaultdict
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from occbench.errors import OccbenchError, ResultError, UsageError, printable
 from occbench.protocol import Protocol, load_protocol
@@ -49,6 +49,9 @@ from occbench.submission_meta import (
     load_meta,
     load_reported,
 )
+
+if TYPE_CHECKING:  # only for annotations: occbench.evaluate is loaded lazily (verify)
+    from occbench.evaluate import ProgressFn
 
 #: column headers of the per-class columns, as the papers abbreviate them
 CLASS_HEADERS: dict[str, str] = {
@@ -725,7 +728,8 @@ def _registered_protocol(meta: SubmissionMeta) -> Protocol:
 
 
 def verify_reproduced(submissions_dir: str | Path, runs_dir: str | Path, *,
-                      data_roots: Mapping[str, str | Path] | None = None) -> Verification:
+                      data_roots: Mapping[str, str | Path] | None = None,
+                      progress: Callable[[str], ProgressFn] | None = None) -> Verification:
     """Re-score the predictions of each result-file entry and compare them with its result file.
 
     For every entry whose ``meta.json`` says source "reproduced", the predictions are looked for in
@@ -736,7 +740,8 @@ def verify_reproduced(submissions_dir: str | Path, runs_dir: str | Path, *,
     and the result must equal the re-scoring in :data:`VERIFIED_FIELDS`, :data:`RESCORED_FIELDS` (where it
     records them) and the protocol fingerprint. This
     is what ties an entry's confusion matrices to predictions: the render check cannot, since predictions
-    are not shipped. Entries without predictions there are listed as not checked.
+    are not shipped. Entries without predictions there are listed as not checked. ``progress(slug)`` gives
+    the ``progress(done, total)`` callback of each entry's re-scoring (:func:`occbench.evaluate.evaluate`).
     """
     from occbench.datasets import resolve_root
     from occbench.evaluate import evaluate
@@ -768,7 +773,8 @@ def verify_reproduced(submissions_dir: str | Path, runs_dir: str | Path, *,
                                   "here to re-score against (pass --data-root DATASET=PATH)")
             # a list of one registered name: resolve_protocols then never splits it, expands "all" or opens a path
             [fresh] = evaluate(predictions, split=str(result.get("split")), dataset=str(result.get("dataset")),
-                               data_root=root, protocols=[scoring.name])
+                               data_root=root, protocols=[scoring.name],
+                               progress=progress(meta.slug) if progress is not None else None)
         except OccbenchError as exc:
             out.problems.extend(exc.problems)
             continue

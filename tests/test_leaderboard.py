@@ -19,6 +19,7 @@ from occbench.leaderboard import (
     collect_entries,
     consistency_gap,
     render_leaderboard,
+    verify_reproduced,
 )
 from occbench.results import write_result
 from occbench.submission_meta import load_meta, parse_meta, parse_reported
@@ -660,6 +661,16 @@ def test_verify_rescores_predictions_and_catches_a_forged_result(tmp_path: Path,
         # nothing to re-score is not a pass
         res = _verify(subs, tmp_path / "empty", bench)
     assert res.exit_code == 2 and "nothing verified" in res.stderr
+    # the CLI's bars: one progress callback per entry re-scored, called once per frame
+    calls: dict[str, list[tuple[int, int]]] = {}
+
+    def progress_for(slug: str) -> Any:
+        calls[slug] = []
+        return lambda done, total: calls[slug].append((done, total))
+
+    with mock_dataset_registered(bench):
+        report = verify_reproduced(subs, runs, data_roots={bench.name: bench.root}, progress=progress_for)
+    assert report.verified and calls == {"honest": [(1, 4), (2, 4), (3, 4), (4, 4)]}
 
 
 def test_a_result_on_another_split_than_the_ranked_one_is_refused(tmp_path: Path) -> None:

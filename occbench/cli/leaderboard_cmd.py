@@ -114,9 +114,24 @@ def register(cli: click.Group, data: click.Group) -> None:
         Example:
           scripts/reproduce_submissions.sh && occbench leaderboard verify --runs runs/reproduce
         """
+        from occbench.cli.eval_cmd import _Progress
         from occbench.leaderboard import verify_reproduced
 
-        report = verify_reproduced(submissions_dir, runs_dir, data_roots=_parse_data_roots(data_roots))
+        bars: list[_Progress] = []
+
+        def bar_for(slug: str) -> _Progress:
+            """One bar per entry re-scored (as eval's: a terminal only, after 2 s), the previous one closed."""
+            for bar in bars:
+                bar.close()
+            bars.append(_Progress(f"verify {slug}"))
+            return bars[-1]
+
+        try:
+            report = verify_reproduced(submissions_dir, runs_dir, data_roots=_parse_data_roots(data_roots),
+                                       progress=bar_for)
+        finally:
+            for bar in bars:
+                bar.close()
         for line in report.verified:
             click.echo(f"ok: {printable(line)}")
         for line in report.not_checked:
