@@ -39,7 +39,7 @@ from typing import TYPE_CHECKING, Any
 from occbench.errors import OccbenchError, ResultError, UsageError, printable
 from occbench.protocol import Protocol, load_protocol
 from occbench.report import escape_markdown_cell
-from occbench.results import load_result, verify_result
+from occbench.results import DERIVED_FIELDS, PER_CLASS_FIELDS, load_result, verify_result
 from occbench.submission_meta import (
     META_FILE,
     SEMANTIC_CLASSES,
@@ -695,9 +695,8 @@ VERIFIED_FIELDS: tuple[str, ...] = ("predictions_digest", "gt_digest", "dataset"
                                     "confusion_matrix", "per_frame")
 #: scored fields a re-scoring gives again too, compared where the result records them (an older result may
 #: lack some): every number a page shows, so none is shown that the predictions did not give
-RESCORED_FIELDS: tuple[str, ...] = ("iou", "precision", "recall", "miou", "per_class_iou", "per_class_precision",
-                                    "per_class_recall", "voxels_scored", "voxels_masked", "n_frames_expected",
-                                    "complete")
+RESCORED_FIELDS: tuple[str, ...] = (*DERIVED_FIELDS, *PER_CLASS_FIELDS, "voxels_scored", "voxels_masked",
+                                    "n_frames_expected", "complete")
 
 
 @dataclass
