@@ -20,7 +20,9 @@ process and killed after it. Policies:
   default, 2 here) and OpenMP's default wait policy;
 * ``old-active``: 2 threads with ``OMP_WAIT_POLICY=ACTIVE`` (workers always spin);
 * ``ranks3``: ``cpu-ranks`` in 3 ranks (batch 3, lr 1.5e-3, as ``--set train.batch_size=3 --set
-  train.lr=0.0015``), the fewest ranks that beat the 1.5x bound (baselines/README.md).
+  train.lr=0.0015``), the fewest ranks that beat the 1.5x bound (baselines/README.md);
+* ``ranks3x2``: ``cpu-ranks`` in 3 ranks of 2-frame passes (batch 6, BatchNorm over 2 frames as in the default,
+  lr 1.7e-3, as ``--set train.batch_size=6 --set train.micro_batch=2 --set train.lr=0.0017``).
 
 A ``cpu`` step is 2 frames and a ``cpu-ranks`` step 4 (both presets see 600 frames in a run), so the table
 also gives the time per frame. Goals (issue 11): with 1 competitor at most 1.5x the idle step time, with 3 at
@@ -51,6 +53,8 @@ POLICIES: dict[str, tuple[str, str, dict[str, str | None]]] = {
     "old": ("cpu", "cores", {**_CLEAR, "OMP_WAIT_POLICY": None}),
     "old-active": ("cpu", "cores", {**_CLEAR, "OMP_WAIT_POLICY": "ACTIVE"}),
     "ranks3": ("cpu-ranks train.batch_size=3 train.lr=0.0015", "ranks", {**_CLEAR, "OMP_WAIT_POLICY": None}),
+    "ranks3x2": ("cpu-ranks train.batch_size=6 train.micro_batch=2 train.lr=0.0017", "ranks",
+                 {**_CLEAR, "OMP_WAIT_POLICY": None}),
 }
 
 
