@@ -726,14 +726,22 @@ def _registered_protocol(meta: SubmissionMeta) -> Protocol:
                           "protocol; an entry is re-scored under one registered protocol only") from None
 
 
-def verify_reproduced(submissions_dir: str | Path, runs_dir: str | Path, *,
+#: what a mismatch of a reproduced entry most often means: a rerun matches only with the script's settings
+RERUN_HINT = ("an entry's run matches only when made as scripts/reproduce_submissions.sh makes it (--threads 1, "
+              "the entry's seed and train fraction): another thread or rank count sums floats in another order")
+
+
+def verify_reproduced(submissions_dir: str | Path, runs_dir: str | Path | None = None, *,
+                      runs: Mapping[str, str | Path] | None = None,
                       data_roots: Mapping[str, str | Path] | None = None,
                       progress: Callable[[str], ProgressFn] | None = None) -> Verification:
     """Re-score the predictions of each result-file entry and compare them with its result file.
 
     For every entry whose ``meta.json`` says source "reproduced", the predictions are looked for in
-    ``runs_dir/<slug>/predictions`` (where ``scripts/reproduce_submissions.sh`` leaves them, ``RUNS``);
-    they are scored as ``occbench eval`` scores them, under the result's dataset and split and the registered
+    ``runs_dir/<slug>/predictions`` (where ``scripts/reproduce_submissions.sh`` leaves them, ``RUNS``); with
+    ``runs`` (slug -> the ``--out`` folder of one ``occbench run-baseline`` run) only those entries are
+    checked, in ``<folder>/predictions``, and a slug that is no such entry, or a folder without predictions,
+    is a problem. They are scored as ``occbench eval`` scores them, under the result's dataset and split and the registered
     protocol meta.json names (never a path, comma list or ``all``; the result must name the same one), on the
     ground truth of ``data_roots[dataset]`` (else the dataset's root variable, else the synthetic default),
     and the result must equal the re-scoring in :data:`VERIFIED_FIELDS`, :data:`RESCORED_FIELDS` (where it
@@ -745,21 +753,35 @@ def verify_reproduced(submissions_dir: str | Path, runs_dir: str | Path, *,
     from occbench.datasets import resolve_root
     from occbench.evaluate import evaluate
 
+    if (runs_dir is None) == (runs is None):
+        raise UsageError("verify needs one of: the folder of the reproduction runs, or the runs of named entries")
     out = Verification()
     roots = dict(data_roots or {})
+    named = {str(slug): Path(folder) for slug, folder in (runs or {}).items()}
+    seen: set[str] = set()
     for folder in list_entries(submissions_dir):
+        if runs is not None and folder.name not in named:
+            continue
         try:
             meta = load_meta(folder, submissions_dir)  # refuses an entry folder symlinked out of submissions/
             if meta.source != "reproduced":
                 continue
+            seen.add(meta.slug)
             result = load_result(meta.result_path)
         except OccbenchError as exc:
             out.problems.extend(exc.problems)
             continue
-        predictions = Path(runs_dir) / meta.slug / "predictions"
-        if not predictions.is_dir():
-            out.not_checked.append(f"{meta.slug}: not checked (no predictions at {predictions})")
-            continue
+        if runs is None:
+            predictions = Path(runs_dir) / meta.slug / "predictions"  # type: ignore[arg-type]
+            if not predictions.is_dir():
+                out.not_checked.append(f"{meta.slug}: not checked (no predictions at {predictions})")
+                continue
+        else:
+            predictions = named[meta.slug] / "predictions"
+            if not predictions.is_dir():
+                out.problems.append(f"{named[meta.slug]}: no predictions folder here to check against {meta.slug} "
+                                    "(the --out folder of an occbench run-baseline run holds predictions/)")
+                continue
         proto = result.get("protocol") if isinstance(result.get("protocol"), dict) else {}
         try:
             scoring = _registered_protocol(meta)
@@ -783,11 +805,15 @@ def verify_reproduced(submissions_dir: str | Path, runs_dir: str | Path, *,
             differ.append("protocol fingerprint")
         if differ:
             out.problems.append(f"{meta.result_path}: does not match the re-scoring of {predictions} "
-                                f"({', '.join(differ)} differ); these predictions did not give this result")
+                                f"({', '.join(differ)} differ); these predictions did not give this result; "
+                                f"{RERUN_HINT}")
         else:
             out.verified.append(f"{meta.slug}: {fresh['n_frames']} frames of {predictions} re-scored; "
                                 f"{meta.result_path} matches (predictions digest, per-frame confusion matrices, "
                                 "ground-truth digest, protocol fingerprint)")
+    for slug in sorted(set(named) - seen):
+        out.problems.append(f"{slug}: no reproduced entry of that name in {submissions_dir} "
+                            "(occbench/reproduced_entries.txt lists the entries)")
     if not out.verified and not out.problems:
         out.problems.append(f"{runs_dir}: no entry of {submissions_dir} has its predictions here "
                             "(<runs>/<slug>/predictions); nothing verified")

@@ -19,6 +19,7 @@ from occbench.leaderboard import (
     collect_entries,
     consistency_gap,
     render_leaderboard,
+    RERUN_HINT,
     verify_reproduced,
 )
 from occbench.results import write_result
@@ -643,16 +644,16 @@ def test_verify_rescores_predictions_and_catches_a_forged_result(tmp_path: Path,
     assert res.stdout.startswith("ok: honest: 4 frames of ") and res.stdout.count("ok: ") == 1
     errors = [line for line in res.stderr.splitlines() if line.startswith("error: ")]
     scores = "iou, precision, recall, miou, per_class_iou, per_class_precision, per_class_recall"
+    hint = f"these predictions did not give this result; {RERUN_HINT}"
     assert errors == [
         f"error: {subs / 'forged' / 'results.json'}: does not match the re-scoring of "
         f"{runs / 'forged' / 'predictions'} (predictions_digest, confusion_matrix, per_frame, {scores} differ); "
-        "these predictions did not give this result",
+        + hint,
         f"error: {subs / 'relabelled' / 'results.json'}: does not match the re-scoring of "
-        f"{runs / 'relabelled' / 'predictions'} (voxels_masked, n_frames_expected differ); these predictions did "
-        "not give this result",
+        f"{runs / 'relabelled' / 'predictions'} (voxels_masked, n_frames_expected differ); " + hint,
         f"error: {subs / 'swapped' / 'results.json'}: does not match the re-scoring of "
         f"{runs / 'swapped' / 'predictions'} (predictions_digest, confusion_matrix, per_frame, miou, per_class_iou, "
-        "per_class_precision, per_class_recall differ); these predictions did not give this result"]
+        "per_class_precision, per_class_recall differ); " + hint]
     assert f"note: no-run: not checked (no predictions at {runs / 'no-run' / 'predictions'})" in res.stderr
     for slug in ("forged", "swapped", "relabelled"):
         shutil.rmtree(subs / slug)
@@ -671,6 +672,56 @@ def test_verify_rescores_predictions_and_catches_a_forged_result(tmp_path: Path,
     with mock_dataset_registered(bench):
         report = verify_reproduced(subs, runs, data_roots={bench.name: bench.root}, progress=progress_for)
     assert report.verified and calls == {"honest": [(1, 4), (2, 4), (3, 4), (4, 4)]}
+
+
+def test_verify_checks_named_entries_against_run_baseline_out_folders(tmp_path: Path,
+                                                                      monkeypatch: pytest.MonkeyPatch) -> None:
+    """`leaderboard verify --run SLUG=DIR` checks one entry against one `run-baseline --out DIR` folder (its
+    predictions/), whatever the folder is called; only the named entries are checked, and a name that is no
+    reproduced entry, a folder without predictions or a malformed pair is one error line, exit 2."""
+    from occbench.mocks import make_mock_benchmark, mock_dataset_registered
+
+    monkeypatch.setenv("OCCBENCH_CACHE", str(tmp_path / "cache"))
+    bench = make_mock_benchmark(tmp_path / "gt", "occscannet", n_frames=4, seed=3)
+    with mock_dataset_registered(bench):
+        subs, runs, result = _honest_run(tmp_path, bench)
+        meta = _meta(dataset=bench.name, protocol=bench.name)
+        _write_entry(subs, "honest", meta, result=result)
+        _write_entry(subs, "other", meta, result=_forge_perfect(result))  # not named: not checked
+        _write_entry(subs, "paper", _meta(source="reported", reported_in="a paper, Table 1"),
+                     reported={"miou": "9.00"})
+        run = tmp_path / "my-run"
+        shutil.move(str(runs / "honest"), str(run))  # run-baseline's default --out name, not the slug
+
+        def verify(*pairs: str) -> Any:
+            args = [a for pair in pairs for a in ("--run", pair)]
+            return CliRunner().invoke(cli, ["leaderboard", "verify", *args, "--submissions", str(subs),
+                                            "--data-root", f"{bench.name}={bench.root}"])
+
+        res = verify(f"honest={run}")
+        assert res.exit_code == 0, res.output
+        assert res.stdout.startswith(f"ok: honest: 4 frames of {run / 'predictions'} re-scored")
+        assert "other" not in res.output and "note:" not in res.output
+        res = verify(f"other={run}")  # the forged entry against honest predictions
+        assert res.exit_code == 2 and res.stderr.startswith(f"error: {subs / 'other' / 'results.json'}: does "
+                                                            "not match the re-scoring"), res.output
+        failures = {
+            f"nosuch={run}": "error: nosuch: no reproduced entry of that name in",
+            f"paper={run}": "error: paper: no reproduced entry of that name in",
+            f"honest={tmp_path / 'empty'}": f"error: {tmp_path / 'empty'}: no predictions folder here to check "
+                                            "against honest",
+            "honest": "error: --run 'honest': expected SLUG=DIR",
+        }
+        for pair, start in failures.items():
+            res = verify(pair)
+            assert res.exit_code == 2 and "Traceback" not in res.output and "ok: " not in res.stdout, res.output
+            assert res.stderr.startswith(start), (pair, res.stderr)
+        res = verify(f"honest={run}", f"honest={run}")
+        assert res.exit_code == 2 and "given twice" in res.stderr
+        for args in (["--runs", str(runs), "--run", f"honest={run}"], []):  # both, or neither
+            res = CliRunner().invoke(cli, ["leaderboard", "verify", *args, "--submissions", str(subs)])
+            assert res.exit_code == 2 and res.stderr.startswith("error: leaderboard verify: give --runs DIR"), \
+                res.output
 
 
 def test_a_result_on_another_split_than_the_ranked_one_is_refused(tmp_path: Path) -> None:

@@ -96,23 +96,28 @@ def register(cli: click.Group, data: click.Group) -> None:
             click.echo(f"wrote {html_dir} ({len(site)} pages)")
 
     @leaderboard.command("verify")
-    @click.option("--runs", "runs_dir", type=click.Path(file_okay=False, path_type=Path), required=True,
+    @click.option("--runs", "runs_dir", type=click.Path(file_okay=False, path_type=Path), default=None,
                   help="Folder holding <slug>/predictions for the entries (scripts/reproduce_submissions.sh: RUNS, "
                        "default runs/reproduce).")
+    @click.option("--run", "named_runs", multiple=True, metavar="SLUG=DIR",
+                  help="Check entry SLUG only, against the run in DIR (the --out folder of `occbench "
+                       "run-baseline`, holding predictions/); repeatable; instead of --runs.")
     @click.option("--submissions", "submissions_dir", type=click.Path(path_type=Path), default=Path("submissions"),
                   show_default=True, help="Folder of submissions/<slug>/meta.json entries.")
     @click.option("--data-root", "data_roots", multiple=True, metavar="DATASET=PATH",
                   help="Ground truth of DATASET to re-score against (repeatable; default: the dataset's root "
                        "variable, or the synthetic default).")
-    def leaderboard_verify(runs_dir: Path, submissions_dir: Path, data_roots: tuple[str, ...]) -> None:
+    def leaderboard_verify(runs_dir: Path | None, named_runs: tuple[str, ...], submissions_dir: Path,
+                           data_roots: tuple[str, ...]) -> None:
         """Re-score the predictions of result-file entries and check each entry's result against them.
 
         Predictions are not shipped, so `render --check` can only check that a result's scores follow from
         its own confusion matrices; this ties them to predictions. Exit 2 with one line per mismatch.
 
         \b
-        Example:
+        Examples:
           scripts/reproduce_submissions.sh && occbench leaderboard verify --runs runs/reproduce
+          occbench run-baseline iso --threads 1 --out runs/iso1 && occbench leaderboard verify --run synth-iso=runs/iso1
         """
         from occbench.cli.eval_cmd import _Progress
         from occbench.leaderboard import verify_reproduced
@@ -126,9 +131,19 @@ def register(cli: click.Group, data: click.Group) -> None:
             bars.append(_Progress(f"verify {slug}"))
             return bars[-1]
 
+        if (runs_dir is None) == (not named_runs):
+            raise UsageError("leaderboard verify: give --runs DIR (every entry) or --run SLUG=DIR (named entries)")
+        runs: dict[str, Path] = {}
+        for pair in named_runs:
+            slug, sep, path = pair.partition("=")
+            if not sep or not slug or not path:
+                raise UsageError(f"--run {pair!r}: expected SLUG=DIR, e.g. synth-iso=runs/iso1")
+            if slug in runs:
+                raise UsageError(f"--run {pair!r}: entry {slug!r} given twice")
+            runs[slug] = Path(path)
         try:
-            report = verify_reproduced(submissions_dir, runs_dir, data_roots=_parse_data_roots(data_roots),
-                                       progress=bar_for)
+            report = verify_reproduced(submissions_dir, runs_dir, runs=runs or None,
+                                       data_roots=_parse_data_roots(data_roots), progress=bar_for)
         finally:
             for bar in bars:
                 bar.close()
