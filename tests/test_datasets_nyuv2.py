@@ -189,3 +189,76 @@ def test_empty_frames_nyu(tmp_path: Path) -> None:
     write_nyu_raw_frame(root, "NYUtest", "NYU0002_0000", only_empty, color=False)
     reader = NYUv2Reader(root)
     assert reader.empty_frames(reader.frame_ids(TEST), cache_dir=tmp_path / "cache") == ["NYU0002_0000"]
+
+
+def _alarm(seconds: int) -> None:
+    """Fail instead of hanging forever (a FIFO read by an old reader blocks until a writer comes)."""
+    import signal
+
+    def boom(*_: object) -> None:
+        raise TimeoutError("reader blocked")
+
+    signal.signal(signal.SIGALRM, boom)
+    signal.alarm(seconds)
+
+
+def test_bin_that_is_not_a_small_regular_file_is_refused_before_reading(tmp_path: Path) -> None:
+    import os
+    import signal
+
+    from occbench.datasets.formats import SSCNET_BIN_MAX_BYTES
+
+    root = tmp_path / "raw"
+    write_nyu_raw_frame(root, "NYUtest", "NYU0001_0000", random_raw_labels(1), color=False)
+    # a sparse file one run larger than any valid .bin: refused by its size, never read
+    with open(root / "NYUtest" / "NYU0002_0000.bin", "wb") as fh:
+        fh.truncate(SSCNET_BIN_MAX_BYTES + 8)
+    with pytest.raises(DataError, match=r"NYU0002_0000.bin: \d+ bytes, more than the \d+ a SSCNet .bin may have"):
+        NYUv2Reader(root).load_target("NYU0002_0000")
+    os.mkfifo(root / "NYUtest" / "NYU0003_0000.bin")
+    _alarm(20)
+    try:
+        with pytest.raises(DataError) as info:
+            prepare_nyuv2(root, tmp_path / "out")
+    finally:
+        signal.alarm(0)
+    text = "\n".join(info.value.problems)
+    assert "NYU0003_0000.bin: a FIFO (named pipe), not a regular file" in text and "NYU0002_0000.bin" in text
+    assert sorted(p.name for p in (tmp_path / "out" / "base" / "NYUtest").iterdir()) == ["NYU0001_0000.pkl"]
+
+
+def test_non_finite_pose_or_origin_is_refused(tmp_path: Path) -> None:
+    root = tmp_path / "nyu"
+    pose = np.eye(4, dtype=np.float32)
+    pose[0, 3] = np.inf
+    write_nyu_raw_frame(root, "NYUtest", "NYU0001_0000", random_raw_labels(1), pose=pose, color=False)
+    write_nyu_raw_frame(root, "NYUtest", "NYU0002_0000", random_raw_labels(2), origin=(np.nan, 0, 0), color=False)
+    reader = NYUv2Reader(root)
+    with pytest.raises(DataError, match="NYU0001_0000.bin: cam_pose has non-finite values"):
+        reader.load_target("NYU0001_0000")
+    with pytest.raises(DataError, match="NYU0002_0000.bin: voxel_origin has non-finite values"):
+        reader.load_target("NYU0002_0000")
+    good = {"cam_pose": np.eye(4, dtype=np.float32), "voxel_origin": np.zeros(3, np.float32), "name": "NYU0003_0000",
+            "target_1_4": np.zeros((60, 36, 60), np.uint8), "target_1_16": np.zeros((15, 9, 15), np.uint8)}
+    (root / "base" / "NYUtest").mkdir(parents=True)
+    for name, key in (("NYU0003_0000", "cam_pose"), ("NYU0004_0000", "voxel_origin")):
+        bad = dict(good, name=name)
+        bad[key] = good[key].copy()
+        bad[key][0] = np.nan
+        (root / "base" / "NYUtest" / f"{name}.pkl").write_bytes(pickle.dumps(bad))
+        with pytest.raises(DataError, match=f"{name}.pkl: {key} has non-finite values"):
+            reader.load_target(name)
+
+
+def test_non_utf8_file_name_is_a_data_error_naming_it(tmp_path: Path) -> None:
+    import os
+
+    root = tmp_path / "nyu"
+    write_nyu_raw_frame(root, "NYUtest", "NYU0001_0000", random_raw_labels(1), color=False)
+    (root / "NYUtest" / os.fsdecode(b"NYU\xff.bin")).write_bytes(b"")
+    with pytest.raises(DataError) as info:
+        NYUv2Reader(root).frame_ids(TEST)
+    assert info.value.problems == [f"{root / 'NYUtest'}/NYU\\udcff.bin: file name is not valid UTF-8 "
+                                   "(cannot be a frame id)"]
+    with pytest.raises(DataError, match="not a NYUv2 frame id"):
+        NYUv2Reader(root).load_target(os.fsdecode(b"NYU\xff"))

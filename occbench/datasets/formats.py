@@ -27,6 +27,8 @@ except ImportError:  # pragma: no cover - exercised only where numba is missing
 SSCNET_GRID: tuple[int, int, int] = (240, 144, 240)
 SSCNET_VOXELS: int = 240 * 144 * 240  # 8,294,400
 _HEADER_BYTES = 4 * (3 + 16)  # 76
+#: the largest valid ``.bin``: the header and one (value, count) run per voxel (66 MB)
+SSCNET_BIN_MAX_BYTES: int = _HEADER_BYTES + 8 * SSCNET_VOXELS
 
 #: MonoScene's empty threshold: a block is "empty-or-unknown" when n0 + n255 > 0.95 * n (strictly)
 EMPTY_FRACTION: float = 0.95
@@ -276,5 +278,5 @@ def encode_depth_png_values(depth_m: np.ndarray) -> np.ndarray:
     return (((mm << 3) | (mm >> 13)) & 0xFFFF).astype(np.uint16)
 
 
-__all__ = ["EMPTY_FRACTION", "SSCNET_GRID", "SSCNET_VOXELS", "decode_depth_png_values", "decode_sscnet_bin",
+__all__ = ["EMPTY_FRACTION", "SSCNET_BIN_MAX_BYTES", "SSCNET_GRID", "SSCNET_VOXELS", "decode_depth_png_values", "decode_sscnet_bin",
            "decode_sscnet_bin_mapped", "decode_sscnet_bin_runs", "downsample_labels", "encode_depth_png_values", "encode_sscnet_bin"]

@@ -26,8 +26,9 @@ from typing import Any
 import numpy as np
 
 from occbench.datasets.base import DatasetReader, Frame
-from occbench.datasets.formats import decode_depth_png_values, decode_sscnet_bin_mapped, downsample_labels
-from occbench.errors import DataError, UsageError
+from occbench.datasets.formats import (SSCNET_BIN_MAX_BYTES, decode_depth_png_values, decode_sscnet_bin_mapped,
+                                       downsample_labels)
+from occbench.errors import DataError, UsageError, printable
 from occbench.io_utils import atomic_write_bytes
 from occbench.labels import nyu36_to_11_table
 from occbench.protocol import SplitSpec
@@ -60,12 +61,21 @@ def targets_from_bin(path: Path) -> NYUFrameTargets:
     As ``monoscene/data/NYU/preprocess.py``: labels are mapped with ``seg_class_map`` (255 kept) on the
     240x144x240 grid, then downsampled with ``_downsample_label`` (formats.md §2.3).
     """
-    try:
-        data = Path(path).read_bytes()
-    except OSError as exc:
-        raise DataError(f"{path}: cannot read ({exc.strerror})") from None
+    from occbench.safe_io import read_regular
+
+    # a regular file no larger than the largest valid .bin (one run per voxel), checked before it is read:
+    # a FIFO would hang, /dev/zero or a sparse multi-GB file would be read whole
+    data = read_regular(path, str(path), DataError, max_bytes=SSCNET_BIN_MAX_BYTES, what="SSCNet .bin")
     origin, pose, mapped = decode_sscnet_bin_mapped(data, str(path), nyu36_to_11_table())
+    _check_finite(path, "voxel_origin", origin)
+    _check_finite(path, "cam_pose", pose)
     return NYUFrameTargets(pose, origin, downsample_labels(mapped, 4), downsample_labels(mapped, 16))
+
+
+def _check_finite(path: Path, key: str, value: np.ndarray) -> None:
+    """DataError when a pose or origin holds NaN or infinity (it would place the grid nowhere)."""
+    if not np.all(np.isfinite(value)):
+        raise DataError(f"{path}: {key} has non-finite values")
 
 
 def _check_array(problems: list[str], path: Path, key: str, value: Any, shape: tuple[int, ...],
@@ -95,14 +105,26 @@ def targets_from_pkl(path: Path) -> NYUFrameTargets:
     _check_array(problems, path, "target_1_16", obj["target_1_16"], TARGET_1_16_SHAPE, ("uint8",))
     _check_array(problems, path, "cam_pose", obj["cam_pose"], (4, 4), ("float32", "float64"))
     _check_array(problems, path, "voxel_origin", obj["voxel_origin"], (3,), ("float32", "float64"))
+    for key in ("cam_pose", "voxel_origin"):
+        if not problems and not np.all(np.isfinite(obj[key])):
+            problems.append(f"{path}: {key} has non-finite values")
     if problems:
         raise DataError(problems)
     return NYUFrameTargets(obj["cam_pose"].astype(np.float32), obj["voxel_origin"].astype(np.float32),
                            obj["target_1_4"], obj["target_1_16"])
 
 
+def _utf8(name: str) -> bool:
+    """False for a name holding undecodable bytes of a non-UTF-8 file name (surrogate escapes)."""
+    try:
+        name.encode("utf-8")
+    except UnicodeEncodeError:
+        return False
+    return True
+
+
 def _check_frame_id(frame_id: str) -> None:
-    if not frame_id or "/" in frame_id or "\\" in frame_id or frame_id.startswith("."):
+    if not frame_id or "/" in frame_id or "\\" in frame_id or frame_id.startswith(".") or not _utf8(frame_id):
         raise DataError(f"{frame_id!r}: not a NYUv2 frame id (expected a file stem like NYU0003_0000)")
 
 
@@ -138,10 +160,13 @@ class NYUv2Reader(DatasetReader):
         pkl_dir, bin_dir = self.root / "base" / sub, self.raw_root / sub
         if not pkl_dir.is_dir() and not bin_dir.is_dir():
             raise DataError(f"{self.root}: split {split.name!r} not found: neither {pkl_dir} nor {bin_dir} exists")
-        names = {p.stem for p in pkl_dir.glob("*.pkl")} if pkl_dir.is_dir() else set()
+        files = list(pkl_dir.glob("*.pkl")) if pkl_dir.is_dir() else []
         if bin_dir.is_dir():
-            names |= {p.stem for p in bin_dir.glob("*.bin")}
-        return sorted(names)
+            files += bin_dir.glob("*.bin")
+        bad = [p for p in files if not _utf8(p.name)]
+        if bad:
+            raise DataError([f"{printable(p)}: file name is not valid UTF-8 (cannot be a frame id)" for p in bad])
+        return sorted({p.stem for p in files})
 
     def _find(self, frame_id: str, suffix: str, *, base: bool) -> Path | None:
         _check_frame_id(frame_id)
