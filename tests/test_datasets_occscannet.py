@@ -150,3 +150,45 @@ def test_non_dict_and_corrupt(tmp_path: Path) -> None:
     pkl.write_bytes(b"garbage")
     with pytest.raises(UnsafePickleError, match="00000.pkl"):
         OccScanNetReader(tmp_path).load_target(IDS[0])
+
+
+def test_list_file_must_be_a_bounded_regular_file(root: Path) -> None:
+    import os
+
+    from occbench.datasets.occscannet import MAX_LIST_BYTES
+
+    big = root / "big.txt"
+    with open(big, "wb") as fh:  # sparse: refused by its size before anything is read
+        fh.truncate(MAX_LIST_BYTES + 1)
+    with pytest.raises(DataError, match=rf"big.txt: {MAX_LIST_BYTES + 1} bytes, more than the {MAX_LIST_BYTES}"):
+        parse_list_file(big)
+    (root / "zero.txt").symlink_to("/dev/zero")  # read whole, it never ends
+    with pytest.raises(DataError, match="zero.txt: a character device, not a regular file"):
+        OccScanNetReader(root).frame_ids(_val("zero.txt"))
+    os.mkfifo(root / "fifo.txt")  # opened for reading, it waits for a writer
+    with pytest.raises(DataError, match="fifo.txt: a FIFO"):
+        parse_list_file(root / "fifo.txt")
+    (root / "dir.txt").mkdir()
+    with pytest.raises(DataError, match="dir.txt: a directory, not a regular file"):
+        parse_list_file(root / "dir.txt")
+    with pytest.raises(DataError, match="missing.txt: split list file not found"):
+        parse_list_file(root / "missing.txt")
+
+
+@pytest.mark.parametrize("key", ["cam_pose", "intrinsic", "voxel_origin"])
+def test_nested_list_fields_are_bounded_before_conversion(tmp_path: Path, key: str) -> None:
+    # rows shared through the pickle memo: a small file declaring a 100x100x100 (old: 10^9) float array
+    row = [1.0] * 100
+    plane = [row] * 100
+    record = occscannet_record(random_occ_target(0))
+    record[key] = [plane] * 100
+    write_occscannet(tmp_path, {IDS[0]: record}, {"val_subscenes.txt": IDS[:1]}, media=False)
+    with pytest.raises(DataError, match=f"00000.pkl: {key} is a list of more than 64 numbers"):
+        OccScanNetReader(tmp_path).load_target(IDS[0])
+    record[key] = [[1.0, 2.0], [3.0]]  # ragged: numpy refuses to build it
+    write_occscannet(tmp_path, {IDS[0]: record}, {"val_subscenes.txt": IDS[:1]}, media=False)
+    with pytest.raises(DataError, match=f"00000.pkl: {key} is not a numeric array"):
+        OccScanNetReader(tmp_path).load_target(IDS[0])
+    record[key] = np.eye(4).tolist() if key != "voxel_origin" else [0.5, 1.0, -0.1]  # small lists still load
+    write_occscannet(tmp_path, {IDS[0]: record}, {"val_subscenes.txt": IDS[:1]}, media=False)
+    OccScanNetReader(tmp_path).load_target(IDS[0])

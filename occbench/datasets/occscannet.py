@@ -17,6 +17,7 @@ never opened: the paths are rebuilt from the frame id (formats.md §3.5).
 
 from __future__ import annotations
 
+import os
 import re
 from collections.abc import Iterable
 from pathlib import Path
@@ -38,6 +39,11 @@ REQUIRED_KEYS: tuple[str, ...] = ("cam_pose", "intrinsic", "voxel_origin", "targ
 _LINE_RE = re.compile(r"^gathered_data/([^/\\.][^/\\]*)/([^/\\.][^/\\]*)\.pkl$")
 #: at most this many malformed lines are named in one error
 _MAX_LISTED = 20
+#: the largest split list read (the official train list, 45,755 lines, is 1.6 MB)
+MAX_LIST_BYTES: int = 64 << 20
+#: elements of a pose / intrinsic / origin given as nested lists rather than an array (an official one has
+#: at most 16; nested lists sharing one row through the pickle memo could otherwise declare 10^9)
+_MAX_LIST_ELEMENTS = 64
 
 
 def parse_list_file(path: Path, head: int | None = None) -> list[str]:
@@ -46,11 +52,16 @@ def parse_list_file(path: Path, head: int | None = None) -> list[str]:
     Raises:
         DataError: missing file, or malformed lines (each named with its line number).
     """
+    from occbench.safe_io import read_regular
+
+    if not os.path.lexists(path):
+        raise DataError(f"{path}: split list file not found")
+    # a regular file of bounded size (a FIFO would hang, /dev/zero would be read without end)
+    data = read_regular(path, str(path), DataError, max_bytes=MAX_LIST_BYTES,
+                        what="split list")
     try:
-        text = path.read_text(encoding="utf-8")
-    except FileNotFoundError:
-        raise DataError(f"{path}: split list file not found") from None
-    except (OSError, UnicodeDecodeError) as exc:
+        text = data.decode("utf-8")
+    except UnicodeDecodeError as exc:
         raise DataError(f"{path}: cannot read split list ({exc})") from None
     ids: list[str] = []
     bad: list[str] = []
@@ -97,9 +108,31 @@ def _as_label_grid(problems: list[str], path: Path, key: str, value: Any,
     return value.astype(np.uint8)
 
 
+def _small_nested(value: Any, depth: int = 0) -> int:
+    """Scalars in a nested list / tuple, counted until it exceeds ``_MAX_LIST_ELEMENTS`` (then more than it
+    is returned); deeper than 4 levels counts as too many. Bounds ``np.asarray`` of a pickled list."""
+    if not isinstance(value, (list, tuple)):
+        return 1
+    if depth >= 4 or len(value) > _MAX_LIST_ELEMENTS:
+        return _MAX_LIST_ELEMENTS + 1
+    total = 0
+    for item in value:
+        total += _small_nested(item, depth + 1)
+        if total > _MAX_LIST_ELEMENTS:
+            break
+    return total
+
+
 def _as_float_matrix(problems: list[str], path: Path, key: str, value: Any, min_shape: tuple[int, ...],
                      exact: bool) -> np.ndarray | None:
-    arr = np.asarray(value) if isinstance(value, (np.ndarray, list, tuple)) else None
+    if isinstance(value, (list, tuple)) and _small_nested(value) > _MAX_LIST_ELEMENTS:
+        problems.append(f"{path}: {key} is a list of more than {_MAX_LIST_ELEMENTS} numbers, expected a small "
+                        "numeric array")
+        return None
+    try:
+        arr = np.asarray(value) if isinstance(value, (np.ndarray, list, tuple)) else None
+    except (ValueError, TypeError):  # ragged nested lists
+        arr = None
     if arr is None or arr.dtype.kind not in "fiu":
         problems.append(f"{path}: {key} is not a numeric array")
         return None
