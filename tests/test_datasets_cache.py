@@ -185,3 +185,16 @@ def test_the_gt_cache_and_the_synthetic_data_share_one_cache_root(monkeypatch: p
     monkeypatch.setenv("OCCBENCH_CACHE", "~/occbench-test-cache")
     assert default_cache_root() == cache_dir() == Path.home() / "occbench-test-cache"
     assert ground_truth_cache_dir() == Path.home() / "occbench-test-cache" / "gt"
+
+
+def test_non_utf8_root_gets_a_cache_entry(tmp_path: Path) -> None:
+    frames = {fid: occscannet_record(random_occ_target(i)) for i, fid in enumerate(IDS[:2])}
+    root = tmp_path / os.fsdecode(b"data\xff")
+    write_occscannet(root, frames, {"val_subscenes.txt": IDS[:2]}, media=False)
+    reader = OccScanNetReader(root)
+    key = cache_key(reader, IDS[:2])  # the path's own bytes go into the key (it used to raise UnicodeEncodeError)
+    assert key != cache_key(OccScanNetReader(tmp_path / "data"), IDS[:2])
+    for _ in range(2):  # build, then a warm pass
+        got = [fid for fid, _ in iter_targets(reader, IDS[:2], cache_dir=tmp_path / "cache")]
+        assert got == IDS[:2]
+    assert _entries(tmp_path / "cache") == [f"{key}.json", f"{key}.npy"]

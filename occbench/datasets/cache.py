@@ -57,18 +57,21 @@ def cache_key(reader: DatasetReader, frame_ids: Sequence[str]) -> str:
 
     A source file that is missing enters the key as ``(path, -1, -1)`` (the build will then fail loudly).
     """
+    def enc(text: str) -> bytes:  # a path from a non-UTF-8 file name holds surrogate escapes: its own bytes
+        return text.encode("utf-8", "surrogateescape")
+
     h = hashlib.sha256()
     cls = type(reader)
-    h.update(f"v{CACHE_FORMAT_VERSION}\0{cls.__module__}.{cls.__qualname__}\0{reader.root.resolve()}\0".encode())
+    h.update(enc(f"v{CACHE_FORMAT_VERSION}\0{cls.__module__}.{cls.__qualname__}\0{reader.root.resolve()}\0"))
     for fid in frame_ids:
-        h.update(fid.encode())
+        h.update(enc(fid))
         h.update(b"\0")
         for path in reader.source_files(fid):
             try:
                 st = os.stat(path)
-                h.update(f"{path}\0{st.st_size}\0{st.st_mtime_ns}\0".encode())
+                h.update(enc(f"{path}\0{st.st_size}\0{st.st_mtime_ns}\0"))
             except OSError:
-                h.update(f"{path}\0-1\0-1\0".encode())
+                h.update(enc(f"{path}\0-1\0-1\0"))
         h.update(b"\n")
     return h.hexdigest()[:32]
 
