@@ -262,3 +262,23 @@ def test_non_utf8_file_name_is_a_data_error_naming_it(tmp_path: Path) -> None:
                                    "(cannot be a frame id)"]
     with pytest.raises(DataError, match="not a NYUv2 frame id"):
         NYUv2Reader(root).load_target(os.fsdecode(b"NYU\xff"))
+
+
+def test_prepare_never_skips_or_crashes_on_a_non_file_where_a_pickle_belongs(raw_root: Path, tmp_path: Path) -> None:
+    out = tmp_path / "out"
+    (out / "base" / "NYUtest" / "NYU0002_0000.pkl").mkdir(parents=True)  # a folder, not a pickle
+    for overwrite in (False, True):
+        with pytest.raises(DataError) as info:
+            prepare_nyuv2(raw_root, out, overwrite=overwrite)
+        assert info.value.problems == [f"{out / 'base' / 'NYUtest' / 'NYU0002_0000.pkl'}: exists and is not a "
+                                       "regular file; remove it to write the pickle"]
+        assert (out / "base" / "NYUtest" / "NYU0002_0000.pkl").is_dir()
+        assert (out / "base" / "NYUtest" / "NYU0004_0000.pkl").is_file()  # the others are still written
+    out2 = tmp_path / "out2"
+    (out2 / "base").mkdir(parents=True)
+    (out2 / "base" / "NYUtest").write_bytes(b"")
+    with pytest.raises(DataError) as info:
+        prepare_nyuv2(raw_root, out2)
+    assert info.value.problems == [f"{out2 / 'base' / 'NYUtest'}: exists and is not a directory; no pickle of "
+                                   "NYUtest written"]
+    assert (out2 / "base" / "NYUtrain" / "NYU0001_0000.pkl").is_file()

@@ -17,6 +17,7 @@ The split spec is ``{"kind": "directory", "dir": "NYUtest"}``: frame ids are the
 
 from __future__ import annotations
 
+import os
 import pickle
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
@@ -32,6 +33,7 @@ from occbench.errors import DataError, UsageError, printable
 from occbench.io_utils import atomic_write_bytes
 from occbench.labels import nyu36_to_11_table
 from occbench.protocol import SplitSpec
+from occbench.safe_io import os_reason, read_regular
 from occbench.safe_pickle import safe_load
 
 #: fixed NYU intrinsics for the native 640x480 image (SSCNet ``volume_param.m``, formats.md §2.5)
@@ -61,8 +63,6 @@ def targets_from_bin(path: Path) -> NYUFrameTargets:
     As ``monoscene/data/NYU/preprocess.py``: labels are mapped with ``seg_class_map`` (255 kept) on the
     240x144x240 grid, then downsampled with ``_downsample_label`` (formats.md §2.3).
     """
-    from occbench.safe_io import read_regular
-
     # a regular file no larger than the largest valid .bin (one run per voxel), checked before it is read:
     # a FIFO would hang, /dev/zero or a sparse multi-GB file would be read whole
     data = read_regular(path, str(path), DataError, max_bytes=SSCNET_BIN_MAX_BYTES, what="SSCNet .bin")
@@ -332,10 +332,18 @@ def prepare_nyuv2(raw_root: str | Path, out_root: str | Path, *, overwrite: bool
     problems: list[str] = []
     for sub in present:
         summary.written[sub] = summary.skipped[sub] = 0
+        folder = out / "base" / sub
+        if os.path.lexists(folder) and not folder.is_dir():
+            problems.append(f"{folder}: exists and is not a directory; no pickle of {sub} written")
+            continue
         for bin_path in sorted((raw / sub).glob("*.bin")):
             if on_frame is not None:
                 on_frame()
-            target = out / "base" / sub / f"{bin_path.stem}.pkl"
+            target = folder / f"{bin_path.stem}.pkl"
+            if target.exists() and not target.is_file():
+                # neither skipped as if it were the pickle nor replaced: someone else's folder or device
+                problems.append(f"{target}: exists and is not a regular file; remove it to write the pickle")
+                continue
             if target.exists() and not overwrite:
                 summary.skipped[sub] += 1
                 continue
@@ -344,7 +352,11 @@ def prepare_nyuv2(raw_root: str | Path, out_root: str | Path, *, overwrite: bool
             except DataError as exc:
                 problems.extend(exc.problems)
                 continue
-            atomic_write_bytes(target, monoscene_pickle(bin_path.stem, targets))
+            try:
+                atomic_write_bytes(target, monoscene_pickle(bin_path.stem, targets))
+            except OSError as exc:
+                problems.append(f"{target}: cannot write ({os_reason(exc)})")
+                continue
             summary.written[sub] += 1
     if problems:
         raise DataError(problems)
