@@ -282,3 +282,25 @@ def test_prepare_never_skips_or_crashes_on_a_non_file_where_a_pickle_belongs(raw
     assert info.value.problems == [f"{out2 / 'base' / 'NYUtest'}: exists and is not a directory; no pickle of "
                                    "NYUtest written"]
     assert (out2 / "base" / "NYUtrain" / "NYU0001_0000.pkl").is_file()
+
+
+def test_a_non_file_target_is_never_passed_over(tmp_path: Path) -> None:
+    import os
+
+    root = tmp_path / "nyu"
+    write_nyu_raw_frame(root, "NYUtest", "NYU0001_0000", random_raw_labels(1), color=False)
+    pkl = root / "base" / "NYUtest" / "NYU0001_0000.pkl"
+    pkl.mkdir(parents=True)  # the frame's pickle wins over its .bin: a folder there is an error, not a fallback
+    with pytest.raises(DataError, match="NYU0001_0000.pkl: a directory, not a regular file"):
+        NYUv2Reader(root).load_target("NYU0001_0000")
+    pkl.rmdir()
+    os.mkfifo(pkl)
+    with pytest.raises(DataError, match="NYU0001_0000.pkl: a FIFO"):
+        NYUv2Reader(root).source_files("NYU0001_0000")
+    pkl.unlink()
+    binf = root / "NYUtest" / "NYU0001_0000.bin"
+    binf.unlink()
+    os.mkfifo(binf)
+    assert NYUv2Reader(root).frame_ids(TEST) == ["NYU0001_0000"]
+    with pytest.raises(DataError, match="NYU0001_0000.bin: a FIFO"):
+        NYUv2Reader(root).load_target("NYU0001_0000")

@@ -33,7 +33,7 @@ from occbench.errors import DataError, UsageError, printable
 from occbench.io_utils import atomic_write_bytes
 from occbench.labels import nyu36_to_11_table
 from occbench.protocol import SplitSpec
-from occbench.safe_io import os_reason, read_regular
+from occbench.safe_io import os_reason, read_regular, require_regular
 from occbench.safe_pickle import safe_load
 
 #: fixed NYU intrinsics for the native 640x480 image (SSCNet ``volume_param.m``, formats.md §2.5)
@@ -168,18 +168,27 @@ class NYUv2Reader(DatasetReader):
             raise DataError([f"{printable(p)}: file name is not valid UTF-8 (cannot be a frame id)" for p in bad])
         return sorted({p.stem for p in files})
 
-    def _find(self, frame_id: str, suffix: str, *, base: bool) -> Path | None:
+    def _find(self, frame_id: str, suffix: str, *, base: bool, strict: bool = False) -> Path | None:
+        """The first ``<split>/<frame_id><suffix>`` that is a file; ``strict``: DataError on a directory, FIFO,
+        device or dangling symlink of that name (a target file is never silently passed over)."""
         _check_frame_id(frame_id)
         top = self.root / "base" if base else self.raw_root
         for sub in self._split_dirs:
             path = top / sub / f"{frame_id}{suffix}"
             if path.is_file():
                 return path
+            if strict and os.path.lexists(path):
+                require_regular(path, str(path), DataError)  # raises, saying what it is
         return None
 
     def target_source(self, frame_id: str) -> Path:
-        """The file the frame's target is read from: its ``.pkl`` if present, else its ``.bin``."""
-        path = self._find(frame_id, ".pkl", base=True) or self._find(frame_id, ".bin", base=False)
+        """The file the frame's target is read from: its ``.pkl`` if present, else its ``.bin``.
+
+        Raises:
+            DataError: neither exists, or one of them is something other than a file.
+        """
+        path = self._find(frame_id, ".pkl", base=True, strict=True) or self._find(frame_id, ".bin", base=False,
+                                                                                  strict=True)
         if path is None:
             dirs = ", ".join(self._split_dirs)
             raise DataError(f"{self.root}: frame {frame_id}: no base/<split>/{frame_id}.pkl nor "
