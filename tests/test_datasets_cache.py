@@ -198,3 +198,31 @@ def test_non_utf8_root_gets_a_cache_entry(tmp_path: Path) -> None:
         got = [fid for fid, _ in iter_targets(reader, IDS[:2], cache_dir=tmp_path / "cache")]
         assert got == IDS[:2]
     assert _entries(tmp_path / "cache") == [f"{key}.json", f"{key}.npy"]
+
+
+def _within(call, fifo: Path, seconds: float = 20.0):  # noqa: ANN001, ANN202
+    """``call()``, failing (not hanging) when it blocks on ``fifo``: a writer is then opened to release it."""
+    import threading
+
+    out: list = []
+    worker = threading.Thread(target=lambda: out.append(call()), daemon=True)
+    worker.start()
+    worker.join(seconds)
+    if worker.is_alive():
+        os.close(os.open(fifo, os.O_WRONLY | os.O_NONBLOCK))  # the blocked reader sees EOF
+        worker.join(seconds)
+        pytest.fail(f"blocked reading the FIFO {fifo}")
+    return out[0]
+
+
+def test_deep_check_skips_index_names_that_are_not_regular_files(root: Path, tmp_path: Path) -> None:
+    from occbench.datasets.cache import verify_cache_sources
+
+    cache = tmp_path / "cache"
+    reader = OccScanNetReader(root)
+    list(iter_targets(reader, IDS, cache_dir=cache))
+    fifo = cache / "gt" / "fifo.json"
+    os.mkfifo(fifo)  # opened for reading, it waits for a writer
+    assert _within(lambda: verify_cache_sources(reader, cache_dir=cache), fifo) == (1, len(IDS), [])
+    (cache / "gt" / "zero.json").symlink_to("/dev/zero")  # read whole, it never ends
+    assert verify_cache_sources(reader, cache_dir=cache) == (1, len(IDS), [])

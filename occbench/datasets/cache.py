@@ -131,11 +131,28 @@ def target_digest(frame_id: str, target: np.ndarray) -> bytes:
     return h.digest()
 
 
+#: the largest index read (45,755 Occ-ScanNet train frames take about 6 MB)
+MAX_INDEX_BYTES: int = 256 << 20
+
+
+def _read_index(index: Path) -> str:
+    """The text of an index: a regular file of at most :data:`MAX_INDEX_BYTES` (a FIFO of that name would
+    hang the reader, a link to ``/dev/zero`` would be read without end).
+
+    Raises:
+        DataError: not a regular file, too large, unreadable.
+    """
+    from occbench.safe_io import read_regular
+
+    return read_regular(index, str(index), DataError, max_bytes=MAX_INDEX_BYTES,
+                        what="ground-truth cache index").decode("utf-8")
+
+
 def _open_cached(npy: Path, index: Path, frame_ids: Sequence[str],
                  grid: tuple[int, ...]) -> tuple[np.ndarray, list[int], list[bytes]] | None:
     """Memory-map a cache entry if its index and array agree with what is asked; else None."""
     try:
-        meta = json.loads(index.read_text())
+        meta = json.loads(_read_index(index))
         if (meta.get("version") != CACHE_FORMAT_VERSION or meta.get("checksum") != CHECKSUM_NAME
                 or meta.get("frame_ids") != list(frame_ids)
                 or tuple(meta.get("shape", ())) != (len(frame_ids), *grid)
@@ -341,8 +358,8 @@ def verify_cache_sources(reader: DatasetReader, *, cache_dir: str | Path | None 
         return 0, 0, []
     for index in sorted(folder.glob("*.json")):
         try:
-            meta = json.loads(index.read_text())
-        except (OSError, ValueError):
+            meta = json.loads(_read_index(index))
+        except (DataError, ValueError):  # not a regular file, too large, not JSON: never served, nothing to verify
             continue
         if not isinstance(meta, dict) or meta.get("reader") != reader_name or meta.get("root") != root:
             continue
