@@ -191,20 +191,24 @@ def test_empty_frames_nyu(tmp_path: Path) -> None:
     assert reader.empty_frames(reader.frame_ids(TEST), cache_dir=tmp_path / "cache") == ["NYU0002_0000"]
 
 
-def _alarm(seconds: int) -> None:
-    """Fail instead of hanging forever (a FIFO read by an old reader blocks until a writer comes)."""
-    import signal
+def _within(call, fifo: Path, seconds: float = 20.0):  # noqa: ANN001, ANN202
+    """``call()``, failing (not hanging) when it blocks on ``fifo``: a writer is then opened to release it."""
+    import os
+    import threading
 
-    def boom(*_: object) -> None:
-        raise TimeoutError("reader blocked")
-
-    signal.signal(signal.SIGALRM, boom)
-    signal.alarm(seconds)
+    out: list = []
+    worker = threading.Thread(target=lambda: out.append(call()), daemon=True)
+    worker.start()
+    worker.join(seconds)
+    if worker.is_alive():
+        os.close(os.open(fifo, os.O_WRONLY | os.O_NONBLOCK))  # the blocked reader sees EOF
+        worker.join(seconds)
+        pytest.fail(f"blocked reading the FIFO {fifo}")
+    return out[0]
 
 
 def test_bin_that_is_not_a_small_regular_file_is_refused_before_reading(tmp_path: Path) -> None:
     import os
-    import signal
 
     from occbench.datasets.formats import SSCNET_BIN_MAX_BYTES
 
@@ -215,14 +219,16 @@ def test_bin_that_is_not_a_small_regular_file_is_refused_before_reading(tmp_path
         fh.truncate(SSCNET_BIN_MAX_BYTES + 8)
     with pytest.raises(DataError, match=r"NYU0002_0000.bin: \d+ bytes, more than the \d+ a SSCNet .bin may have"):
         NYUv2Reader(root).load_target("NYU0002_0000")
-    os.mkfifo(root / "NYUtest" / "NYU0003_0000.bin")
-    _alarm(20)
-    try:
+    fifo = root / "NYUtest" / "NYU0003_0000.bin"
+    os.mkfifo(fifo)
+
+    def prepare() -> DataError:
         with pytest.raises(DataError) as info:
             prepare_nyuv2(root, tmp_path / "out")
-    finally:
-        signal.alarm(0)
-    text = "\n".join(info.value.problems)
+        return info.value
+
+    problems = _within(prepare, fifo).problems
+    text = "\n".join(problems)
     assert "NYU0003_0000.bin: a FIFO (named pipe), not a regular file" in text and "NYU0002_0000.bin" in text
     assert sorted(p.name for p in (tmp_path / "out" / "base" / "NYUtest").iterdir()) == ["NYU0001_0000.pkl"]
 
