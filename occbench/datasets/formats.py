@@ -278,5 +278,6 @@ def encode_depth_png_values(depth_m: np.ndarray) -> np.ndarray:
     return (((mm << 3) | (mm >> 13)) & 0xFFFF).astype(np.uint16)
 
 
-__all__ = ["EMPTY_FRACTION", "SSCNET_BIN_MAX_BYTES", "SSCNET_GRID", "SSCNET_VOXELS", "decode_depth_png_values", "decode_sscnet_bin",
-           "decode_sscnet_bin_mapped", "decode_sscnet_bin_runs", "downsample_labels", "encode_depth_png_values", "encode_sscnet_bin"]
+__all__ = ["EMPTY_FRACTION", "SSCNET_BIN_MAX_BYTES", "SSCNET_GRID", "SSCNET_VOXELS", "decode_depth_png_values",
+           "decode_sscnet_bin", "decode_sscnet_bin_mapped", "decode_sscnet_bin_runs", "downsample_labels",
+           "encode_depth_png_values", "encode_sscnet_bin"]
