@@ -439,7 +439,7 @@ def evaluate(
 
     total = len(present)
     try:
-        _score_all(ordered_map(load, present, workers), targets, runs, problems, root, progress, total)
+        _score_all(ordered_map(load, present, workers), targets, runs, problems, reader, root, progress, total)
     finally:
         close_hdf5_handles()
     if problems:
@@ -456,8 +456,8 @@ def _refuse_wrong_guess(sub: Submission, choice: DatasetChoice, split_frames: se
 
 
 def _score_all(loaded: Iterator[_Loaded], targets: Iterator[tuple[str, np.ndarray, bytes]],
-               runs: list[_ProtocolRun], problems: list[str], root: Path, progress: ProgressFn | None,
-               total: int) -> None:
+               runs: list[_ProtocolRun], problems: list[str], reader: DatasetReader, root: Path,
+               progress: ProgressFn | None, total: int) -> None:
     """Consume the loaded frames in order: score valid ones, collect problems, report progress."""
     for done, item in enumerate(loaded, start=1):
         tid, target, target_digest = next(targets)
@@ -466,7 +466,7 @@ def _score_all(loaded: Iterator[_Loaded], targets: Iterator[tuple[str, np.ndarra
         if item.problems:
             problems.extend(item.problems)
         elif not problems:  # once the submission is known invalid, only validation continues
-            _score_frame(runs, item, target, target_digest, root)
+            _score_frame(runs, item, target, target_digest, reader)
         if progress is not None:
             progress(done, total)
     # run the iterator to its end: the cache publishes its entry after the last frame
@@ -525,7 +525,7 @@ def _plan_runs(protos: list[Protocol], split: str, reader: DatasetReader, root: 
 
 
 def _score_frame(runs: list[_ProtocolRun], item: _Loaded, target: np.ndarray, target_digest: bytes,
-                 root: Path) -> None:
+                 reader: DatasetReader) -> None:
     assert item.pred is not None and target is not None  # noqa: S101 - internal invariant
     for run in runs:
         pos = run.position.get(item.frame_id)
@@ -538,7 +538,7 @@ def _score_frame(runs: list[_ProtocolRun], item: _Loaded, target: np.ndarray, ta
                 # one kernel pass does prepare_gt's remap: for "as_empty" the predictions on unknown voxels
                 # become the empty row (ISO: 255 -> 0), for "ignore" they are the masked voxels
                 if target.shape != item.pred.shape:
-                    raise DataError(f"{root}: target of frame {item.frame_id} has shape {target.shape}, "
+                    raise DataError(f"{reader.target_origin(item.frame_id)}: target has shape {target.shape}, "
                                     f"expected {tuple(proto.grid_shape)} (protocol {proto.name})")
                 cm, unknown = confusion_matrix_with_unknown(item.pred, target, n_classes=proto.n_classes,
                                                             ignore_id=proto.ignore_id)
@@ -550,12 +550,13 @@ def _score_frame(runs: list[_ProtocolRun], item: _Loaded, target: np.ndarray, ta
             else:
                 gt = proto.prepare_gt(target)
                 if gt.shape != item.pred.shape:
-                    raise DataError(f"{root}: target of frame {item.frame_id} has shape {gt.shape} under "
+                    raise DataError(f"{reader.target_origin(item.frame_id)}: target has shape {gt.shape} under "
                                     f"protocol {proto.name}, expected {tuple(proto.grid_shape)}")
                 cm = confusion_matrix(item.pred, gt, n_classes=proto.n_classes, ignore_id=proto.ignore_id)
                 run.voxels_masked += int(gt.size - cm.sum())
         except ValueError as exc:  # GT values outside the classes: the data, not the submission
-            raise DataError(f"{root}: frame {item.frame_id}: {exc}") from None
+            # named by its source file (the data, not the submission, is wrong)
+            raise DataError(f"{reader.target_origin(item.frame_id)}: {exc}") from None
         assert run.cms is not None  # noqa: S101
         run.cms[pos] = cm
         run.digests[pos] = item.digest

@@ -64,7 +64,9 @@ def test_check_lists_every_problem(occ_root: Path, tmp_path: Path) -> None:
     problems = "\n".join(report.problems)
     assert "split train has 2 frames, protocol occscannet expects 45755" in problems
     assert "split val has 3 frames, protocol occscannet expects 19764" in problems
-    assert "frame scene0000_00/00000: target_1_4 has labels outside the protocol's classes" in problems
+    # named by the file that holds it (it used to be "frame <id>" only)
+    bad_pickle = occ_root / "gathered_data" / "scene0000_00" / "00000.pkl"
+    assert f"{bad_pickle}: target_1_4 has labels outside the protocol's classes" in problems
     assert "40" in problems
     assert "00001.pkl: frame scene0000_00/00001 listed but its pickle is missing" in problems
     assert "frame scene0001_00/00000: image missing" in problems
@@ -118,3 +120,24 @@ def test_prepare_check_info_nyuv2(tmp_path: Path) -> None:
     assert result.exit_code == 0 and "protocol nyuv2 split test: 1 frames (expected 654)" in result.output
     result = runner.invoke(cli, ["data", "prepare", "nyuv2", "--raw", str(tmp_path / "x"), "--out", str(raw)])
     assert result.exit_code == 2 and "raw NYUv2 root does not exist" in result.output
+
+
+def test_eval_names_the_ground_truth_file_of_an_out_of_range_label(occ_root: Path, tmp_path: Path,
+                                                                   monkeypatch: pytest.MonkeyPatch) -> None:
+    """Ground truth with a label outside the classes is the data's fault: one line naming the frame's
+    pickle (it named only the root and the frame id), exit 2."""
+    monkeypatch.setenv("OCCBENCH_CACHE", str(tmp_path / "cache"))
+    record = occscannet_record(random_occ_target(0))
+    record["target_1_4"][0, 0, 0] = 40
+    bad_pickle = occ_root / "gathered_data" / "scene0000_00" / "00000.pkl"
+    bad_pickle.write_bytes(pickle.dumps(record))
+    preds = tmp_path / "preds"
+    for fid in IDS:
+        (preds / fid).parent.mkdir(parents=True, exist_ok=True)
+        np.save(preds / f"{fid}.npy", np.zeros((60, 60, 36), np.uint8))
+    proto = _protocol_file(tmp_path, "occscannet", {"train": 2, "val": 3})
+    result = CliRunner().invoke(cli, ["eval", "--pred", str(preds), "--split", "val", "--dataset", "occscannet",
+                                      "--data-root", str(occ_root), "--protocol", str(proto)])
+    assert result.exit_code == 2 and "Traceback" not in result.output, result.output
+    assert result.stderr.splitlines() == [
+        f"error: {bad_pickle}: ground-truth values outside [0, 12) other than 255"], result.stderr

@@ -13,6 +13,7 @@ from pathlib import Path
 
 import numpy as np
 
+from occbench.errors import OccbenchError
 from occbench.protocol import SplitSpec
 
 
@@ -73,6 +74,14 @@ class DatasetReader(ABC):
     def source_files(self, frame_id: str) -> list[Path]:
         """The files a frame's target is read from (for cache keys); default: none known."""
         return []
+
+    def target_origin(self, frame_id: str) -> str:
+        """Where a frame's target comes from, for messages: its source file, else ``<root>: frame <id>``."""
+        try:
+            files = self.source_files(frame_id)
+        except OccbenchError:
+            files = []
+        return str(files[0]) if files else f"{self.root}: frame {frame_id}"
 
     def scene_of(self, frame_id: str) -> str:
         """The scene (room) id of a frame: the part before ``/``, else the frame id itself."""

@@ -126,15 +126,16 @@ def check_split(reader: DatasetReader, protocol: Protocol, split: SplitSpec, pro
             result.bad_frames += 1
             continue
         frame_problems: list[str] = []
+        where = reader.target_origin(fid)  # the file, so that a message names what to look at
         if target.shape != grid:
-            frame_problems.append(f"frame {fid}: target_1_4 has shape {target.shape}, expected {grid}")
+            frame_problems.append(f"{where}: target_1_4 has shape {target.shape}, expected {grid}")
         if target.dtype != np.uint8:
-            frame_problems.append(f"frame {fid}: target_1_4 has dtype {target.dtype}, expected uint8")
+            frame_problems.append(f"{where}: target_1_4 has dtype {target.dtype}, expected uint8")
         if not frame_problems:
             counts = np.bincount(target.reshape(-1), minlength=256)
             bad = np.flatnonzero((counts > 0) & ~valid)
             if bad.size:
-                frame_problems.append(f"frame {fid}: target_1_4 has labels outside the protocol's classes "
+                frame_problems.append(f"{where}: target_1_4 has labels outside the protocol's classes "
                                       f"0..{protocol.n_classes - 1} and {protocol.ignore_id}: "
                                       f"{', '.join(str(int(b)) for b in bad)}")
             else:
@@ -145,7 +146,7 @@ def check_split(reader: DatasetReader, protocol: Protocol, split: SplitSpec, pro
         if t16 is not None:
             t16_bad = np.flatnonzero((np.bincount(t16.reshape(-1), minlength=256) > 0) & ~valid)
             if t16_bad.size:
-                frame_problems.append(f"frame {fid}: target_1_16 has labels outside the protocol's classes: "
+                frame_problems.append(f"{where}: target_1_16 has labels outside the protocol's classes: "
                                       f"{', '.join(str(int(b)) for b in t16_bad)}")
         if frame_problems:
             problems.extend(frame_problems)
