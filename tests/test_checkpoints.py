@@ -191,3 +191,92 @@ def test_read_checkpoint_agrees_with_torch_load_on_plain_files(tmp_path):
         got = ours["state_dict"][key]
         assert got.dtype == value.dtype and got.shape == value.shape and torch.equal(got, value), key
     assert ours["position"] == ref["position"] and torch.equal(ours["rng"], ref["rng"])
+
+
+def _archive(path: Path, pkl: bytes, *records: tuple[str, bytes], compression: int = zipfile.ZIP_STORED) -> Path:
+    with zipfile.ZipFile(path, "w", compression=compression) as zf:
+        zf.writestr("a/data.pkl", pkl)
+        zf.writestr("a/byteorder", "little")
+        for name, data in records:
+            zf.writestr(name, data)
+    return path
+
+
+def _set_declared_size(path: Path, record: str, size: int) -> None:
+    """Patch the central directory's uncompressed size of ``record`` (what a crafted file may claim)."""
+    data = bytearray(path.read_bytes())
+    at = data.find(b"PK\x01\x02")
+    while at >= 0:
+        name_len = int.from_bytes(data[at + 28:at + 30], "little")
+        if data[at + 46:at + 46 + name_len] == record.encode():
+            data[at + 24:at + 28] = size.to_bytes(4, "little")
+        at = data.find(b"PK\x01\x02", at + 4)
+    path.write_bytes(bytes(data))
+
+
+def _storage_pickle(numel: int) -> bytes:
+    """``{"state_dict": {"w": <uint8 tensor over storage "0" declaring numel elements>}}``, protocol 2."""
+    class Storage:
+        pass
+
+    class Tensor:
+        def __reduce__(self):  # noqa: ANN204
+            return (torch._utils._rebuild_tensor_v2, (storage, 0, (1,), (1,), False, collections.OrderedDict()))
+
+    class Writer(pickle.Pickler):
+        def persistent_id(self, obj):  # noqa: ANN001, ANN202
+            return ("storage", torch.ByteStorage, "0", "cpu", numel) if obj is storage else None
+
+    storage = Storage()
+    buf = __import__("io").BytesIO()
+    Writer(buf, protocol=2).dump({"state_dict": {"w": Tensor()}})
+    return buf.getvalue()
+
+
+def test_constructor_calls_cannot_build_more_than_the_file_spells_out(tmp_path):
+    """A few bytes of pickle asked bytes(10**10) or list(range(10**9)) (a MemoryError, or GBs allocated)."""
+    builtin = b"c__builtin__\n"
+    cases = {
+        "bytes.ckpt": b"\x80\x02" + builtin + b"bytes\n\x8a\x05\x00\xe4\x0bT\x02\x85R.",  # bytes(10**10)
+        "range.ckpt": b"\x80\x02" + builtin + b"list\n" + builtin + b"range\nJ\x00\xca\x9a\x3b\x85R\x85R.",
+        # one memoised 1000-element list copied by list() 2000 times: 2 M elements from ~10 kB
+        "copies.ckpt": b"\x80\x02]q\x00(" + b"K\x01" * 1000 + b"e" + builtin + b"list\nq\x01(" +
+                       b"h\x01h\x00\x85R" * 2000 + b"l.",
+        # str() of a container is its repr: refused whatever its size
+        "repr.ckpt": b"\x80\x02" + builtin + b"str\n]\x85R.",
+    }
+    for name, pkl in cases.items():
+        with pytest.raises(UsageError) as err:
+            read_checkpoint(_archive(tmp_path / name, pkl))
+        assert "\n" not in str(err.value) and name in str(err.value)
+    # what a legitimate protocol-2 file builds with these calls still loads
+    blob = {"state_dict": {"w": torch.ones(2)}, "s": {1, 2}, "b": b"\x00\xff", "c": collections.Counter([3, 3])}
+    torch.save(blob, tmp_path / "p2.ckpt", pickle_protocol=2)
+    got = read_checkpoint(tmp_path / "p2.ckpt")
+    assert got["s"] == {1, 2} and got["b"] == b"\x00\xff" and got["c"] == collections.Counter([3, 3])
+
+
+@pytest.mark.filterwarnings("ignore:Duplicate name")
+def test_declared_record_sizes_must_be_backed_by_the_file(tmp_path):
+    """The central directory's sizes were trusted: a 500-byte file had 4 GB allocated for one storage, and a
+    2 kB bzip2 data.pkl inflated to 3 GB in memory; a record listed twice was silently read from its last copy."""
+    numel = 4_000_000_000
+    for name, compression in (("stored.ckpt", zipfile.ZIP_STORED), ("deflated.ckpt", zipfile.ZIP_DEFLATED)):
+        path = _archive(tmp_path / name, _storage_pickle(numel), ("a/data/0", b"\x00"), compression=compression)
+        _set_declared_size(path, "a/data/0", numel)
+        with pytest.raises(UsageError, match=rf"{name}: .*record a/data/0 declares {numel} bytes"):
+            read_checkpoint(path)
+    bomb = tmp_path / "bomb.ckpt"
+    with zipfile.ZipFile(bomb, "w", compression=zipfile.ZIP_BZIP2) as zf:
+        zf.writestr("a/data.pkl", b"\x00" * (64 << 20))
+    assert bomb.stat().st_size < 10_000
+    with pytest.raises(UsageError, match=r"bomb\.ckpt: .*record a/data\.pkl declares 67108864 bytes from"):
+        read_checkpoint(bomb)
+    torch.save({"state_dict": {"w": torch.ones(2)}}, tmp_path / "ok.ckpt")
+    with zipfile.ZipFile(tmp_path / "ok.ckpt") as zin, zipfile.ZipFile(tmp_path / "dup.ckpt", "w") as zout:
+        for item in zin.infolist():
+            zout.writestr(item.filename, zin.read(item))
+            if item.filename.endswith("/data/0"):
+                zout.writestr(item.filename, torch.full((2,), 7.0).numpy().tobytes())
+    with pytest.raises(UsageError, match=r"dup\.ckpt: .*lists the record .*/data/0 twice"):
+        read_checkpoint(tmp_path / "dup.ckpt")

@@ -179,6 +179,30 @@ _FUNCTIONS: dict[str, Any] = {
 }
 
 
+#: constructors whose result may be larger than what the pickle spells out (a memoised list copied again and
+#: again, ``bytes(10**10)``): their calls are charged against the load's element budget
+_CONSTRUCTORS = frozenset({*SAFE_BUILTINS.values(), collections.OrderedDict, collections.Counter, torch.Size,
+                           _codecs_encode})
+
+#: elements the constructors of one load may build beyond the size of its ``data.pkl`` (a legitimate file only
+#: rebuilds what it spells out, so its calls stay far below ``data.pkl`` bytes + this)
+CONSTRUCTOR_SLACK = 1 << 20
+
+#: largest declared size / stored size of a compressed archive record (deflate cannot exceed ~1032; torch never
+#: compresses): a few kB of bzip2 must not declare or inflate to GBs
+MAX_COMPRESSION_RATIO = 1100
+
+
+def _cost(value: Any) -> int:
+    """Elements a constructor argument stands for (its length; an int is as many bytes for ``bytes(n)``)."""
+    if isinstance(value, int) and not isinstance(value, bool):
+        return max(int(value), 1) if abs(value) < 1 << 62 else 1 << 62
+    try:
+        return max(len(value), 1)
+    except TypeError:
+        return 1
+
+
 class RefusedGlobal(pickle.UnpicklingError):
     """A global outside what a checkpoint may name; ``name`` is the whole dotted name."""
 
@@ -190,19 +214,46 @@ class RefusedGlobal(pickle.UnpicklingError):
 class _CheckpointUnpickler(pickle.Unpickler):
     """The restricted unpickler of one archive (see the module docstring)."""
 
-    def __init__(self, data: io.BytesIO, archive: zipfile.ZipFile, prefix: str) -> None:
+    def __init__(self, data: io.BytesIO, archive: zipfile.ZipFile, prefix: str, archive_size: int) -> None:
         super().__init__(data, encoding="utf-8")
         self.archive = archive
         self.prefix = prefix
+        self.archive_size = archive_size
         self.storages: dict[str, torch.Tensor] = {}
         self.standins: dict[str, type] = {}  # made for this load only
+        self.budget = len(data.getbuffer()) + CONSTRUCTOR_SLACK  # elements constructors may still build
+
+    def _charged(self, constructor: Any) -> Any:
+        """``constructor`` charging its calls against :attr:`budget`, checked before it runs (a pickle of a few
+        bytes can otherwise ask ``bytes(10**10)`` or copy one memoised list a million times)."""
+        if constructor is str:  # str() of a container is its repr, unbounded in the container's length
+            def call(*args: Any) -> Any:
+                if not all(isinstance(a, (str, bytes, bytearray, int, float)) for a in args):
+                    raise pickle.UnpicklingError("builtins.str of a container")
+                return self._charge(constructor, args)
+            return call
+        return lambda *args, **kwargs: self._charge(constructor, args, kwargs)
+
+    def _charge(self, constructor: Any, args: tuple, kwargs: dict | None = None) -> Any:
+        values = (*args, *(kwargs or {}).values())
+        if constructor is range:
+            cost = _cost(range(*args))  # lazy, but what it would give a list or a set
+        else:
+            sized = constructor in (bytes, bytearray)  # bytes(n): n zero bytes
+            cost = sum(_cost(v) if sized or not isinstance(v, int) else 1 for v in values)
+        if cost > self.budget:
+            raise pickle.UnpicklingError(f"{constructor.__name__}() would build {cost} elements, more than the "
+                                         f"file spells out ({self.budget} left)")
+        self.budget -= cost
+        return constructor(*args, **(kwargs or {}))
 
     def find_class(self, module: str, name: str) -> Any:
         # protocol 2 writes Python 2 module names; map them back as pickle's own loader does (fix_imports)
         module = PY2_MODULES.get(module, module)
         full = f"{module}.{name}"
         if full in _FUNCTIONS:
-            return _FUNCTIONS[full]
+            func = _FUNCTIONS[full]
+            return self._charged(func) if func in _CONSTRUCTORS else func
         if module == "torch":
             if name in STORAGE_DTYPES:
                 return _StorageType(name, STORAGE_DTYPES[name])
@@ -232,6 +283,7 @@ class _CheckpointUnpickler(pickle.Unpickler):
         if not isinstance(numel, int) or numel < 0 or info.file_size != numel * itemsize:
             raise pickle.UnpicklingError(f"storage {key} declares {numel} x {itemsize} bytes, the archive holds "
                                          f"{info.file_size}")
+        _check_record_size(info, self.archive_size)
         raw = torch.empty(info.file_size, dtype=torch.uint8)  # allocated only after the size check
         if info.file_size and _read_record_into(self.archive, info, raw.numpy()) != info.file_size:
             raise pickle.UnpicklingError(f"storage {key} is truncated")
@@ -263,6 +315,38 @@ def _read_record_into(archive: zipfile.ZipFile, info: zipfile.ZipInfo, out: Any)
             break
         done += got
     return done
+
+
+def _check_record_size(info: zipfile.ZipInfo, archive_size: int) -> None:
+    """Refuse a record whose declared (uncompressed) size the file cannot back, before it is read or allocated.
+
+    The central directory's sizes are the file's word: a stored record must hold its declared bytes inside
+    the file, a compressed one may not declare more than :data:`MAX_COMPRESSION_RATIO` times what it stores
+    (a zip bomb of a few kB inflating to GBs).
+    """
+    stored_ok = info.compress_type != zipfile.ZIP_STORED or info.compress_size == info.file_size
+    if not stored_ok or info.header_offset + info.compress_size > archive_size:
+        raise pickle.UnpicklingError(f"record {info.filename} declares {info.file_size} bytes, the file holds "
+                                     f"{max(0, min(info.compress_size, archive_size - info.header_offset))}")
+    if info.file_size > MAX_COMPRESSION_RATIO * max(info.compress_size, 1):
+        raise pickle.UnpicklingError(f"record {info.filename} declares {info.file_size} bytes from "
+                                     f"{info.compress_size} compressed (a zip bomb?)")
+
+
+def _read_record(archive: zipfile.ZipFile, name: str, archive_size: int) -> bytes:
+    """One whole (small) record, its declared size checked first (:func:`_check_record_size`)."""
+    info = archive.getinfo(name)
+    _check_record_size(info, archive_size)
+    return archive.read(info)
+
+
+def _check_unique_names(archive: zipfile.ZipFile) -> None:
+    """Refuse an archive listing a record twice (:mod:`zipfile` would silently read the last one)."""
+    seen: set[str] = set()
+    for name in archive.namelist():
+        if name in seen:
+            raise pickle.UnpicklingError(f"the archive lists the record {name} twice")
+        seen.add(name)
 
 
 def _archive_prefix(archive: zipfile.ZipFile) -> str:
@@ -297,12 +381,15 @@ def read_checkpoint(path: str | Path) -> Any:
         if not zipfile.is_zipfile(path):
             return _legacy_load(path)
         with zipfile.ZipFile(path) as archive:
+            size = path.stat().st_size
+            _check_unique_names(archive)
             prefix = _archive_prefix(archive)
-            order = archive.read(f"{prefix}byteorder").decode().strip() if f"{prefix}byteorder" in \
-                archive.namelist() else "little"
+            order = _read_record(archive, f"{prefix}byteorder", size).decode().strip() if f"{prefix}byteorder" \
+                in archive.namelist() else "little"
             if order != "little":
                 raise pickle.UnpicklingError(f"byte order {order!r} (only little-endian files are read)")
-            return _CheckpointUnpickler(io.BytesIO(archive.read(f"{prefix}data.pkl")), archive, prefix).load()
+            data = io.BytesIO(_read_record(archive, f"{prefix}data.pkl", size))
+            return _CheckpointUnpickler(data, archive, prefix, size).load()
     except RefusedGlobal as exc:
         raise UsageError(f"{path}: refused to load: the file names the global {exc.name}, which is neither a "
                          "tensor, a plain container nor training state of PyTorch Lightning (nothing was "
