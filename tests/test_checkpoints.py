@@ -280,3 +280,19 @@ def test_declared_record_sizes_must_be_backed_by_the_file(tmp_path):
                 zout.writestr(item.filename, torch.full((2,), 7.0).numpy().tobytes())
     with pytest.raises(UsageError, match=r"dup\.ckpt: .*lists the record .*/data/0 twice"):
         read_checkpoint(tmp_path / "dup.ckpt")
+
+
+def test_legacy_file_declaring_huge_storages_is_refused_before_torch_allocates(tmp_path):
+    """torch's legacy loader allocates each storage at its declared size: 380 bytes asked for 8 GB."""
+    import io
+
+    buf = io.BytesIO()
+    torch.save({"state_dict": {"w": torch.ones(3, dtype=torch.uint8)}}, buf, _use_new_zipfile_serialization=False)
+    data = buf.getvalue()
+    at = data.index(b"cpu") + 5  # BINUNICODE 'cpu', BINPUT: then the storage's element count, BININT1 3
+    assert data[at:at + 2] == b"K\x03"
+    (tmp_path / "legacy.ckpt").write_bytes(data)
+    assert read_state_dict(tmp_path / "legacy.ckpt")[0]["w"].tolist() == [1, 1, 1]
+    (tmp_path / "huge.ckpt").write_bytes(data[:at] + b"\x8a\x08" + (8 * 10**9).to_bytes(8, "little") + data[at + 2:])
+    with pytest.raises(UsageError, match=r"huge\.ckpt: .*storages declare 8000000000 bytes or more, the file has"):
+        read_checkpoint(tmp_path / "huge.ckpt")

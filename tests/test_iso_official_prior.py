@@ -206,6 +206,35 @@ def test_metric_indoor_file_errors(tmp_path):
         OP.load_metric_indoor_checkpoint(OP.OfficialDepthPrior(TINY), nested)
 
 
+def test_metric_indoor_file_declaring_huge_storages_is_refused_before_allocating(tmp_path):
+    """torch.load allocated what the file declares: a 380-byte legacy file asked for 8 GB (a MemoryError, or
+    GBs reserved), a zip whose central directory claims 4 GB for a one-byte record likewise."""
+    import io
+    import zipfile
+
+    buf = io.BytesIO()
+    torch.save({"model": {"w": torch.ones(3, dtype=torch.uint8)}}, buf, _use_new_zipfile_serialization=False)
+    data = buf.getvalue()
+    at = data.index(b"cpu") + 5  # BINUNICODE 'cpu', BINPUT: then the storage's element count, BININT1 3
+    assert data[at:at + 2] == b"K\x03"
+    legacy = tmp_path / "legacy.pt"
+    legacy.write_bytes(data[:at] + b"\x8a\x08" + (8 * 10**9).to_bytes(8, "little") + data[at + 2:])
+    with pytest.raises(DataError, match=r"legacy\.pt: .*storages declare 8000000000 bytes or more, the file has"):
+        OP.load_metric_indoor_checkpoint(OP.OfficialDepthPrior(TINY), legacy)
+    torch.save({"model": {"w": torch.ones(1, dtype=torch.uint8)}}, tmp_path / "ok.pt")
+    raw = bytearray((tmp_path / "ok.pt").read_bytes())
+    with zipfile.ZipFile(tmp_path / "ok.pt") as zf:
+        record = next(n for n in zf.namelist() if n.endswith("/data/0")).encode()
+    at = raw.index(b"PK\x01\x02")  # central directory entries, until the storage record's
+    while raw[at + 46:at + 46 + len(record)] != record:
+        at = raw.index(b"PK\x01\x02", at + 4)
+    raw[at + 24:at + 28] = (4 * 10**9).to_bytes(4, "little")  # uncompressed size: 4 GB
+    (tmp_path / "claims.pt").write_bytes(bytes(raw))
+    with pytest.raises(DataError, match=r"claims\.pt: .*declares 4000000000 bytes, the file holds"):
+        OP.load_metric_indoor_checkpoint(OP.OfficialDepthPrior(TINY), tmp_path / "claims.pt")
+    assert OP.read_metric_indoor_checkpoint(tmp_path / "ok.pt")[0]["w"].tolist() == [1]
+
+
 # ---------------------------------------------------------------- frozen / trainable
 def test_frozen_prior_gets_no_gradient_and_runs_without_graph():
     prior = OP.OfficialDepthPrior(TINY, frozen=True)

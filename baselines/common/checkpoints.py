@@ -214,14 +214,15 @@ class RefusedGlobal(pickle.UnpicklingError):
 class _CheckpointUnpickler(pickle.Unpickler):
     """The restricted unpickler of one archive (see the module docstring)."""
 
-    def __init__(self, data: io.BytesIO, archive: zipfile.ZipFile, prefix: str, archive_size: int) -> None:
+    def __init__(self, data: Any, archive: zipfile.ZipFile | None, prefix: str, archive_size: int) -> None:
         super().__init__(data, encoding="utf-8")
         self.archive = archive
         self.prefix = prefix
         self.archive_size = archive_size
         self.storages: dict[str, torch.Tensor] = {}
         self.standins: dict[str, type] = {}  # made for this load only
-        self.budget = len(data.getbuffer()) + CONSTRUCTOR_SLACK  # elements constructors may still build
+        spelled = len(data.getbuffer()) if isinstance(data, io.BytesIO) else archive_size
+        self.budget = spelled + CONSTRUCTOR_SLACK  # elements constructors may still build
 
     def _charged(self, constructor: Any) -> Any:
         """``constructor`` charging its calls against :attr:`budget`, checked before it runs (a pickle of a few
@@ -292,6 +293,77 @@ class _CheckpointUnpickler(pickle.Unpickler):
         return tensor
 
 
+class _LegacyScan(_CheckpointUnpickler):
+    """The restricted unpickler over a legacy (pre-1.6) file's object pickle, storages on the meta device.
+
+    torch's legacy loader allocates every storage at the size its pickle declares before reading its bytes (a
+    380-byte file asked for 8 GB); the storages follow the pickle in the same file, so together they cannot
+    declare more bytes than the file has.
+    """
+
+    declared = 0
+
+    def find_class(self, module: str, name: str) -> Any:
+        # which globals load is torch's own loader's call (this pass only sizes storages): others are inert
+        try:
+            return super().find_class(module, name)
+        except RefusedGlobal:
+            full = f"{module}.{name}"
+            if full not in self.standins:
+                self.standins[full] = type(name.rsplit(".", 1)[-1], (_Opaque,), {"__module__": module,
+                                                                                 "__qualname__": name})
+            return self.standins[full]
+
+    def persistent_load(self, pid: Any) -> torch.Tensor:
+        if not (isinstance(pid, tuple) and len(pid) == 6 and pid[0] == "storage"
+                and isinstance(pid[1], _StorageType)):
+            raise pickle.UnpicklingError(f"unsupported persistent id {pid!r:.80}")
+        _, stype, key, _location, numel, _view = pid
+        key = str(key)
+        if key not in self.storages:
+            if not isinstance(numel, int) or numel < 0:
+                raise pickle.UnpicklingError(f"storage {key} declares {numel!r:.40} elements")
+            self.declared += numel * torch.empty((), dtype=stype.dtype).element_size()
+            if self.declared > self.archive_size:
+                raise pickle.UnpicklingError(f"storages declare {self.declared} bytes or more, the file has "
+                                             f"{self.archive_size}")
+            self.storages[key] = torch.empty(numel, dtype=stype.dtype, device="meta")
+        return self.storages[key]
+
+
+#: first object of a legacy torch file
+LEGACY_MAGIC = 0x1950A86A20F9469CFC6C
+
+
+def _scan_legacy(path: Path) -> None:
+    """Check a legacy file before torch reads it: the storage sizes its pickle declares against the file's size
+    (:class:`_LegacyScan`, which runs nothing); raises UnpicklingError."""
+    size = path.stat().st_size
+    with path.open("rb") as fh:
+        header = [_CheckpointUnpickler(fh, None, "", size).load() for _ in range(3)]  # magic, protocol, sys info
+        if header[0] != LEGACY_MAGIC:
+            raise pickle.UnpicklingError("invalid magic number: not a torch file")
+        _LegacyScan(fh, None, "", size).load()
+
+
+def check_torch_file(path: str | Path) -> None:
+    """Refuse, before ``torch.load`` allocates anything, a torch file whose declared sizes it cannot back.
+
+    Zip archives: no record listed twice, every record's declared size backed by the file
+    (:func:`_check_record_size`); legacy files: :func:`_scan_legacy`. For callers of
+    ``torch.load(weights_only=True)`` on downloaded files.
+
+    Raises:
+        pickle.UnpicklingError: the problem, without the file name.
+    """
+    path = Path(path)
+    if zipfile.is_zipfile(path):
+        with zipfile.ZipFile(path) as archive:
+            _check_archive(archive, path.stat().st_size)
+    else:
+        _scan_legacy(path)
+
+
 def _read_record_into(archive: zipfile.ZipFile, info: zipfile.ZipInfo, out: Any) -> int:
     """Read one archive record into the buffer ``out``; returns the bytes read.
 
@@ -340,13 +412,15 @@ def _read_record(archive: zipfile.ZipFile, name: str, archive_size: int) -> byte
     return archive.read(info)
 
 
-def _check_unique_names(archive: zipfile.ZipFile) -> None:
-    """Refuse an archive listing a record twice (:mod:`zipfile` would silently read the last one)."""
+def _check_archive(archive: zipfile.ZipFile, archive_size: int) -> None:
+    """Refuse an archive listing a record twice (:mod:`zipfile` would silently read the last one) or any record
+    whose declared size the file cannot back (:func:`_check_record_size`)."""
     seen: set[str] = set()
-    for name in archive.namelist():
-        if name in seen:
-            raise pickle.UnpicklingError(f"the archive lists the record {name} twice")
-        seen.add(name)
+    for info in archive.infolist():
+        if info.filename in seen:
+            raise pickle.UnpicklingError(f"the archive lists the record {info.filename} twice")
+        seen.add(info.filename)
+        _check_record_size(info, archive_size)
 
 
 def _archive_prefix(archive: zipfile.ZipFile) -> str:
@@ -358,7 +432,9 @@ def _archive_prefix(archive: zipfile.ZipFile) -> str:
 
 
 def _legacy_load(path: Path) -> Any:
-    """Pre-1.6 (non-zip) torch files through torch's own restricted loader; the refused global named whole."""
+    """Pre-1.6 (non-zip) torch files through torch's own restricted loader, after :func:`_scan_legacy`; the
+    refused global named whole."""
+    _scan_legacy(path)
     try:
         return torch.load(path, map_location="cpu", weights_only=True)
     except pickle.UnpicklingError as exc:
@@ -382,7 +458,7 @@ def read_checkpoint(path: str | Path) -> Any:
             return _legacy_load(path)
         with zipfile.ZipFile(path) as archive:
             size = path.stat().st_size
-            _check_unique_names(archive)
+            _check_archive(archive, size)
             prefix = _archive_prefix(archive)
             order = _read_record(archive, f"{prefix}byteorder", size).decode().strip() if f"{prefix}byteorder" \
                 in archive.namelist() else "little"
@@ -480,5 +556,5 @@ def layout_problem(expected: Mapping[str, tuple[int, ...]], state: Mapping[str, 
         "; ".join(parts)
 
 
-__all__ = ["CheckpointInfo", "OPAQUE_MODULES", "RefusedGlobal", "is_opaque", "layout_diff", "layout_problem",
+__all__ = ["CheckpointInfo", "OPAQUE_MODULES", "RefusedGlobal", "check_torch_file", "is_opaque", "layout_diff", "layout_problem",
            "read_checkpoint", "read_state_dict", "shape_of", "state_dict_from"]

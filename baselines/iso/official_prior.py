@@ -61,7 +61,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from occbench.errors import DataError, UsageError
-from occbench_baselines.common.checkpoints import layout_diff
+from occbench_baselines.common.checkpoints import check_torch_file, layout_diff
 
 IMAGENET_MEAN = (0.485, 0.456, 0.406)
 IMAGENET_STD = (0.229, 0.224, 0.225)
@@ -746,10 +746,15 @@ def load_release_prior(prior: OfficialDepthPrior, release_state: Mapping[str, to
 
 
 def load_torch_file(path: Path) -> Any:
-    """``torch.load(path, weights_only=True)`` on CPU (nothing executed); unreadable -> :class:`DataError`."""
+    """``torch.load(path, weights_only=True)`` on CPU (nothing executed); unreadable -> :class:`DataError`.
+
+    Declared sizes are checked first (:func:`~occbench_baselines.common.checkpoints.check_torch_file`): torch
+    allocates a storage, or a compressed record, at the size the file declares before reading it.
+    """
     if not path.is_file():
         raise UsageError(f"{path}: depth prior weights file does not exist (occbench never downloads weights)")
     try:
+        check_torch_file(path)
         return torch.load(path, map_location="cpu", weights_only=True)
     except Exception as exc:  # noqa: BLE001 - any unpickling failure means a bad file; show the whole reason
         reason = " ".join(str(exc).split())
