@@ -296,3 +296,22 @@ def test_legacy_file_declaring_huge_storages_is_refused_before_torch_allocates(t
     (tmp_path / "huge.ckpt").write_bytes(data[:at] + b"\x8a\x08" + (8 * 10**9).to_bytes(8, "little") + data[at + 2:])
     with pytest.raises(UsageError, match=r"huge\.ckpt: .*storages declare 8000000000 bytes or more, the file has"):
         read_checkpoint(tmp_path / "huge.ckpt")
+
+
+def test_load_weights_refuses_entries_of_another_dtype_kind(tmp_path):
+    """Integer, bool or complex weights were cast silently into the float model (int truncated them to 0)."""
+    ref = _tiny_model().state_dict()
+    for name, dtype in (("int", torch.int64), ("bool", torch.bool), ("complex", torch.complex64)):
+        state = dict(ref)
+        state["0.weight"] = ref["0.weight"].to(dtype)
+        torch.save({"state_dict": state}, tmp_path / f"{name}.ckpt")
+        with pytest.raises(UsageError) as err:
+            load_weights(_tiny_model(), tmp_path / f"{name}.ckpt")
+        (line,) = err.value.problems
+        assert f"{name}.ckpt: " in line and f"0.weight {dtype} vs torch.float32" in line and "\n" not in line
+    # another precision of the same kind is the checkpoint's own business: float16 weights load (cast)
+    half = {k: v.half() if v.is_floating_point() else v for k, v in ref.items()}
+    torch.save({"state_dict": half}, tmp_path / "half.ckpt")
+    model = _tiny_model()
+    load_weights(model, tmp_path / "half.ckpt")
+    assert torch.equal(model.state_dict()["0.weight"], ref["0.weight"].half().float())

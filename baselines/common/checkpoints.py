@@ -556,5 +556,26 @@ def layout_problem(expected: Mapping[str, tuple[int, ...]], state: Mapping[str, 
         "; ".join(parts)
 
 
-__all__ = ["CheckpointInfo", "OPAQUE_MODULES", "RefusedGlobal", "check_torch_file", "is_opaque", "layout_diff", "layout_problem",
+def dtype_kind(tensor: torch.Tensor) -> str:
+    """"floating", "complex", "bool" or "integer": what loading may convert within (float16 -> float32 is a
+    checkpoint's precision; int -> float would truncate the weights and complex -> float drop a part)."""
+    if tensor.is_complex():
+        return "complex"
+    if tensor.is_floating_point():
+        return "floating"
+    return "bool" if tensor.dtype == torch.bool else "integer"
+
+
+def dtype_problem(own: Mapping[str, torch.Tensor], state: Mapping[str, torch.Tensor], path: str | Path,
+                  what: str = "the model") -> str | None:
+    """One line naming the first entries of ``state`` whose dtype is of another kind (:func:`dtype_kind`) than
+    ``own``'s entry of the same key (``load_state_dict`` would cast them silently), or None."""
+    bad = [f"{k} {v.dtype} vs {own[k].dtype}" for k, v in state.items()
+           if k in own and dtype_kind(v) != dtype_kind(own[k])]
+    if not bad:
+        return None
+    return f"{path}: does not match {what}: {len(bad)} entries of another dtype (first: {'; '.join(bad[:3])})"
+
+
+__all__ = ["CheckpointInfo", "OPAQUE_MODULES", "RefusedGlobal", "check_torch_file", "dtype_kind", "dtype_problem", "is_opaque", "layout_diff", "layout_problem",
            "read_checkpoint", "read_state_dict", "shape_of", "state_dict_from"]
