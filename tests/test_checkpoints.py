@@ -146,6 +146,10 @@ def test_declared_storage_sizes_are_checked_and_bad_files_are_one_line(tmp_path)
     _rewrite(tmp_path / "ok.ckpt", tmp_path / "short.ckpt", "/data/0", b"\x00" * 40)
     with pytest.raises(UsageError, match=r"short\.ckpt: .*declares 1000 x 4 bytes, the archive holds 40"):
         read_checkpoint(tmp_path / "short.ckpt")
+    data = (tmp_path / "ok.ckpt").read_bytes()
+    (tmp_path / "cut.ckpt").write_bytes(data[:len(data) // 2])  # a download cut short: no central directory
+    with pytest.raises(UsageError, match=r"cut\.ckpt: .*zip archive without a readable central directory"):
+        read_checkpoint(tmp_path / "cut.ckpt")
     (tmp_path / "junk.ckpt").write_bytes(b"not a checkpoint")
     with pytest.raises(UsageError, match=r"junk\.ckpt: not a loadable checkpoint"):
         read_checkpoint(tmp_path / "junk.ckpt")

@@ -340,6 +340,9 @@ def _scan_legacy(path: Path) -> None:
     (:class:`_LegacyScan`, which runs nothing); raises UnpicklingError."""
     size = path.stat().st_size
     with path.open("rb") as fh:
+        if fh.read(4) == b"PK\x03\x04":  # torch would read it as a zip archive (its own test), not legacy
+            raise pickle.UnpicklingError("a zip archive without a readable central directory (truncated?)")
+        fh.seek(0)
         header = [_CheckpointUnpickler(fh, None, "", size).load() for _ in range(3)]  # magic, protocol, sys info
         if header[0] != LEGACY_MAGIC:
             raise pickle.UnpicklingError("invalid magic number: not a torch file")
