@@ -104,7 +104,9 @@ class RunOptions:
         if self.ranks is not None and self.ranks < 1:
             problems.append(f"--ranks must be >= 1, got {self.ranks}")
         if self.weights is not None and not Path(self.weights).is_file():
-            problems.append(f"{self.weights}: weights file not found")
+            # a directory, FIFO or device exists: "not found" would send the user looking for the wrong thing
+            what = "is not a regular file" if Path(self.weights).exists() else "weights file not found"
+            problems.append(f"{self.weights}: {what}")
         if problems:
             raise UsageError(problems)
 

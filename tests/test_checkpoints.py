@@ -155,6 +155,11 @@ def test_declared_storage_sizes_are_checked_and_bad_files_are_one_line(tmp_path)
         read_checkpoint(tmp_path / "junk.ckpt")
     with pytest.raises(UsageError, match="no such checkpoint file"):
         read_checkpoint(tmp_path / "missing.ckpt")
+    os.mkfifo(tmp_path / "fifo.ckpt")
+    (tmp_path / "dir.ckpt").mkdir()
+    for odd in (tmp_path / "fifo.ckpt", tmp_path / "dir.ckpt", Path("/dev/zero")):
+        with pytest.raises(UsageError, match=rf"^{odd}: not a regular file$"):  # it exists: not "no such file"
+            read_checkpoint(odd)
     torch.save({"epoch": 1, "loops": {}}, tmp_path / "nostate.ckpt")
     with pytest.raises(UsageError, match="no 'state_dict' entry"):
         read_state_dict(tmp_path / "nostate.ckpt")

@@ -205,6 +205,12 @@ def test_bad_weights_is_a_one_line_error(tiny_root: Path, tmp_path: Path) -> Non
                  "--out", str(tmp_path / "o"), *TINY_SET], tmp_path)
     assert proc.returncode == 2
     assert "Traceback" not in proc.stderr and "bad.ckpt" in proc.stderr
+    # a directory (or FIFO, device) given as --weights exists: it is named as not a regular file, not "not found"
+    (tmp_path / "dir.ckpt").mkdir()
+    proc = _run(["run-baseline", "monoscene", "--data-root", str(tiny_root), "--weights", str(tmp_path / "dir.ckpt"),
+                 "--out", str(tmp_path / "o"), *TINY_SET], tmp_path)
+    assert proc.returncode == 2 and "Traceback" not in proc.stderr
+    assert f"{tmp_path / 'dir.ckpt'}: is not a regular file" in proc.stderr
     proc = _run(["run-baseline", "monoscene", "--set", "train.bogus=1"], tmp_path)
     assert proc.returncode == 2 and "unknown option" in proc.stderr
 

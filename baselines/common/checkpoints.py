@@ -454,8 +454,8 @@ def read_checkpoint(path: str | Path) -> Any:
         UsageError: one line naming the file and the problem (a refused global by its whole dotted name).
     """
     path = Path(path)
-    if not path.is_file():
-        raise UsageError(f"{path}: no such checkpoint file")
+    if not path.is_file():  # a FIFO would block the read, /dev/zero never end
+        raise UsageError(f"{path}: " + ("not a regular file" if path.exists() else "no such checkpoint file"))
     try:
         if not zipfile.is_zipfile(path):
             return _legacy_load(path)
