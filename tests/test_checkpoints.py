@@ -324,3 +324,19 @@ def test_load_weights_refuses_entries_of_another_dtype_kind(tmp_path):
     model = _tiny_model()
     load_weights(model, tmp_path / "half.ckpt")
     assert torch.equal(model.state_dict()["0.weight"], ref["0.weight"].half().float())
+
+
+def test_metadata_copied_next_to_a_score_is_small_and_flat(tmp_path):
+    """A shared (DAG) or self-containing dict under "position" went into results.json: 7 GB or a RecursionError."""
+    dag: dict = {"leaf": 1}
+    for _ in range(40):
+        dag = {"x": dag, "y": dag}
+    cycle: dict = {"a": 1}
+    cycle["self"] = cycle
+    state = _tiny_model().state_dict()
+    torch.save({"state_dict": state, "position": dag, "epoch": 3, "global_step": cycle,
+                "pytorch-lightning_version": "x" * 10_000}, tmp_path / "odd.ckpt")
+    meta = read_state_dict(tmp_path / "odd.ckpt")[1].metadata
+    assert sorted(meta) == ["epoch"] and meta["epoch"] == 3  # (no repr of the DAG if this fails)
+    torch.save({"state_dict": state, "position": {"epoch": 1, "batch": 0, "step": 3}}, tmp_path / "ok.ckpt")
+    assert read_state_dict(tmp_path / "ok.ckpt")[1].metadata == {"position": {"epoch": 1, "batch": 0, "step": 3}}

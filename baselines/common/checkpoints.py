@@ -514,9 +514,27 @@ def state_dict_from(blob: Any, path: str | Path) -> tuple[dict[str, torch.Tensor
     bad = [str(k) for k, v in state.items() if not isinstance(k, str) or not isinstance(v, torch.Tensor)]
     if bad:
         raise UsageError(f"{path}: {len(bad)} state-dict entries are not tensors, e.g. {bad[:3]}")
-    meta = {k: blob[k] for k in METADATA_KEYS if k in blob and isinstance(blob[k], (int, str, dict))
-            and not is_opaque(blob[k])}
+    meta = {k: blob[k] for k in METADATA_KEYS if k in blob and _plain_metadata(blob[k])}
     return dict(state), CheckpointInfo(layout, meta)
+
+
+#: longest metadata string, most entries of a metadata dict (``position`` has 3) kept next to a score
+METADATA_MAX_CHARS = 200
+METADATA_MAX_ENTRIES = 16
+
+
+def _plain_scalar(value: Any) -> bool:
+    return (isinstance(value, int) and abs(value) < 1 << 63) or \
+        (isinstance(value, str) and len(value) <= METADATA_MAX_CHARS)
+
+
+def _plain_metadata(value: Any) -> bool:
+    """A scalar or a small flat dict of scalars: what is copied into results.json. A file's dict may share or
+    contain itself (a 4 MB file's 2**40-node DAG took 7 GB, a cycle a RecursionError, writing the result)."""
+    if isinstance(value, dict):
+        return len(value) <= METADATA_MAX_ENTRIES and all(isinstance(k, str) and len(k) <= METADATA_MAX_CHARS
+                                                          and _plain_scalar(v) for k, v in value.items())
+    return _plain_scalar(value)
 
 
 def read_state_dict(path: str | Path) -> tuple[dict[str, torch.Tensor], CheckpointInfo]:
