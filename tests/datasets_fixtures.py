@@ -7,12 +7,16 @@ the official files are laid out (formats.md §2-3).
 from __future__ import annotations
 
 import pickle
+from collections.abc import Callable
 from pathlib import Path
+from typing import TypeVar
 
 import numpy as np
 from PIL import Image
 
 from occbench.datasets.formats import SSCNET_GRID, encode_depth_png_values, encode_sscnet_bin
+
+T = TypeVar("T")
 
 REAL_NYU_ROOT = Path("/work/shared/reference/real-samples/nyuv2")
 REAL_NYU_BIN = REAL_NYU_ROOT / "NYUtest" / "NYU0001_0000.bin"
@@ -88,3 +92,21 @@ def write_occscannet(root: Path, frames: dict[str, dict], lists: dict[str, list[
             write_png16(img_dir / f"{frame}.png", depth_mm)
     for name, ids in lists.items():
         (root / name).write_text("".join(f"gathered_data/{fid}.pkl\n" for fid in ids))
+
+
+def call_within(call: Callable[[], T], fifo: Path, seconds: float = 20.0) -> T:
+    """``call()``, failing (not hanging) when it blocks on ``fifo``: a writer is then opened to release it."""
+    import os
+    import threading
+
+    import pytest
+
+    out: list[T] = []
+    worker = threading.Thread(target=lambda: out.append(call()), daemon=True)
+    worker.start()
+    worker.join(seconds)
+    if worker.is_alive():
+        os.close(os.open(fifo, os.O_WRONLY | os.O_NONBLOCK))  # the blocked reader sees EOF
+        worker.join(seconds)
+        pytest.fail(f"blocked reading the FIFO {fifo}")
+    return out[0]

@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from datasets_fixtures import occscannet_record, random_occ_target, write_occscannet
+from datasets_fixtures import call_within, occscannet_record, random_occ_target, write_occscannet
 from occbench.datasets.cache import cache_key, clear_cache, default_cache_root, iter_targets
 from occbench.datasets.occscannet import OccScanNetReader
 
@@ -200,20 +200,6 @@ def test_non_utf8_root_gets_a_cache_entry(tmp_path: Path) -> None:
     assert _entries(tmp_path / "cache") == [f"{key}.json", f"{key}.npy"]
 
 
-def _within(call, fifo: Path, seconds: float = 20.0):  # noqa: ANN001, ANN202
-    """``call()``, failing (not hanging) when it blocks on ``fifo``: a writer is then opened to release it."""
-    import threading
-
-    out: list = []
-    worker = threading.Thread(target=lambda: out.append(call()), daemon=True)
-    worker.start()
-    worker.join(seconds)
-    if worker.is_alive():
-        os.close(os.open(fifo, os.O_WRONLY | os.O_NONBLOCK))  # the blocked reader sees EOF
-        worker.join(seconds)
-        pytest.fail(f"blocked reading the FIFO {fifo}")
-    return out[0]
-
 
 def test_deep_check_skips_index_names_that_are_not_regular_files(root: Path, tmp_path: Path) -> None:
     from occbench.datasets.cache import verify_cache_sources
@@ -223,6 +209,6 @@ def test_deep_check_skips_index_names_that_are_not_regular_files(root: Path, tmp
     list(iter_targets(reader, IDS, cache_dir=cache))
     fifo = cache / "gt" / "fifo.json"
     os.mkfifo(fifo)  # opened for reading, it waits for a writer
-    assert _within(lambda: verify_cache_sources(reader, cache_dir=cache), fifo) == (1, len(IDS), [])
+    assert call_within(lambda: verify_cache_sources(reader, cache_dir=cache), fifo) == (1, len(IDS), [])
     (cache / "gt" / "zero.json").symlink_to("/dev/zero")  # read whole, it never ends
     assert verify_cache_sources(reader, cache_dir=cache) == (1, len(IDS), [])

@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from datasets_fixtures import REAL_NYU_BIN, REAL_NYU_ROOT, random_raw_labels, write_nyu_raw_frame
+from datasets_fixtures import REAL_NYU_BIN, REAL_NYU_ROOT, call_within, random_raw_labels, write_nyu_raw_frame
 from occbench.datasets import open_dataset
 from occbench.datasets.formats import downsample_labels
 from occbench.datasets.nyuv2 import NYU_CAM_K, PKL_KEYS, NYUv2Reader, prepare_nyuv2
@@ -191,21 +191,6 @@ def test_empty_frames_nyu(tmp_path: Path) -> None:
     assert reader.empty_frames(reader.frame_ids(TEST), cache_dir=tmp_path / "cache") == ["NYU0002_0000"]
 
 
-def _within(call, fifo: Path, seconds: float = 20.0):  # noqa: ANN001, ANN202
-    """``call()``, failing (not hanging) when it blocks on ``fifo``: a writer is then opened to release it."""
-    import os
-    import threading
-
-    out: list = []
-    worker = threading.Thread(target=lambda: out.append(call()), daemon=True)
-    worker.start()
-    worker.join(seconds)
-    if worker.is_alive():
-        os.close(os.open(fifo, os.O_WRONLY | os.O_NONBLOCK))  # the blocked reader sees EOF
-        worker.join(seconds)
-        pytest.fail(f"blocked reading the FIFO {fifo}")
-    return out[0]
-
 
 def test_bin_that_is_not_a_small_regular_file_is_refused_before_reading(tmp_path: Path) -> None:
     import os
@@ -227,7 +212,7 @@ def test_bin_that_is_not_a_small_regular_file_is_refused_before_reading(tmp_path
             prepare_nyuv2(root, tmp_path / "out")
         return info.value
 
-    problems = _within(prepare, fifo).problems
+    problems = call_within(prepare, fifo).problems
     text = "\n".join(problems)
     assert "NYU0003_0000.bin: a FIFO (named pipe), not a regular file" in text and "NYU0002_0000.bin" in text
     assert sorted(p.name for p in (tmp_path / "out" / "base" / "NYUtest").iterdir()) == ["NYU0001_0000.pkl"]
