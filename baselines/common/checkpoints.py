@@ -408,13 +408,6 @@ def _check_record_size(info: zipfile.ZipInfo, archive_size: int) -> None:
                                      f"{info.compress_size} compressed (a zip bomb?)")
 
 
-def _read_record(archive: zipfile.ZipFile, name: str, archive_size: int) -> bytes:
-    """One whole (small) record, its declared size checked first (:func:`_check_record_size`)."""
-    info = archive.getinfo(name)
-    _check_record_size(info, archive_size)
-    return archive.read(info)
-
-
 def _check_archive(archive: zipfile.ZipFile, archive_size: int) -> None:
     """Refuse an archive listing a record twice (:mod:`zipfile` would silently read the last one) or any record
     whose declared size the file cannot back (:func:`_check_record_size`)."""
@@ -463,11 +456,12 @@ def read_checkpoint(path: str | Path) -> Any:
             size = path.stat().st_size
             _check_archive(archive, size)
             prefix = _archive_prefix(archive)
-            order = _read_record(archive, f"{prefix}byteorder", size).decode().strip() if f"{prefix}byteorder" \
+            # every record's size was checked by _check_archive above: plain reads from here
+            order = archive.read(f"{prefix}byteorder").decode().strip() if f"{prefix}byteorder" \
                 in archive.namelist() else "little"
             if order != "little":
                 raise pickle.UnpicklingError(f"byte order {order!r} (only little-endian files are read)")
-            data = io.BytesIO(_read_record(archive, f"{prefix}data.pkl", size))
+            data = io.BytesIO(archive.read(f"{prefix}data.pkl"))
             return _CheckpointUnpickler(data, archive, prefix, size).load()
     except RefusedGlobal as exc:
         raise UsageError(f"{path}: refused to load: the file names the global {exc.name}, which is neither a "
