@@ -215,7 +215,7 @@ class MockReader(DatasetReader):
         return ids[:head] if head else ids
 
     def source_files(self, frame_id: str) -> list[Path]:
-        """The file a frame's target is read from (the ground-truth cache keys on its size and mtime)."""
+        """The file a frame's target is read from (the ground-truth cache keys on its metadata)."""
         if self._packed_index is not None:
             return [self.root / "targets.u8"]
         return [self.root / "targets" / f"{frame_id}.npy"]

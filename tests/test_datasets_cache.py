@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import os
 import pickle
+import time
 from pathlib import Path
 
 import numpy as np
@@ -75,6 +76,27 @@ def test_changed_source_invalidates(root: Path, tmp_path: Path) -> None:
     assert np.array_equal(got[IDS[-1]], new_target)
     # a different frame list or a different root is a different key
     assert cache_key(reader, IDS[:3]) != cache_key(reader, IDS)
+
+
+def test_same_size_rewrite_with_restored_mtime_invalidates(root: Path, tmp_path: Path) -> None:
+    """A source rewritten in place at the same size with its mtime put back (as ``touch -r`` or ``rsync -t``
+    leave it) is served from the sources, not from the old entry (size and mtime alone kept the old key)."""
+    cache = tmp_path / "cache"
+    reader = CountingReader(root)
+    list(iter_targets(reader, IDS, cache_dir=cache))
+    pkl = root / "gathered_data" / "scene0001_00" / "00002.pkl"
+    old = pkl.read_bytes()
+    st = pkl.stat()
+    time.sleep(0.01)  # the change time moves on with the clock
+    new_target = random_occ_target(99)
+    data = pickle.dumps(occscannet_record(new_target))
+    assert len(data) == len(old), "the fixture's records pickle to one size"
+    with open(pkl, "r+b") as f:  # same inode, same size
+        f.write(data)
+    os.utime(pkl, ns=(st.st_atime_ns, st.st_mtime_ns))
+    assert pkl.stat().st_size == st.st_size and pkl.stat().st_mtime_ns == st.st_mtime_ns
+    got = dict((fid, t.copy()) for fid, t in iter_targets(reader, IDS, cache_dir=cache))
+    assert np.array_equal(got[IDS[-1]], new_target)
 
 
 def test_corrupt_cache_is_never_trusted(root: Path, tmp_path: Path) -> None:

@@ -55,7 +55,7 @@ def register(cli: click.Group, data: click.Group) -> None:
     @click.option("--targets-only", is_flag=True, help="do not require images and depth (enough to score)")
     @click.option("--deep", is_flag=True,
                   help="also re-read every frame the ground-truth cache holds for this root and compare its "
-                       "content with the cache (size and mtime alone can be fooled); stale entries are removed")
+                       "content with the cache (the cache trusts file metadata); stale entries are removed")
     def check_cmd(dataset: str, data_root: Path | None, protocol: str | None, targets_only: bool,
                   deep: bool) -> None:
         """Check frame counts, target shapes, dtypes and labels, images and depth; exit 2 on problems."""

@@ -53,9 +53,14 @@ CACHE_FORMAT_VERSION = 2  # 2: per-frame SHA-256 digests in the index
 
 
 def cache_key(reader: DatasetReader, frame_ids: Sequence[str]) -> str:
-    """SHA-256 (hex, first 32) of reader class, resolved root, frame ids and source files' (path, size, mtime_ns).
+    """SHA-256 (hex, first 32) of reader class, resolved root, frame ids and each source file's (path, size,
+    mtime_ns, inode, ctime_ns).
 
-    A source file that is missing enters the key as ``(path, -1, -1)`` (the build will then fail loudly).
+    Size and mtime alone miss a file rewritten in place at the same size whose mtime was put back (``touch -r``,
+    ``rsync -t``, ``cp -p`` over it, an archive extracted again); the inode catches a file replaced by a rename
+    and the change time, which no user tool can set back, any later write or metadata change. A copied data
+    set therefore builds its cache once more. A source file that is missing enters the key as
+    ``(path, -1, -1, -1, -1)`` (the build will then fail loudly).
     """
     def enc(text: str) -> bytes:  # a path from a non-UTF-8 file name holds surrogate escapes: its own bytes
         return text.encode("utf-8", "surrogateescape")
@@ -69,9 +74,9 @@ def cache_key(reader: DatasetReader, frame_ids: Sequence[str]) -> str:
         for path in reader.source_files(fid):
             try:
                 st = os.stat(path)
-                h.update(enc(f"{path}\0{st.st_size}\0{st.st_mtime_ns}\0"))
+                h.update(enc(f"{path}\0{st.st_size}\0{st.st_mtime_ns}\0{st.st_ino}\0{st.st_ctime_ns}\0"))
             except OSError:
-                h.update(enc(f"{path}\0-1\0-1\0"))
+                h.update(enc(f"{path}\0-1\0-1\0-1\0-1\0"))
         h.update(b"\n")
     return h.hexdigest()[:32]
 

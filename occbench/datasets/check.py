@@ -7,7 +7,7 @@ are valid for the metric, see protocols.md §4.6, so they are not problems).
 
 ``--deep`` (:func:`deep_check`) also re-reads every frame that a ground-truth cache entry of this root holds
 and compares its content digest with the one recorded when the entry was built: the cache trusts a source
-whose size and mtime are unchanged, and an edit can keep both.
+whose size, mtime, inode and change time are unchanged, which a change below the file system can keep.
 """
 
 from __future__ import annotations
