@@ -326,6 +326,24 @@ def test_load_weights_refuses_entries_of_another_dtype_kind(tmp_path):
     assert torch.equal(model.state_dict()["0.weight"], ref["0.weight"].half().float())
 
 
+def test_load_weights_refuses_nan_or_infinite_entries(tmp_path):
+    """A diverged run's checkpoint (NaN weights) loaded and was scored as a model; now one line naming it."""
+    ref = _tiny_model().state_dict()
+    for name, value in (("nan", float("nan")), ("inf", float("-inf"))):
+        state = dict(ref)
+        bad = ref["0.weight"].clone()
+        bad.view(-1)[:2] = value
+        state["0.weight"] = bad
+        torch.save({"state_dict": state}, tmp_path / f"{name}.ckpt")
+        model = _tiny_model()
+        before = model.state_dict()["0.weight"].clone()
+        with pytest.raises(UsageError) as err:
+            load_weights(model, tmp_path / f"{name}.ckpt")
+        (line,) = err.value.problems
+        assert f"{name}.ckpt: 1 entry holds NaN or infinite values (first: 0.weight (2 of " in line
+        assert "\n" not in line and torch.equal(model.state_dict()["0.weight"], before), "nothing was loaded"
+
+
 def test_metadata_copied_next_to_a_score_is_small_and_flat(tmp_path):
     """A shared (DAG) or self-containing dict under "position" went into results.json: 7 GB or a RecursionError."""
     dag: dict = {"leaf": 1}

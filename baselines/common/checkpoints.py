@@ -592,5 +592,24 @@ def dtype_problem(own: Mapping[str, torch.Tensor], state: Mapping[str, torch.Ten
     return f"{path}: does not match {what}: {len(bad)} entries of another dtype (first: {'; '.join(bad[:3])})"
 
 
+def nonfinite_problem(state: Mapping[str, torch.Tensor], path: str | Path) -> str | None:
+    """One line naming the first floating-point entries of ``state`` that hold NaN or infinity, or None.
+
+    A diverged run's last checkpoint is such a file: loaded, its NaN logits still argmax to some class in
+    every voxel, and the run would be scored as a real, very bad model.
+    """
+    bad = []
+    for key, value in state.items():
+        if value.is_floating_point() or value.is_complex():
+            n_bad = value.numel() - int(torch.isfinite(value).sum())
+            if n_bad:
+                bad.append(f"{key} ({n_bad} of {value.numel()})")
+    if not bad:
+        return None
+    counted = f"{len(bad)} entry holds" if len(bad) == 1 else f"{len(bad)} entries hold"
+    return f"{path}: {counted} NaN or infinite values (first: {'; '.join(bad[:3])}); a diverged run's checkpoint?"
+
+
 __all__ = ["CheckpointInfo", "OPAQUE_MODULES", "RefusedGlobal", "check_torch_file", "dtype_kind", "dtype_problem", "is_opaque", "layout_diff", "layout_problem",
+           "nonfinite_problem",
            "read_checkpoint", "read_state_dict", "shape_of", "state_dict_from"]

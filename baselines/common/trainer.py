@@ -259,10 +259,11 @@ def load_weights(model: nn.Module, path: Path, key_map: Callable[[str], str] | N
     is checked against the former, so errors name the file's keys.
 
     Raises:
-        UsageError: one line naming the first missing, unexpected and mis-shaped keys, or entries whose dtype
-        is of another kind than the model's (integer weights would be truncated into a float model).
+        UsageError: one line naming the first missing, unexpected and mis-shaped keys, entries whose dtype
+        is of another kind than the model's (integer weights would be truncated into a float model), or
+        entries holding NaN or infinity (a diverged run's checkpoint).
     """
-    from occbench_baselines.common.checkpoints import dtype_problem, layout_problem, read_state_dict
+    from occbench_baselines.common.checkpoints import dtype_problem, layout_problem, nonfinite_problem, read_state_dict
 
     state, info = read_state_dict(Path(path))
     if key_map is not None:
@@ -275,7 +276,8 @@ def load_weights(model: nn.Module, path: Path, key_map: Callable[[str], str] | N
         raise UsageError(problem)
     convert = getattr(base, "from_checkpoint_layout", None)
     own_state = convert(state) if callable(convert) else state
-    problem = dtype_problem(base.state_dict(), own_state, path, f"the {type(base).__name__} model")
+    problem = (dtype_problem(base.state_dict(), own_state, path, f"the {type(base).__name__} model")
+               or nonfinite_problem(own_state, path))
     if problem:
         raise UsageError(problem)
     base.load_state_dict(own_state, strict=True)
