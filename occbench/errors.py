@@ -1,6 +1,7 @@
 """Error hierarchy of occbench.
 
-Library code raises these; only :mod:`occbench.cli` turns them into one-line messages and exit status 2.
+Library code raises these; only :mod:`occbench.cli` turns them into one-line messages and an exit status
+(``exit_status``: 2 for bad input, the default; 1 for a run that failed on its own, :class:`RunError`).
 Every error carries a list of ``problems`` (one human-readable line each, naming the file or frame), so a
 validator can report all problems at once instead of stopping at the first.
 """
@@ -16,6 +17,9 @@ class OccbenchError(Exception):
     Args:
         problems: one line per problem; each names the file or frame and what is wrong.
     """
+
+    #: the CLI's exit status for this error (2: bad input or options, as click's usage errors)
+    exit_status: int = 2
 
     def __init__(self, problems: str | Iterable[str]) -> None:
         if isinstance(problems, str):
@@ -48,6 +52,12 @@ class ResultError(OccbenchError):
 
 class UsageError(OccbenchError):
     """Options that do not fit together (unknown split, unknown dataset, ...)."""
+
+
+class RunError(OccbenchError):
+    """A run that failed on its own, not from its input (training diverged): exit status 1."""
+
+    exit_status = 1
 
 
 def printable(text: object) -> str:

@@ -215,6 +215,19 @@ def test_bad_weights_is_a_one_line_error(tiny_root: Path, tmp_path: Path) -> Non
     assert proc.returncode == 2 and "unknown option" in proc.stderr
 
 
+def test_diverged_training_is_one_line_exit_1_and_writes_no_result(tiny_root: Path, tmp_path: Path) -> None:
+    """A loss that turns NaN stopped the run with a FloatingPointError traceback; now one line, exit status 1
+    (not bad input), and no predictions or results.json."""
+    out = tmp_path / "run"
+    proc = _run(["run-baseline", "monoscene", "--data-root", str(tiny_root), "--epochs", "1", "--out", str(out),
+                 *TINY_SET, "--set", "train.lr=1e30"], tmp_path)
+    assert proc.returncode == 1, proc.stderr[-2000:]
+    assert "Traceback" not in proc.stderr
+    (line,) = [x for x in proc.stderr.splitlines() if x.startswith("error:")]
+    assert "training diverged: non-finite loss at step " in line and "(epoch 1; " in line and "--set train.lr=" in line
+    assert not (out / "results.json").exists() and not list(out.glob("predictions/*"))
+
+
 def _position(ckpt: Path) -> int:
     try:
         return int(torch.load(ckpt, weights_only=True)["position"]["step"])

@@ -41,7 +41,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from occbench.errors import UsageError
+from occbench.errors import RunError, UsageError
 from occbench.io_utils import atomic_write_bytes
 from occbench_baselines.common.data import SSCDataset, collate, hash_seed, to_device
 
@@ -196,6 +196,29 @@ def resolve_device(device: str, dist_info: DistInfo) -> torch.device:
         return torch.device("cuda", dist_info.local_rank if dist_info.world > 1 else
                             (int(device.split(":")[1]) if ":" in device else 0))
     return torch.device("cpu")
+
+
+def holds_nonfinite(tensors: dict[str, Any]) -> bool:
+    """Whether any floating-point tensor among the values of ``tensors`` holds NaN or infinity."""
+    return any(isinstance(t, torch.Tensor) and t.is_floating_point() and not bool(torch.isfinite(t).all())
+               for t in tensors.values())
+
+
+def diverged_message(epoch: int, step: int, terms: dict[str, torch.Tensor] | None, out_dir: Path) -> str:
+    """The one line of a run whose loss (or the outputs it is computed from) became NaN or infinite: where,
+    each loss term when there are any, and what to change.
+
+    ``epoch`` and ``step`` count from 0 (steps done before this one); the line counts from 1, as the progress
+    bar. Rerunning into an ``out_dir`` that holds a checkpoint would resume from it and replay the same steps,
+    so the line points at the settings instead.
+    """
+    values = (", ".join(f"{k} {float(v):.4g}" for k, v in terms.items()) if terms is not None
+              else "the network's outputs hold NaN or infinity")
+    resume = (f" ({out_dir} would resume from its checkpoint and replay the same steps)"
+              if (out_dir / "checkpoints" / "last.ckpt").is_file() else "")
+    return (f"training diverged: non-finite loss at step {step + 1} (epoch {epoch + 1}; {values}); nothing "
+            f"was predicted or scored; try a lower learning rate (--set train.lr=...) or gradient clipping "
+            f"(--set train.grad_clip=1.0) into a new --out{resume}")
 
 
 def epoch_order(n: int, seed: int, epoch: int) -> list[int]:
@@ -439,75 +462,82 @@ def train(model: nn.Module, dataset: SSCDataset, config: TrainConfig, out_dir: P
     bar = progress(None, budget.steps, f"epoch {position['epoch'] + 1}/{budget.epochs}",
                    show_progress and dist_info.is_main and not done)
     bar.update(min(step, budget.steps))
-    for epoch in range(position["epoch"], budget.epochs):
-        if done:
-            break
-        dataset.set_epoch(epoch)
-        batches = rank_batches(epoch_order(len(dataset), seed, epoch), config.batch_size, dist_info)
-        start = position["batch"] if epoch == position["epoch"] else 0
-        model.train()
-        bar.set_description(f"epoch {epoch + 1}/{budget.epochs}", refresh=False)
-        mid_epoch = False
-        for b in range(start, len(batches)):
-            chunks = micro_batches(batches[b], config.micro_batch)
-            optimizer.zero_grad(set_to_none=True)
-            logged: dict[str, float] = {}
-            if bn_stats is not None:
-                bn_stats.begin_step()
-            for c, chunk in enumerate(chunks):
-                batch = to_device(collate([dataset[i] for i in chunk]), device)
-                # DDP all-reduces the gradients once per step, at the last micro-batch's backward
-                defer_sync = c + 1 < len(chunks) and isinstance(model, nn.parallel.DistributedDataParallel)
-                with model.no_sync() if defer_sync else contextlib.nullcontext():
-                    outputs = model(batch)
-                    terms = base.losses(outputs, batch, training=True)
-                    loss = terms["total"]
-                    if not torch.isfinite(loss):
-                        raise FloatingPointError(f"non-finite loss at epoch {epoch}, step {step}: "
-                                                 f"{ {k: float(v) for k, v in terms.items()} }")
-                    # one pass: the loss as it is (bit-exact with the official step); M passes: their mean
-                    (loss if len(chunks) == 1 else loss / len(chunks)).backward()
+    try:  # the bar is cleared also when training stops on an error, so its message starts a line
+        for epoch in range(position["epoch"], budget.epochs):
+            if done:
+                break
+            dataset.set_epoch(epoch)
+            batches = rank_batches(epoch_order(len(dataset), seed, epoch), config.batch_size, dist_info)
+            start = position["batch"] if epoch == position["epoch"] else 0
+            model.train()
+            bar.set_description(f"epoch {epoch + 1}/{budget.epochs}", refresh=False)
+            mid_epoch = False
+            for b in range(start, len(batches)):
+                chunks = micro_batches(batches[b], config.micro_batch)
+                optimizer.zero_grad(set_to_none=True)
+                logged: dict[str, float] = {}
                 if bn_stats is not None:
-                    bn_stats.after_pass()
-                for k, v in terms.items():
-                    logged[k] = logged.get(k, 0.0) + float(v.detach()) / len(chunks)
-            if bn_stats is not None:
-                bn_stats.end_step()
-            if config.grad_clip:
-                torch.nn.utils.clip_grad_norm_(base.parameters(), config.grad_clip)
-            optimizer.step()
-            step += 1
-            if per_step:
-                scheduler.step()
-            last_losses = mean_over_ranks(logged, device, dist_info)
-            bar.set_postfix(loss=f"{last_losses['total']:.3f}", refresh=False)
-            bar.update(1)
-            if on_step is not None:
-                on_step()
-            done = step >= budget.steps
-            mid_epoch = done and b + 1 < len(batches)
-            if dist_info.is_main and ((config.checkpoint_every and step % config.checkpoint_every == 0)
-                                      or (mid_epoch and per_step)):
-                # a fixed-step budget can end mid-epoch: keep that end too, so a rerun does not train again
-                save_checkpoint(ckpt_path, base, optimizer, scheduler,
-                                {"epoch": epoch, "batch": b + 1, "step": step}, meta)
+                    bn_stats.begin_step()
+                for c, chunk in enumerate(chunks):
+                    batch = to_device(collate([dataset[i] for i in chunk]), device)
+                    # DDP all-reduces the gradients once per step, at the last micro-batch's backward
+                    defer_sync = c + 1 < len(chunks) and isinstance(model, nn.parallel.DistributedDataParallel)
+                    with model.no_sync() if defer_sync else contextlib.nullcontext():
+                        outputs: dict[str, torch.Tensor] = {}
+                        try:
+                            outputs = model(batch)
+                            terms = base.losses(outputs, batch, training=True)
+                        except RuntimeError as exc:  # e.g. binary_cross_entropy refuses NaN probabilities
+                            if holds_nonfinite(outputs) or holds_nonfinite(dict(base.named_parameters())):
+                                raise RunError(diverged_message(epoch, step, None, out_dir)) from exc
+                            raise
+                        loss = terms["total"]
+                        if not torch.isfinite(loss):
+                            raise RunError(diverged_message(epoch, step, terms, out_dir))
+                        # one pass: the loss as it is (bit-exact with the official step); M passes: their mean
+                        (loss if len(chunks) == 1 else loss / len(chunks)).backward()
+                    if bn_stats is not None:
+                        bn_stats.after_pass()
+                    for k, v in terms.items():
+                        logged[k] = logged.get(k, 0.0) + float(v.detach()) / len(chunks)
+                if bn_stats is not None:
+                    bn_stats.end_step()
+                if config.grad_clip:
+                    torch.nn.utils.clip_grad_norm_(base.parameters(), config.grad_clip)
+                optimizer.step()
+                step += 1
+                if per_step:
+                    scheduler.step()
+                last_losses = mean_over_ranks(logged, device, dist_info)
+                bar.set_postfix(loss=f"{last_losses['total']:.3f}", refresh=False)
+                bar.update(1)
+                if on_step is not None:
+                    on_step()
+                done = step >= budget.steps
+                mid_epoch = done and b + 1 < len(batches)
+                if dist_info.is_main and ((config.checkpoint_every and step % config.checkpoint_every == 0)
+                                          or (mid_epoch and per_step)):
+                    # a fixed-step budget can end mid-epoch: keep that end too, so a rerun does not train again
+                    save_checkpoint(ckpt_path, base, optimizer, scheduler,
+                                    {"epoch": epoch, "batch": b + 1, "step": step}, meta)
+                if mid_epoch:
+                    break
             if mid_epoch:
                 break
-        if mid_epoch:
-            break
-        if not per_step:
-            scheduler.step()
-        if dist_info.is_main:
-            save_checkpoint(ckpt_path, base, optimizer, scheduler, {"epoch": epoch + 1, "batch": 0, "step": step},
-                            meta)
-        if validator is not None and config.validate_every and (epoch + 1) % config.validate_every == 0:
-            miou = validator(model)
-            history.append({"epoch": epoch + 1, "miou": miou})
-            if dist_info.is_main and miou > best:
-                best = miou
-                save_checkpoint(ckpt_path.with_name("best.ckpt"), base, None, None,
-                                {"epoch": epoch + 1, "batch": 0, "step": step}, {**meta, "val_miou": miou})
-    bar.close()
+            if not per_step:
+                scheduler.step()
+            if dist_info.is_main:
+                save_checkpoint(ckpt_path, base, optimizer, scheduler, {"epoch": epoch + 1, "batch": 0, "step": step},
+                                meta)
+            if validator is not None and config.validate_every and (epoch + 1) % config.validate_every == 0:
+                miou = validator(model)
+                history.append({"epoch": epoch + 1, "miou": miou})
+                if dist_info.is_main and miou > best:
+                    best = miou
+                    save_checkpoint(ckpt_path.with_name("best.ckpt"), base, None, None,
+                                    {"epoch": epoch + 1, "batch": 0, "step": step}, {**meta, "val_miou": miou})
+    finally:
+        bar.close()
     if dist_info.world > 1:
         import torch.distributed as dist
 

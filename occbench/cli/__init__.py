@@ -36,14 +36,15 @@ def report_error(exc: OccbenchError) -> None:
 
 
 class OccbenchGroup(click.Group):
-    """A click group that turns :class:`OccbenchError` into one-line messages and exit status 2."""
+    """A click group that turns :class:`OccbenchError` into one-line messages and its exit status (2 for bad
+    input)."""
 
     def invoke(self, ctx: click.Context) -> Any:
         try:
             return super().invoke(ctx)
         except OccbenchError as exc:
             report_error(exc)
-            ctx.exit(2)
+            ctx.exit(exc.exit_status)
 
 
 @click.group(cls=OccbenchGroup, context_settings={"help_option_names": ["-h", "--help"]})
@@ -67,4 +68,4 @@ def main(argv: list[str] | None = None) -> None:
         cli.main(args=argv, prog_name="occbench")
     except OccbenchError as exc:  # errors raised while parsing (callbacks) end up here
         report_error(exc)
-        sys.exit(2)
+        sys.exit(exc.exit_status)
