@@ -137,6 +137,21 @@ def test_errors_are_clear(raw_root: Path, tmp_path: Path) -> None:
         NYUv2Reader(raw_root).load_target("../NYUtest/NYU0002_0000")
 
 
+def test_an_id_in_two_split_folders_is_refused(raw_root: Path, tmp_path: Path) -> None:
+    """A frame id is looked up in NYUtrain first: a test id that is also a train file was scored against the
+    train file. Listing either split now names the clash."""
+    write_nyu_raw_frame(tmp_path, "NYUtest", "NYU0005_0000", random_raw_labels(1))
+    write_nyu_raw_frame(tmp_path, "NYUtest", "NYU0006_0000", random_raw_labels(2))
+    write_nyu_raw_frame(tmp_path, "NYUtrain", "NYU0005_0000", random_raw_labels(3))
+    reader = NYUv2Reader(tmp_path)
+    for split, folder in ((TEST, "NYUtrain"), (TRAIN, "NYUtest")):
+        with pytest.raises(DataError) as err:
+            reader.frame_ids(split)
+        (line,) = err.value.problems
+        assert f"1 frames of split {split.name!r}" in line and f"also in {folder} (first: NYU0005_0000)" in line
+    assert NYUv2Reader(raw_root).frame_ids(TEST) == ["NYU0002_0000", "NYU0004_0000", "NYU0007_0000"]
+
+
 def test_malformed_files_are_named(tmp_path: Path) -> None:
     root = tmp_path / "bad"
     write_nyu_raw_frame(root, "NYUtest", "NYU0001_0000", random_raw_labels(1), color=False)
