@@ -1,13 +1,19 @@
 """Training-step time of the default ISO run on a busy machine: idle and with competing CPU-bound processes.
 
     nice python benchmarks/bench_contention.py [--steps 6] [--warmup 2] [--competitors 0,1,3] [--policies new,ranks,old]
+                                               [--competitor-sessions same|own]
 
 Each configuration is a fresh Python process (the OpenMP wait policy is read once, when torch loads) that
 builds an ISO cpu preset on the default ``synth-occscannet`` data (derived-tensor cache warmed first, so no
 step computes projections) and runs ``warmup + steps`` optimisation steps through the real trainer
 (``occbench_baselines.common.trainer.train``); the step time is the median of the timed steps' wall-clock
 durations. Competitors are ``python -c "while True: pass"`` processes started a second before the measured
-process and killed after it. Policies:
+process and killed after it, by default in this script's session (``--competitor-sessions same``); ``own``
+starts each in a session of its own (``setsid``), as a job from another terminal, another ssh login or
+another CI runner is. That matters because Linux with ``sched_autogroup_enabled = 1`` (the header prints
+it) shares the CPU first between sessions and only then between the threads of one session: against
+competitors in their own sessions a run gets ``cores / (sessions busy)`` whatever its number of threads or
+processes, while inside one session each runnable thread gets an equal share. Policies:
 
 * ``new``: what ``occbench run-baseline iso`` does by default (``cpu`` preset, batch 2, one process): intra-op
   threads from the cores not busy with other processes, re-evaluated every 5 s (:mod:`occbench.threads`);
@@ -157,8 +163,10 @@ def _env_for(policy: str) -> dict[str, str]:
 
 
 def measure(policy: str, competitors: int, args: argparse.Namespace) -> dict:
-    """One configuration in a fresh process, with ``competitors`` spinners running."""
-    spinners = [subprocess.Popen([sys.executable, "-c", SPINNER]) for _ in range(competitors)]
+    """One configuration in a fresh process, with ``competitors`` spinners running (each in a session of its
+    own when ``args.competitor_sessions`` is ``own``)."""
+    own = args.competitor_sessions == "own"
+    spinners = [subprocess.Popen([sys.executable, "-c", SPINNER], start_new_session=own) for _ in range(competitors)]
     try:
         time.sleep(1.0 if competitors else 0.0)
         proc = subprocess.run([sys.executable, __file__, "--child", policy, "--steps", str(args.steps),
@@ -197,6 +205,14 @@ def warm_cache(n_frames: int) -> None:
         dataset[i]
 
 
+def autogroup_setting() -> str:
+    """The kernel's ``sched_autogroup_enabled`` (1: the CPU is shared between sessions first), or "unknown"."""
+    try:
+        return Path("/proc/sys/kernel/sched_autogroup_enabled").read_text().strip()
+    except OSError:
+        return "unknown"
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--steps", type=int, default=6, help="timed steps per configuration")
@@ -204,6 +220,8 @@ def main() -> None:
     parser.add_argument("--frames", type=int, default=16, help="training frames cycled through")
     parser.add_argument("--competitors", default="0,1,3", help="comma list of competing process counts")
     parser.add_argument("--policies", default="new,ranks,old", help=f"comma list of: {', '.join(POLICIES)}")
+    parser.add_argument("--competitor-sessions", choices=("same", "own"), default="same",
+                        help="competitors in this script's session, or each in a session of its own (setsid)")
     parser.add_argument("--child", default=None, help=argparse.SUPPRESS)
     args = parser.parse_args()
     if args.child:
@@ -217,8 +235,9 @@ def main() -> None:
     warm_cache(args.frames)
     load = os.getloadavg()
     print(f"cores usable: {len(os.sched_getaffinity(0))}; load average before: {load[0]:.2f} {load[1]:.2f} "
-          f"{load[2]:.2f}; {args.steps} timed steps after {args.warmup} warm-up steps, median per configuration",
-          flush=True)
+          f"{load[2]:.2f}; {args.steps} timed steps after {args.warmup} warm-up steps, median per configuration; "
+          f"competitors in {'their own sessions' if args.competitor_sessions == 'own' else 'this session'} "
+          f"(sched_autogroup_enabled: {autogroup_setting()})", flush=True)
     results: dict[tuple[str, int], dict] = {}
     for policy in policies:
         for k in counts:
