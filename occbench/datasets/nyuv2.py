@@ -148,7 +148,13 @@ class NYUv2Reader(DatasetReader):
 
     # ------------------------------------------------------------------------------------------ listing
     def frame_ids(self, split: SplitSpec) -> list[str]:
-        """Sorted stems of ``base/<dir>/*.pkl`` and ``<dir>/*.bin`` (their union)."""
+        """Sorted stems of ``base/<dir>/*.pkl`` and ``<dir>/*.bin`` (their union).
+
+        Raises:
+            DataError: also when a listed stem is a frame of another split folder too: a frame is looked up by
+            its id alone (the first split folder that holds it), so it could be scored against the other
+            split's file (the official data has no id in two splits).
+        """
         spec = split.frames
         if spec.get("kind") != "directory" or not isinstance(spec.get("dir"), str):
             raise UsageError(f"split {split.name!r}: NYUv2 reads only {{'kind': 'directory', 'dir': ...}} specs")
@@ -166,7 +172,23 @@ class NYUv2Reader(DatasetReader):
         bad = [p for p in files if not _utf8(p.name)]
         if bad:
             raise DataError([f"{printable(p)}: file name is not valid UTF-8 (cannot be a frame id)" for p in bad])
-        return sorted({p.stem for p in files})
+        stems = {p.stem for p in files}
+        for other in self._split_dirs:
+            if other == sub:
+                continue
+            shared = sorted(stems & self._stems_in(other))
+            if shared:
+                raise DataError(f"{self.root}: {len(shared)} frames of split {split.name!r} ({sub}) are also in "
+                                f"{other} (first: {', '.join(shared[:3])}); a frame id must name one file")
+        return sorted(stems)
+
+    def _stems_in(self, sub: str) -> set[str]:
+        """The frame ids that split folder ``sub`` holds in either layout (empty when it is absent)."""
+        stems: set[str] = set()
+        for folder, pattern in ((self.root / "base" / sub, "*.pkl"), (self.raw_root / sub, "*.bin")):
+            if folder.is_dir():
+                stems.update(p.stem for p in folder.glob(pattern))
+        return stems
 
     def _find(self, frame_id: str, suffix: str, *, base: bool, strict: bool = False) -> Path | None:
         """The first ``<split>/<frame_id><suffix>`` that is a file; ``strict``: DataError on a directory, FIFO,
