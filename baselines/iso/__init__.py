@@ -21,7 +21,7 @@ network):
   NYUv2 30 epochs x0.1 at 20, Occ-ScanNet 60 / 40 (the released configs). ``--weights iso_nyu.ckpt`` loads
   the released checkpoint (all 2,333 entries, strictly) instead of training.
 
-Ablation switches (``--set key=value``; Tables 3-5 of the paper): ``variant`` baseline / bev-depth /
+Ablation switches (``--set key=value``; Tables 3-4 of the paper): ``variant`` baseline / bev-depth /
 voxel-depth, ``depth_source`` official / gt / zoedepth / depth-anything / simulated, ``depth_learned`` true /
 false, ``depthnet_batching`` per_sample / batched, ``multi_scale`` true / false, ``fusion`` official / paper,
 ``depth_model_dir`` PATH. Every ``model.*``, ``data.*`` and ``train.*`` field is reachable too
@@ -48,7 +48,7 @@ ABLATION_OPTIONS: dict[str, ExtraOption] = {
                                  "keep it frozen without gradients (false, the release)", None, ("true", "false")),
     "depthnet_batching": ExtraOption("DepthNet once per frame (per_sample: the release, per-frame BatchNorm "
                                      "statistics) or once per batch (batched)", None, ("per_sample", "batched")),
-    "multi_scale": ExtraOption("Table 4/5 'multi-scale': per-scale depth weighting", None, ("true", "false")),
+    "multi_scale": ExtraOption("Table 4 'multi-scale': per-scale depth weighting", None, ("true", "false")),
     "fusion": ExtraOption("D-FLoSP fusion: official (released code, default) or paper (the paper's text)",
                           None, ("official", "paper")),
     "depth_model_dir": ExtraOption("official: the Depth-Anything V1 metric-indoor file (or its directory), needed to "
