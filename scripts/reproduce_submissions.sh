@@ -3,7 +3,7 @@
 # LEADERBOARD.md and the reproduced tables of README.md. One command, from the repository root:
 #
 #     scripts/reproduce_submissions.sh            # all entries: prior; MonoScene and ISO at 10 %, 50 %, 100 %
-#                                                 # of the training frames, and at 100 % with a second seed
+#                                                 # of the training rooms, and at 100 % with a second seed
 #     scripts/reproduce_submissions.sh prior      # only the entries whose slug contains "prior"
 #
 # Each entry runs `occbench run-baseline NAME --train-fraction F --seed S --threads $THREADS --out RUNS/<slug>` (the
