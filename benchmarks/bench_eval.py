@@ -1,6 +1,6 @@
 """Full-split evaluation speed and memory: an Occ-ScanNet-val-sized submission on mock ground truth.
 
-Run: ``nice /work/venv/bin/python benchmarks/bench_eval.py [--frames 19764] [--workers 2] [--dir /tmp/x]``
+Run: ``nice python benchmarks/bench_eval.py [--frames 19764] [--workers 2] [--dir /tmp/x]``
 
 Writes (into a temporary folder, removed afterwards unless ``--keep``):
 

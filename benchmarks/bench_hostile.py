@@ -1,6 +1,6 @@
 """Hostile submissions against ``occbench eval``: exit code, time and peak memory next to a clean run.
 
-Run: ``nice /work/venv/bin/python benchmarks/bench_hostile.py [--dataset synth-occscannet] [--keep DIR]``
+Run: ``nice python benchmarks/bench_hostile.py [--dataset synth-occscannet] [--keep DIR]``
 
 The clean submission holds one prediction per frame of the split (the ground truth with 20 % of the
 voxels flipped, as ``.npy`` in scene folders) of the embedded synthetic benchmark (``synth-occscannet``:

@@ -1,6 +1,6 @@
 """Single-core speed of the confusion-matrix kernel against numpy and the official per-class loop.
 
-Run: ``nice /work/venv/bin/python benchmarks/bench_metric.py [--frames 200]``
+Run: ``nice python benchmarks/bench_metric.py [--frames 200]``
 
 All three are measured in ONE run on the SAME uint8 arrays (structured mock frames of both grids,
 60x36x60 and 60x60x36, ~10 % unknown), pinned to one core (``os.sched_setaffinity``, NUMBA_NUM_THREADS=1):

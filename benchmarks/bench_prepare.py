@@ -1,7 +1,7 @@
 """Benchmark: NYUv2 preparation (``occbench data prepare nyuv2``) vs a faithful per-block loop, and the
 ground-truth cache on an Occ-ScanNet-sized split.
 
-Run: ``nice /work/venv/bin/python benchmarks/bench_prepare.py [--nyu-frames 654] [--cache-frames 19764]``
+Run: ``nice python benchmarks/bench_prepare.py [--nyu-frames 654] [--cache-frames 19764]``
 
 1. Downsampling: ``downsample_labels`` (numba) and its numpy path vs ``downsample_labels_reference``, a
    per-block Python loop that follows MonoScene's ``_downsample_label`` step by step, on the real NYU

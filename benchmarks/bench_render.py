@@ -1,6 +1,6 @@
 """Speed of the isometric voxel splatter (occbench.render) against matplotlib's 3D ``voxels``.
 
-Run: ``nice /work/venv/bin/python benchmarks/bench_render.py``. Prints seconds per render of a full
+Run: ``nice python benchmarks/bench_render.py``. Prints seconds per render of a full
 60x60x36 grid (a furnished room, and a worst case with 30 % random occupancy, which defeats the hidden-voxel
 culling) and, on a grid small enough for matplotlib to finish, the ratio of the two in this same run.
 """

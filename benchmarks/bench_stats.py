@@ -1,6 +1,6 @@
 """Speed of occbench.stats and occbench.breakdowns on Occ-ScanNet-sized inputs (prints measured figures).
 
-Run: ``nice /work/venv/bin/python benchmarks/bench_stats.py [--frames 20000] [--scenes 681] [--resamples 10000]``
+Run: ``nice python benchmarks/bench_stats.py [--frames 20000] [--scenes 681] [--resamples 10000]``
 
 * scene bootstrap CI of mIoU/IoU/P/R/per-class IoU: ``bootstrap_ci`` vs a per-resample reference loop
   (``scores_from_confusion`` on ``counts @ scene_cms``), the ratio measured in this run;

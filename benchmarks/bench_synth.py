@@ -4,7 +4,7 @@ Measures, for the same frames in one run: the ray cast alone (RGB + depth + clas
 (0.02 m fill + x4/x16 block rule), the file encoders (JPEG, 16-bit PNG, pickle / SSCNet .bin) and the
 whole ``generate_dataset`` per frame, for both formats.
 
-    nice /work/venv/bin/python benchmarks/bench_synth.py [--frames 40]
+    nice python benchmarks/bench_synth.py [--frames 40]
 """
 
 from __future__ import annotations

@@ -1,7 +1,7 @@
 """Builds the historic schema-v1 result files of this folder (and valid results for the leaderboard tests).
 
 Every score field is derived from a confusion matrix with :func:`occbench.results.scores_dict`; nothing is
-typed by hand. Run ``/work/venv/bin/python tests/data/historic/make_historic.py`` to rewrite the files; the
+typed by hand. Run ``python tests/data/historic/make_historic.py`` to rewrite the files; the
 historic files are kept as written (they pin the v1 format), so only re-run it to add a new one.
 """
 
