@@ -297,7 +297,9 @@ def register(cli: click.Group, data: click.Group) -> None:
     @click.option("--dataset", default=None,
                   help="Dataset name (default: guessed from the frame ids; submission.json's must match).")
     @click.option("--split", default=None, help="Also check the frames against this split's list.")
-    @click.option("--data-root", default=None, help="Ground-truth root (needed with --split).")
+    @click.option("--data-root", default=None,
+                  help="Ground-truth root for --split (default: the dataset's root variable, or the synthetic "
+                       "default).")
     @click.option("--protocol", "protocol", default=None, help="Protocol name, 'all' or a comma list.")
     @click.option("--workers", default=1, show_default=True, type=click.IntRange(1, 64))
     def validate_command(pred: Path, dataset: str | None, split: str | None, data_root: str | None,
