@@ -218,6 +218,18 @@ def _default_root(dataset: str) -> Path | None:
     return Path(default_root(dataset)) if default_root is not None else None
 
 
+def _listed_in_splits(reader: Any, protocol: Any, frame_id: str) -> bool | None:
+    """Whether ``frame_id`` is in one of ``protocol``'s split lists at the reader's root; None when a list
+    cannot be read (the frame is then looked up as before, and its own error names what is missing)."""
+    for spec in protocol.splits.values():
+        try:
+            if frame_id in reader.frame_ids(spec):
+                return True
+        except DataError:
+            return None
+    return False
+
+
 def render_frame_png(*, dataset: str | None = None, frame_id: str, pred_dir: Any = None,
                      data_root: str | Path | None = None, protocol_name: str | None = None,
                      show_ceiling: bool = False) -> bytes:
@@ -255,6 +267,9 @@ def render_frame_png(*, dataset: str | None = None, frame_id: str, pred_dir: Any
     if root is None:
         raise UsageError(f"no ground-truth root for {dataset!r}: pass --data-root or set {info.root_env}")
     reader = open_dataset(dataset, root)
+    if _listed_in_splits(reader, protocol, frame_id) is False:  # a typo is not a "missing file" of a listed frame
+        raise DataError(f"{root}: frame {frame_id!r} is in none of the split lists of protocol {protocol.name} "
+                        f"({', '.join(protocol.splits)})")
     try:
         frame = reader.load_frame(frame_id, with_image=True)
     except KeyError:

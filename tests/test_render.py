@@ -127,6 +127,9 @@ def test_cli_render_end_to_end_on_a_tiny_synthetic_dataset(tmp_path) -> None:  #
                                    "--data-root", str(root)])
     assert res.exit_code == 2 and "Traceback" not in res.output
     assert not (tmp_path / "x.png").exists()
+    # it says the frame is not listed (it used to say "listed but its pickle is missing")
+    assert res.stderr.strip() == (f"error: {root}: frame 'scene9999_00/00000' is in none of the split lists of "
+                                  "protocol synth-occscannet (train, val)")
     # a frame the scan refused says why (it used to say only "no prediction for frame ...")
     outside = tmp_path / "outside.npy"
     np.save(outside, gt)
