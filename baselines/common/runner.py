@@ -157,6 +157,20 @@ def find_empty_frames(reader: Any, frame_ids: list[str], cache_dir: Path | None)
     return [f for f in frame_ids if frame_is_empty(np.asarray(reader.load_target(f)))]
 
 
+def training_data_digest(reader: Any, all_train: list[str], chosen: list[str], cache_dir: Path | None) -> str:
+    """``sha256:<hex>`` over the stored targets of the ``chosen`` training frames, in order: the identity of the
+    data a checkpoint was trained on (same frame ids at another root, or regenerated in place, differ here).
+
+    The per-frame digests come from the ground-truth cache entry of ``all_train`` (built by
+    :func:`find_empty_frames` just before), so this reads no target again.
+    """
+    from occbench.datasets.cache import target_digests
+    from occbench.results import gt_digest
+
+    by_frame = dict(zip(all_train, target_digests(reader, all_train, cache_dir=cache_dir), strict=True))
+    return gt_digest([by_frame[f] for f in chosen])
+
+
 #: how ``--train-fraction`` draws its subset (``RunOptions.fraction_unit``; :func:`select_fraction`)
 FRACTION_UNITS: tuple[str, ...] = ("scene", "frame")
 
@@ -339,7 +353,8 @@ def run_torch_baseline(spec: TorchBaseline, options: RunOptions, *, show_progres
         if not chosen:
             raise DataError(f"{root}: no non-empty training frame in split {train_split.name!r}")
         train_ds = SSCDataset(reader, chosen, preset.data, train=True, cache_dir=cache_dir, seed=options.seed)
-        meta = {"config_hash": T.config_hash({**settings, "frames": chosen}), "settings": _jsonable(settings)}
+        meta = {"config_hash": T.config_hash({**settings, "frames": chosen}), "settings": _jsonable(settings),
+                "data_digest": training_data_digest(reader, all_train, chosen, cache_dir)}
         validator = None
         if preset.train.validate_every:
             val_ds = SSCDataset(reader, reader.frame_ids(eval_split), replace(preset.data, with_cp=False),

@@ -391,7 +391,8 @@ def train(model: nn.Module, dataset: SSCDataset, config: TrainConfig, out_dir: P
     """Train ``model`` on ``dataset`` (see the module docstring); resumes from ``out_dir/checkpoints/last.ckpt``.
 
     ``meta`` (the run settings) is stored in every checkpoint; a checkpoint whose ``meta["config_hash"]``
-    differs from this run's is refused rather than silently resumed. ``validator(model) -> mIoU`` (same value
+    differs from this run's, or whose ``meta["data_digest"]`` (the training ground truth, where both record
+    one) does, is refused rather than silently resumed. ``validator(model) -> mIoU`` (same value
     on every rank) runs every ``validate_every`` epochs. ``on_step()`` is called after every optimisation
     step (the runner's thread governor re-evaluates the thread count there). The length of the run is
     :func:`plan_budget`; a run whose checkpoint already holds the whole budget trains no further.
@@ -410,6 +411,10 @@ def train(model: nn.Module, dataset: SSCDataset, config: TrainConfig, out_dir: P
         if blob.get("meta", {}).get("config_hash") != meta.get("config_hash"):
             raise UsageError(f"{ckpt_path}: a checkpoint of different settings is in the way; "
                              f"use another --out or delete it")
+        trained_on, data_now = blob.get("meta", {}).get("data_digest"), meta.get("data_digest")
+        if trained_on is not None and data_now is not None and trained_on != data_now:
+            raise UsageError(f"{ckpt_path}: a checkpoint trained on other data (the ground truth of its training "
+                             f"frames differs) is in the way; use another --out or delete it")
         base.load_state_dict(blob["state_dict"], strict=True)
         if "optimizer" in blob:
             optimizer.load_state_dict(blob["optimizer"])

@@ -420,5 +420,5 @@ def clear_cache(cache_dir: str | Path | None = None) -> int:
     return removed
 
 
-__all__ = ["cache_key", "clear_cache", "default_cache_root", "empty_frames", "iter_targets",
+__all__ = ["cache_key", "clear_cache", "default_cache_root", "empty_frames", "iter_targets", "target_digests",
            "iter_targets_with_digests", "target_digest", "verify_cache_sources"]
