@@ -35,8 +35,18 @@ def report_error(exc: OccbenchError) -> None:
         click.echo(f"error: {printable(line)}", err=True)
 
 
+class Terminated(KeyboardInterrupt):
+    """SIGTERM, raised as an exception (:func:`main`) so that a killed command removes its temporary files
+    (the ``finally`` and ``except BaseException`` clean-ups run) instead of dying where it stands."""
+
+
+#: exit status of a command stopped by Ctrl-C (SIGINT) or SIGTERM: 128 + the signal number, as a shell reports
+EXIT_INTERRUPTED, EXIT_TERMINATED = 130, 143
+
+
 class OccbenchGroup(click.Group):
-    """A click group that turns :class:`OccbenchError` into one-line messages and exit status 2."""
+    """A click group that turns :class:`OccbenchError` into one-line messages and exit status 2, and Ctrl-C
+    (or SIGTERM) into the one line ``interrupted`` and exit status 130 (143), with no traceback."""
 
     def invoke(self, ctx: click.Context) -> Any:
         try:
@@ -44,6 +54,14 @@ class OccbenchGroup(click.Group):
         except OccbenchError as exc:
             report_error(exc)
             ctx.exit(2)
+        except KeyboardInterrupt as exc:
+            terminated = isinstance(exc, Terminated)
+            click.echo(f"\ninterrupted{' (SIGTERM)' if terminated else ''}", err=True)
+            ctx.exit(EXIT_TERMINATED if terminated else EXIT_INTERRUPTED)
+
+
+def _raise_terminated(signum: int, frame: object) -> None:
+    raise Terminated()
 
 
 @click.group(cls=OccbenchGroup, context_settings={"help_option_names": ["-h", "--help"]})
@@ -62,7 +80,11 @@ for _name in COMMAND_MODULES:
 
 
 def main(argv: list[str] | None = None) -> None:
-    """Console-script entry point."""
+    """Console-script entry point (SIGTERM becomes :class:`Terminated`, handled as Ctrl-C is)."""
+    import signal
+
+    if signal.getsignal(signal.SIGTERM) == signal.SIG_DFL:
+        signal.signal(signal.SIGTERM, _raise_terminated)
     try:
         cli.main(args=argv, prog_name="occbench")
     except OccbenchError as exc:  # errors raised while parsing (callbacks) end up here
