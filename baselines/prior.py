@@ -56,11 +56,21 @@ class PriorBaseline:
     requires_torch: bool = False
 
     def run(self, options: RunOptions) -> dict[str, Any]:
-        """Count, predict, score; writes ``<out>/predictions`` and ``<out>/results.json``."""
+        """Count, predict, score; writes ``<out>/predictions`` (replaced whole once complete) and
+        ``<out>/results.json``, holding the run folder's lock (as the torch baselines)."""
+        from occbench_baselines.common.runner import run_folder_lock
+
+        with run_folder_lock(options.output_dir(self.name)):
+            return self._run(options)
+
+    def _run(self, options: RunOptions) -> dict[str, Any]:
+        import shutil
+
         from occbench.evaluate import add_confidence_intervals, evaluate
         from occbench.results import write_result
         from occbench.submission import SubmissionWriter
-        from occbench_baselines.common.runner import find_empty_frames, open_data, select_fraction
+        from occbench_baselines.common.runner import (PARTIAL_PREDICTIONS, find_empty_frames, open_data,
+                                                      publish_predictions, select_fraction)
 
         t0 = time.perf_counter()
         options.validate()
@@ -81,12 +91,15 @@ class PriorBaseline:
                           unknown_as_empty=protocol.unknown_policy == "as_empty")
         pred = np.transpose(mode, protocol.gt_axes_transform) if protocol.gt_axes_transform else mode
         eval_split = protocol.resolve_split(protocol.evaluation_split)
-        pred_dir = out_dir / "predictions"
+        partial_dir = out_dir / PARTIAL_PREDICTIONS
+        if partial_dir.exists():  # what an interrupted run left
+            shutil.rmtree(partial_dir)
         manifest = {"dataset": options.dataset, "split": eval_split.name, "method": self.name,
                     "protocol": protocol.name}
-        with SubmissionWriter(pred_dir, manifest, grid_shape=tuple(protocol.grid_shape)) as writer:  # type: ignore[arg-type]
+        with SubmissionWriter(partial_dir, manifest, grid_shape=tuple(protocol.grid_shape)) as writer:  # type: ignore[arg-type]
             for fid in reader.frame_ids(eval_split):
                 writer.add(fid, np.ascontiguousarray(pred))
+        pred_dir = publish_predictions(out_dir)
         result = evaluate(pred_dir, split=eval_split.name, dataset=options.dataset, data_root=root,
                           protocols=protocol.name, partial=True)[0]
         if len(set(result["per_frame"]["scene_ids"])) >= 2:  # scene-level intervals, as `occbench eval --ci`

@@ -56,3 +56,50 @@ def test_finished_run_on_other_data_with_the_same_frame_ids_is_refused(two_roots
     res = _run(["--data-root", moved, "--out", out, *TINY])
     assert res.exit_code == 0, res.output
     assert json.loads((out / "results.json").read_text())["extra"]["training"]["resumed_from_step"] == 1
+
+
+def test_rerun_replaces_predictions_whole_and_an_interrupted_one_leaves_the_old_run(two_roots, tmp_path,
+                                                                                     monkeypatch):
+    """Old code wrote a rerun's frames over the old predictions/ under the old (finished-looking) manifest:
+    a rerun stopped mid-prediction left old and new frames mixed beside the old results.json, and frames the
+    new run does not predict stayed there for good."""
+    from occbench.submission import SubmissionWriter
+
+    first, _ = two_roots
+    out = tmp_path / "run"
+    assert _run(["--data-root", first, "--out", out, *TINY]).exit_code == 0
+    stale = out / "predictions" / "scene0099_00" / "00000.npy"
+    stale.parent.mkdir()
+    shutil.copy(out / "predictions" / "scene0000_00" / "00000.npy", stale)
+    frame = out / "predictions" / "scene0000_00" / "00000.npy"
+    inode, results = frame.stat().st_ino, (out / "results.json").read_bytes()
+
+    real_add = SubmissionWriter.add
+
+    def add_then_stop(self: SubmissionWriter, frame_id: str, pred: object) -> Path:
+        path = real_add(self, frame_id, pred)
+        raise KeyboardInterrupt  # Ctrl-C after the first new frame
+
+    monkeypatch.setattr(SubmissionWriter, "add", add_then_stop)
+    assert _run(["--data-root", first, "--out", out, *TINY]).exit_code == 130
+    assert frame.stat().st_ino == inode and (out / "results.json").read_bytes() == results  # the old run, whole
+    monkeypatch.setattr(SubmissionWriter, "add", real_add)
+    assert _run(["--data-root", first, "--out", out, *TINY]).exit_code == 0
+    assert not stale.exists() and not (out / ".predictions.partial").exists()
+    assert sorted(p.name for p in (out / "predictions").iterdir()) == ["scene0000_00", "scene0001_00",
+                                                                       "submission.json"]
+
+
+def test_second_run_into_a_folder_in_use_is_refused(two_roots, tmp_path):
+    """Old code let two runs write one --out at once (both trained, checkpointed and predicted into it)."""
+    import fcntl
+
+    first, _ = two_roots
+    out = tmp_path / "run"
+    out.mkdir()
+    with open(out / ".run-baseline.lock", "a+b") as held:  # what a running run-baseline holds
+        fcntl.flock(held.fileno(), fcntl.LOCK_EX)
+        res = _run(["--data-root", first, "--out", out, *TINY])
+    assert res.exit_code == 2 and "another run-baseline is writing this folder" in res.output
+    assert not (out / "checkpoints").exists()
+    assert _run(["--data-root", first, "--out", out, *TINY]).exit_code == 0  # free again: it runs

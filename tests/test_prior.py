@@ -65,3 +65,23 @@ def test_unknown_baseline_is_a_usage_error(name: str) -> None:
     proc = subprocess.run([sys.executable, "-m", "occbench", "run-baseline", name], capture_output=True, text=True,
                           timeout=120)
     assert proc.returncode == 2 and "unknown baseline" in proc.stderr
+
+
+def test_prior_rerun_replaces_old_predictions_whole(tmp_path: Path) -> None:
+    """Old code wrote a rerun's frames over the old predictions/: frames it does not predict stayed there."""
+    from click.testing import CliRunner
+
+    from occbench.cli import cli
+    from occbench.synth import SynthConfig, generate_dataset
+
+    root = tmp_path / "tiny"
+    generate_dataset(SynthConfig("occscannet", scenes=2, views_per_scene=2, seed=0), root)
+    out = tmp_path / "prior"
+    args = ["run-baseline", "prior", "--data-root", str(root), "--out", str(out)]
+    assert CliRunner().invoke(cli, args).exit_code == 0
+    stale = out / "predictions" / "scene0099_00" / "00000.npy"
+    stale.parent.mkdir()
+    stale.write_bytes(b"from an earlier run")
+    assert CliRunner().invoke(cli, args).exit_code == 0
+    assert not stale.exists() and not (out / ".predictions.partial").exists()
+    assert (out / "results.json").is_file()

@@ -21,11 +21,14 @@ of the preset's model / data / train config (parsed after the field's current ty
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
+import fcntl
 import math
 import os
+import shutil
 import time
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Iterator, Mapping
 from dataclasses import dataclass, fields, replace
 from pathlib import Path
 from typing import Any
@@ -35,6 +38,7 @@ import numpy as np
 from occbench.baseline_api import ExtraOption, RunOptions, check_overrides
 from occbench.datasets import dataset_info, open_dataset, resolve_root
 from occbench.errors import DataError, UsageError
+from occbench.io_utils import replace_dir
 from occbench.protocol import Protocol, load_protocol
 from occbench.threads import CpuSampler, ThreadGovernor
 from occbench_baselines.common.ranks import default_ranks, rank_thread_sampler, under_launcher
@@ -265,8 +269,58 @@ class TorchBaseline:
         return run_torch_baseline(self, options)
 
 
+#: the lock file of a run folder (:func:`run_folder_lock`)
+RUN_LOCK_FILE = ".run-baseline.lock"
+
+#: where predictions are written before they replace ``<out>/predictions`` (:func:`run_torch_baseline`)
+PARTIAL_PREDICTIONS = ".predictions.partial"
+
+
+@contextlib.contextmanager
+def run_folder_lock(out_dir: Path) -> Iterator[None]:
+    """Hold an exclusive ``flock`` on ``<out_dir>/.run-baseline.lock`` for the run (released when the process
+    ends, also when it is killed), so two runs never write one folder at once.
+
+    Raises:
+        UsageError: another process holds it.
+    """
+    out_dir.mkdir(parents=True, exist_ok=True)
+    with open(out_dir / RUN_LOCK_FILE, "a+b") as lock:
+        try:
+            fcntl.flock(lock.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            raise UsageError(f"{out_dir}: another run-baseline is writing this folder now; wait for it to end "
+                             "or give another --out") from None
+        try:
+            yield
+        finally:
+            fcntl.flock(lock.fileno(), fcntl.LOCK_UN)
+
+
+def publish_predictions(out_dir: Path) -> Path:
+    """Put the finished ``<out_dir>/.predictions.partial`` in place of ``<out_dir>/predictions`` (swapped in one
+    step, :func:`occbench.io_utils.replace_dir`; the previous predictions are deleted) and remove the
+    ``results.json`` that scored the previous ones; returns the predictions folder."""
+    pred_dir = out_dir / "predictions"
+    (out_dir / "results.json").unlink(missing_ok=True)
+    if replace_dir(out_dir / PARTIAL_PREDICTIONS, pred_dir):
+        shutil.rmtree(out_dir / PARTIAL_PREDICTIONS)
+    return pred_dir
+
+
 def run_torch_baseline(spec: TorchBaseline, options: RunOptions, *, show_progress: bool = True) -> dict[str, Any]:
-    """Run a torch baseline end to end (module docstring) and return its result dict."""
+    """Run a torch baseline end to end (module docstring) and return its result dict.
+
+    The run folder is locked for the run (:func:`run_folder_lock`; inside ranks the process that started
+    them holds it; ``torchrun`` ranks take no lock).
+    """
+    if under_launcher():
+        return _run_torch_baseline(spec, options, show_progress=show_progress)
+    with run_folder_lock(options.output_dir(spec.name)):
+        return _run_torch_baseline(spec, options, show_progress=show_progress)
+
+
+def _run_torch_baseline(spec: TorchBaseline, options: RunOptions, *, show_progress: bool) -> dict[str, Any]:
     import torch
 
     from occbench.evaluate import add_confidence_intervals, evaluate
@@ -383,10 +437,19 @@ def run_torch_baseline(spec: TorchBaseline, options: RunOptions, *, show_progres
     eval_data = replace(preset.data, with_cp=False)  # the relation matrix is only used by the loss
     eval_ds = SSCDataset(reader, eval_ids, eval_data, train=False, cache_dir=cache_dir, seed=options.seed)
     pred_dir = out_dir / "predictions"
+    # predictions go to a fresh folder that replaces predictions/ only once complete: an interrupted rerun
+    # never leaves the old manifest over a mix of old and new frames, nor old frames the new run lacks
+    partial_dir = out_dir / PARTIAL_PREDICTIONS
+    if dist_info.is_main and partial_dir.exists():
+        shutil.rmtree(partial_dir)
+    if dist_info.world > 1:
+        import torch.distributed as dist
+
+        dist.barrier()
     t_pred = time.perf_counter()
     manifest = {"dataset": options.dataset, "split": eval_split.name, "method": spec.name,
                 "protocol": protocol.name}
-    writer = SubmissionWriter(pred_dir, manifest if dist_info.is_main else None,
+    writer = SubmissionWriter(partial_dir, manifest if dist_info.is_main else None,
                               grid_shape=tuple(protocol.grid_shape))  # type: ignore[arg-type]
 
     def sink(frame_id: str, pred: np.ndarray) -> None:
@@ -402,6 +465,7 @@ def run_torch_baseline(spec: TorchBaseline, options: RunOptions, *, show_progres
     pred_s = time.perf_counter() - t_pred
     if not dist_info.is_main:
         return {}
+    publish_predictions(out_dir)
     results = evaluate(pred_dir, split=eval_split.name, dataset=options.dataset, data_root=root,
                        protocols=protocol.name, partial=True)
     result = results[0]
