@@ -103,3 +103,57 @@ def test_second_run_into_a_folder_in_use_is_refused(two_roots, tmp_path):
     assert res.exit_code == 2 and "another run-baseline is writing this folder" in res.output
     assert not (out / "checkpoints").exists()
     assert _run(["--data-root", first, "--out", out, *TINY]).exit_code == 0  # free again: it runs
+
+
+class _TwoFrames:
+    """The least a dataset must do for ``trainer.train``: two frames of one constant input."""
+
+    def __len__(self) -> int:
+        return 2
+
+    def set_epoch(self, epoch: int) -> None:
+        pass
+
+    def __getitem__(self, i: int) -> dict:
+        return {"x": torch.ones(3), "frame_id": f"f{i}"}
+
+
+class _Linear(torch.nn.Module):
+    def __init__(self) -> None:
+        super().__init__()
+        self.lin = torch.nn.Linear(3, 1)
+
+    def forward(self, batch: dict) -> dict:
+        return {"y": self.lin(batch["x"])}
+
+    def losses(self, outputs: dict, batch: dict, *, training: bool = True) -> dict:
+        return {"total": outputs["y"].pow(2).mean()}
+
+    def param_groups(self, lr: float) -> list[dict]:
+        return [{"params": list(self.parameters())}]
+
+
+def test_resumed_run_keeps_best_ckpt_the_best_of_the_whole_run(tmp_path):
+    """Old code forgot the validations before an interruption: after a resume the first validation, however
+    bad, replaced best.ckpt (here epoch 2's mIoU 0.2 replaced epoch 1's 0.5) and predictions used it."""
+    from occbench_baselines.common import trainer as T
+
+    config = T.TrainConfig(epochs=3, batch_size=2, milestones=(10,), validate_every=1)
+    scores = iter([0.5, "stop", 0.2, 0.3])
+
+    def validator(model: torch.nn.Module) -> float:
+        value = next(scores)
+        if value == "stop":
+            raise KeyboardInterrupt  # Ctrl-C while epoch 2 is validated
+        return value
+
+    def run() -> T.TrainReport:
+        return T.train(_Linear(), _TwoFrames(), config, tmp_path, device=torch.device("cpu"), seed=0,
+                       dist_info=T.DistInfo(), meta={"config_hash": "h"}, show_progress=False, validator=validator)
+
+    with pytest.raises(KeyboardInterrupt):
+        run()
+    report = run()
+    best = T.load_checkpoint(tmp_path / "checkpoints" / "best.ckpt")
+    assert best["meta"]["val_miou"] == 0.5 and best["position"]["epoch"] == 1
+    assert [v["epoch"] for v in report.validation] == [1, 2, 3] and report.resumed_from_step == 1

@@ -13,7 +13,8 @@ the fractions ``decay_at`` of the budget (stepped per step). Reproducibility: th
 ``randperm(n, seed(seed, e))`` and the augmentation of a frame a function of (seed, e, index), so a resumed
 run replays exactly what the uninterrupted run would have done: ``checkpoints/last.ckpt`` holds the model,
 optimiser, scheduler and the position (epoch, batches done), written atomically every ``checkpoint_every``
-steps, at each epoch end and where a fixed-step budget ends mid-epoch. On a CPU this is bit-exact with one
+steps, at each epoch end (after that epoch's validation, whose history it records, so a resumed run keeps
+``best.ckpt`` the best of the whole run) and where a fixed-step budget ends mid-epoch. On a CPU this is bit-exact with one
 intra-op thread only (parallel reductions reorder float sums).
 
 Distributed (``torchrun``, or the CPU ranks ``run-baseline`` starts itself, :mod:`.ranks`): each rank trains on
@@ -422,6 +423,11 @@ def train(model: nn.Module, dataset: SSCDataset, config: TrainConfig, out_dir: P
             scheduler.load_state_dict(blob["scheduler"])
         position = {k: int(v) for k, v in blob["position"].items()}
         resumed_from = position["step"]
+        # the validations before the interruption: best.ckpt stays the best of the whole run, not of its rest
+        recorded = blob.get("meta", {}).get("validation", [])
+        history_before = [{"epoch": int(v["epoch"]), "miou": float(v["miou"])} for v in recorded]
+    else:
+        history_before = []
     if dist_info.world > 1:
         # BatchNorm over the whole batch (the official SyncBatchNorm) unless the recipe asks for per-micro-batch
         # statistics; gloo (CPU) has no SyncBatchNorm, there each rank normalises its own frames
@@ -434,8 +440,8 @@ def train(model: nn.Module, dataset: SSCDataset, config: TrainConfig, out_dir: P
     # the step's running statistics, the same for any split of it into ranks (None: one pass per step, as released)
     bn_stats = MicroBatchNormStats(base, dist_info.world) if config.micro_batch is not None else None
     last_losses: dict[str, float] = {}
-    history: list[dict[str, float]] = []
-    best = -1.0
+    history: list[dict[str, float]] = history_before
+    best = max((v["miou"] for v in history), default=-1.0)
     step = position["step"]
     done = step >= budget.steps
     # one bar over the whole budget (one line, also when a small fraction of the data makes many short epochs)
@@ -493,16 +499,15 @@ def train(model: nn.Module, dataset: SSCDataset, config: TrainConfig, out_dir: P
                                       or (mid_epoch and per_step)):
                 # a fixed-step budget can end mid-epoch: keep that end too, so a rerun does not train again
                 save_checkpoint(ckpt_path, base, optimizer, scheduler,
-                                {"epoch": epoch, "batch": b + 1, "step": step}, meta)
+                                {"epoch": epoch, "batch": b + 1, "step": step}, {**meta, "validation": history})
             if mid_epoch:
                 break
         if mid_epoch:
             break
         if not per_step:
             scheduler.step()
-        if dist_info.is_main:
-            save_checkpoint(ckpt_path, base, optimizer, scheduler, {"epoch": epoch + 1, "batch": 0, "step": step},
-                            meta)
+        # validate before the epoch's checkpoint, which records the validations so far: a run resumed from it
+        # knows the best mIoU before the interruption (a kill during validation replays the epoch)
         if validator is not None and config.validate_every and (epoch + 1) % config.validate_every == 0:
             miou = validator(model)
             history.append({"epoch": epoch + 1, "miou": miou})
@@ -510,6 +515,9 @@ def train(model: nn.Module, dataset: SSCDataset, config: TrainConfig, out_dir: P
                 best = miou
                 save_checkpoint(ckpt_path.with_name("best.ckpt"), base, None, None,
                                 {"epoch": epoch + 1, "batch": 0, "step": step}, {**meta, "val_miou": miou})
+        if dist_info.is_main:
+            save_checkpoint(ckpt_path, base, optimizer, scheduler, {"epoch": epoch + 1, "batch": 0, "step": step},
+                            {**meta, "validation": history})
     bar.close()
     if dist_info.world > 1:
         import torch.distributed as dist
