@@ -267,6 +267,19 @@ def test_default_root_generates_once_and_survives_a_race(tmp_path: Path, monkeyp
         synth.default_root("synth-nyuv2")
 
 
+def test_default_root_removes_what_a_killed_generation_left(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """Old code: a first-use generation killed with SIGKILL left ``.<name>.tmp-<pid>`` (51 MB for the default
+    synth-occscannet) beside the default root, and no later run ever removed it."""
+    monkeypatch.setenv("OCCBENCH_CACHE", str(tmp_path / "cache"))
+    monkeypatch.setitem(synth.DEFAULT_CONFIGS, "synth-nyuv2", SynthConfig("nyuv2", 2, 1, 0))
+    path = synth.default_root_path("synth-nyuv2")
+    killed = path.parent / f".{path.name}.tmp-999999999"
+    (killed / "NYUtrain").mkdir(parents=True)
+    (killed / "NYUtrain" / "NYU0000_0000.bin").write_bytes(b"half")
+    assert synth.default_root("synth-nyuv2") == path
+    assert [p.name for p in path.parent.iterdir() if ".tmp-" in p.name] == []
+
+
 def test_cli_synth_writes_and_reports_errors(tmp_path: Path) -> None:
     runner = CliRunner()
     out = tmp_path / "cli"

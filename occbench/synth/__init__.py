@@ -82,6 +82,10 @@ def default_root(name: str, *, generate: bool = True) -> Path:
             if not (root / INFO_FILE).is_file():
                 if root.exists():  # not ours to trust: no info file means not a completed generation
                     shutil.rmtree(root)
+                # what a killed generation left (SIGKILL, power loss): every generation of this root runs
+                # under this lock, so no other process is writing one of these now
+                for stale in root.parent.glob(f".{root.name}.tmp-*"):
+                    shutil.rmtree(stale, ignore_errors=True)
                 generate_dataset(config, root)
         finally:
             fcntl.flock(lock.fileno(), fcntl.LOCK_UN)
