@@ -142,6 +142,33 @@ def test_unwritable_cache_still_streams(root: Path, tmp_path: Path) -> None:
     assert got == IDS
 
 
+def test_cache_folder_without_room_streams_and_leaves_nothing(root: Path, tmp_path: Path,
+                                                             monkeypatch: pytest.MonkeyPatch) -> None:
+    """Old code mapped a sparse packed file and wrote into it: on a disk with less room than the split (a 3 MB
+    tmpfs, 172 kB free) `occbench eval` died of SIGBUS (exit 135, no message) and left the partial file behind,
+    and when even creating the map failed it left an empty ``.npy.tmp`` on every run."""
+    import errno
+
+    import occbench.datasets.cache as cache_module
+
+    def no_room(fd: int, offset: int, length: int) -> None:
+        raise OSError(errno.ENOSPC, "No space left on device")
+
+    monkeypatch.setattr(cache_module.os, "posix_fallocate", no_room)  # the disk cannot hold the entry
+    cache = tmp_path / "cache"
+    got = [(fid, t.copy()) for fid, t in iter_targets(OccScanNetReader(root), IDS, cache_dir=cache)]
+    assert [fid for fid, _ in got] == IDS
+    assert all(np.array_equal(t, random_occ_target(i)) for i, (_, t) in enumerate(got))
+    assert _entries(cache) == []  # streamed, nothing built, no temporary file left
+
+    def no_map(*args: object, **kwargs: object) -> None:
+        raise OSError(errno.ENOSPC, "No space left on device")
+
+    monkeypatch.setattr(np.lib.format, "open_memmap", no_map)
+    assert [fid for fid, _ in iter_targets(OccScanNetReader(root), IDS, cache_dir=cache)] == IDS
+    assert _entries(cache) == []
+
+
 def test_checksum_sees_flips_and_moves() -> None:
     from occbench.datasets.cache import _checksum
 

@@ -10,7 +10,8 @@ The key is a SHA-256 of the reader class, the resolved root, the frame ids in or
 path, size and ``mtime_ns`` (``reader.source_files``), so a changed, touched, added or removed source gives a
 new key. Size and mtime can be fooled (an edit that keeps both); :func:`verify_cache_sources`
 (``occbench data check --deep``) re-reads the sources of every entry of a root and compares their content
-digests with the index. The JSON index is written last, and both files atomically: an interrupted build
+digests with the index. The packed file's blocks are allocated before it is written (``posix_fallocate``): a
+cache folder without room for it serves the targets uncached instead of dying of SIGBUS mid-build. The JSON index is written last, and both files atomically: an interrupted build
 leaves no index and is simply rebuilt. A cache whose index or array does not match (truncated, wrong shape,
 bad JSON) is rebuilt; each yielded frame's checksum is checked, and on a mismatch the frame comes from its
 source instead, the cache files are deleted and the next pass rebuilds them: a corrupt cache is never
@@ -296,9 +297,26 @@ def _checked(reader: DatasetReader, frame_id: str, grid: tuple[int, ...]) -> np.
     return target
 
 
+def _reserve(path: Path) -> None:
+    """Allocate the disk blocks of the (sparse) file ``path`` now, so that a full disk is an OSError here and
+    not a SIGBUS that kills the process at the first memory-mapped write to a page it cannot back."""
+    import errno
+
+    with open(path, "r+b") as fh:
+        size = os.fstat(fh.fileno()).st_size
+        try:
+            if size:
+                os.posix_fallocate(fh.fileno(), 0, size)
+        except OSError as exc:
+            if exc.errno not in (errno.EINVAL, errno.EOPNOTSUPP, errno.ENOSYS):
+                raise  # no room (ENOSPC), over the file-size limit (EFBIG): not cached
+            # a file system that cannot reserve blocks: written as before, unreserved
+
+
 def _build(reader: DatasetReader, frame_ids: list[str], grid: tuple[int, ...], folder: Path, npy: Path,
            index: Path, key: str, with_digests: bool) -> Iterator[tuple[str, np.ndarray, bytes]]:
     """First pass: stream from the reader while packing into a temporary .npy, then publish atomically."""
+    tmp: Path | None = None
     try:
         folder.mkdir(parents=True, exist_ok=True)
         fd, tmp_name = tempfile.mkstemp(prefix=f".{key}.", suffix=".npy.tmp", dir=folder)
@@ -306,7 +324,11 @@ def _build(reader: DatasetReader, frame_ids: list[str], grid: tuple[int, ...], f
         tmp = Path(tmp_name)
         os.chmod(tmp, default_file_mode())  # mkstemp makes it 0600; the index is a plain 0666 & ~umask file
         packed = np.lib.format.open_memmap(tmp, mode="w+", dtype=np.uint8, shape=(len(frame_ids), *grid))
+        _reserve(tmp)
     except OSError:  # read-only or full cache folder: serve without caching
+        if tmp is not None:
+            packed = None  # unmap before the file goes
+            _remove(tmp)
         for fid in frame_ids:
             target = _checked(reader, fid, grid)
             yield fid, target, (target_digest(fid, target) if with_digests else b"")
