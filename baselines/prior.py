@@ -58,9 +58,10 @@ class PriorBaseline:
     def run(self, options: RunOptions) -> dict[str, Any]:
         """Count, predict, score; writes ``<out>/predictions`` (replaced whole once complete) and
         ``<out>/results.json``, holding the run folder's lock (as the torch baselines)."""
-        from occbench_baselines.common.runner import run_folder_lock
+        from occbench_baselines.common.runner import prepare_run_folder, run_folder_lock
 
         with run_folder_lock(options.output_dir(self.name)):
+            prepare_run_folder(options.output_dir(self.name))
             return self._run(options)
 
     def _run(self, options: RunOptions) -> dict[str, Any]:

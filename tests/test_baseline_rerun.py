@@ -157,3 +157,23 @@ def test_resumed_run_keeps_best_ckpt_the_best_of_the_whole_run(tmp_path):
     best = T.load_checkpoint(tmp_path / "checkpoints" / "best.ckpt")
     assert best["meta"]["val_miou"] == 0.5 and best["position"]["epoch"] == 1
     assert [v["epoch"] for v in report.validation] == [1, 2, 3] and report.resumed_from_step == 1
+
+
+def test_run_refuses_to_replace_a_predictions_folder_holding_other_files_and_cleans_leftovers(two_roots,
+                                                                                            tmp_path):
+    """A run replaces DIR/predictions whole: a folder there with the user's own files (here a nested run) is
+    refused before any work; what a killed run left (partial predictions, a half-written checkpoint) goes."""
+    first, _ = two_roots
+    out = tmp_path / "run"
+    (out / "predictions" / "mine").mkdir(parents=True)
+    (out / "predictions" / "mine" / "results.json").write_text("{}")
+    res = _run(["--data-root", first, "--out", out, *TINY])
+    assert res.exit_code == 2 and "not predictions (e.g. mine/results.json)" in res.output
+    assert (out / "predictions" / "mine" / "results.json").is_file() and not (out / "checkpoints").exists()
+    shutil.rmtree(out / "predictions")
+    (out / ".predictions.partial" / "scene0000_00").mkdir(parents=True)
+    (out / "checkpoints").mkdir()
+    half = out / "checkpoints" / ".last.ckpt.abc123.tmp"
+    half.write_bytes(b"half a checkpoint")
+    assert _run(["--data-root", first, "--out", out, *TINY]).exit_code == 0
+    assert not half.exists() and not (out / ".predictions.partial").exists()

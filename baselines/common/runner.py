@@ -297,6 +297,40 @@ def run_folder_lock(out_dir: Path) -> Iterator[None]:
             fcntl.flock(lock.fileno(), fcntl.LOCK_UN)
 
 
+def prepare_run_folder(out_dir: Path) -> None:
+    """Before a run writes ``out_dir`` (its lock held, :func:`run_folder_lock`): refuse a ``predictions/`` that
+    holds anything but predictions (a run replaces that folder whole, :func:`publish_predictions`), and remove
+    the temporary files a killed run left (``.predictions.partial``, half-written checkpoints and result).
+
+    Raises:
+        UsageError: ``predictions`` is not a folder of ``.npy`` predictions and a ``submission.json``.
+    """
+    pred_dir = out_dir / "predictions"
+    if os.path.lexists(pred_dir):
+        if pred_dir.is_symlink() or not pred_dir.is_dir():
+            raise UsageError(f"{pred_dir}: not a folder of predictions; a run replaces it whole: move it or "
+                             "give another --out")
+        foreign = [Path(folder, name) for folder, dirs, files in os.walk(pred_dir)  # links are not followed
+                   for name in [*files, *(d for d in dirs if os.path.islink(os.path.join(folder, d)))]
+                   if not _is_prediction_file(Path(folder, name))]
+        if foreign:
+            raise UsageError(f"{pred_dir}: holds {len(foreign)} file(s) that are not predictions (e.g. "
+                             f"{foreign[0].relative_to(pred_dir)}); a run replaces this folder whole: move "
+                             "them or give another --out")
+    if (out_dir / PARTIAL_PREDICTIONS).exists():
+        shutil.rmtree(out_dir / PARTIAL_PREDICTIONS)
+    for leftover in [*out_dir.glob(".results.json.*.tmp"), *(out_dir / "checkpoints").glob(".*.ckpt.*.tmp")]:
+        leftover.unlink(missing_ok=True)
+
+
+def _is_prediction_file(path: Path) -> bool:
+    """What a run's ``predictions/`` holds: ``.npy`` frames, the manifest, a temporary file of an atomic write."""
+    if path.is_symlink():
+        return False
+    return path.suffix == ".npy" or path.name == "submission.json" or (path.name.startswith(".")
+                                                                       and path.suffix == ".tmp")
+
+
 def publish_predictions(out_dir: Path) -> Path:
     """Put the finished ``<out_dir>/.predictions.partial`` in place of ``<out_dir>/predictions`` (swapped in one
     step, :func:`occbench.io_utils.replace_dir`; the previous predictions are deleted) and remove the
@@ -317,6 +351,7 @@ def run_torch_baseline(spec: TorchBaseline, options: RunOptions, *, show_progres
     if under_launcher():
         return _run_torch_baseline(spec, options, show_progress=show_progress)
     with run_folder_lock(options.output_dir(spec.name)):
+        prepare_run_folder(options.output_dir(spec.name))
         return _run_torch_baseline(spec, options, show_progress=show_progress)
 
 
