@@ -169,6 +169,26 @@ def test_cache_folder_without_room_streams_and_leaves_nothing(root: Path, tmp_pa
     assert _entries(cache) == []
 
 
+def test_next_build_removes_what_a_killed_build_left(root: Path, tmp_path: Path) -> None:
+    """Old code: an eval killed (SIGKILL, OOM killer) while building an entry left its packed temporary file,
+    as large as the split, in the cache folder for good. A build in progress (its flock held) is left alone."""
+    import fcntl
+    import time
+
+    gt = tmp_path / "cache" / "gt"
+    gt.mkdir(parents=True)
+    killed, running = gt / ".0123abcd.killed.npy.tmp", gt / ".4567cdef.running.npy.tmp"
+    for path in (killed, running):
+        path.write_bytes(b"\0" * 1000)
+        old = time.time() - 3600
+        os.utime(path, (old, old))
+    with open(running, "rb") as held:
+        fcntl.flock(held.fileno(), fcntl.LOCK_EX)  # what a live build holds
+        assert [fid for fid, _ in iter_targets(OccScanNetReader(root), IDS, cache_dir=tmp_path / "cache")] == IDS
+    assert not killed.exists() and running.exists()
+    assert sorted(Path(n).suffix for n in _entries(tmp_path / "cache")) == [".json", ".npy", ".tmp"]
+
+
 def test_checksum_sees_flips_and_moves() -> None:
     from occbench.datasets.cache import _checksum
 

@@ -11,7 +11,9 @@ path, size and ``mtime_ns`` (``reader.source_files``), so a changed, touched, ad
 new key. Size and mtime can be fooled (an edit that keeps both); :func:`verify_cache_sources`
 (``occbench data check --deep``) re-reads the sources of every entry of a root and compares their content
 digests with the index. The packed file's blocks are allocated before it is written (``posix_fallocate``): a
-cache folder without room for it serves the targets uncached instead of dying of SIGBUS mid-build. The JSON index is written last, and both files atomically: an interrupted build
+cache folder without room for it serves the targets uncached instead of dying of SIGBUS mid-build. A build
+holds an ``flock`` on its temporary file; one left by a killed build (unlocked, a minute old) is deleted by the
+next build in that folder (:func:`remove_abandoned_builds`). The JSON index is written last, and both files atomically: an interrupted build
 leaves no index and is simply rebuilt. A cache whose index or array does not match (truncated, wrong shape,
 bad JSON) is rebuilt; each yielded frame's checksum is checked, and on a mismatch the frame comes from its
 source instead, the cache files are deleted and the next pass rebuilds them: a corrupt cache is never
@@ -28,6 +30,7 @@ evaluator records which ground truth it scored against (``gt_digest`` in a resul
 
 from __future__ import annotations
 
+import fcntl
 import hashlib
 import json
 import os
@@ -297,6 +300,36 @@ def _checked(reader: DatasetReader, frame_id: str, grid: tuple[int, ...]) -> np.
     return target
 
 
+#: a temporary packed file untouched this long and locked by no process is a killed build's (seconds)
+ABANDONED_AFTER_S: float = 60.0
+
+
+def remove_abandoned_builds(folder: Path) -> int:
+    """Delete the temporary packed files (``.<key>.*.npy.tmp``) in ``folder`` that a killed build left (SIGKILL,
+    OOM killer, power loss: as large as the split, e.g. GBs); returns how many.
+
+    A build holds an ``flock`` on its file until it ends; one that nobody holds and that is older than
+    :data:`ABANDONED_AFTER_S` (not one just created, before its lock) is abandoned.
+    """
+    import time
+
+    removed = 0
+    for path in folder.glob(".*.npy.tmp"):
+        try:
+            with open(path, "rb") as fh:
+                if time.time() - os.fstat(fh.fileno()).st_mtime < ABANDONED_AFTER_S:
+                    continue
+                try:
+                    fcntl.flock(fh.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
+                except BlockingIOError:
+                    continue  # a build in progress
+                path.unlink()
+                removed += 1
+        except OSError:
+            continue
+    return removed
+
+
 def _reserve(path: Path) -> None:
     """Allocate the disk blocks of the (sparse) file ``path`` now, so that a full disk is an OSError here and
     not a SIGBUS that kills the process at the first memory-mapped write to a page it cannot back."""
@@ -317,10 +350,13 @@ def _build(reader: DatasetReader, frame_ids: list[str], grid: tuple[int, ...], f
            index: Path, key: str, with_digests: bool) -> Iterator[tuple[str, np.ndarray, bytes]]:
     """First pass: stream from the reader while packing into a temporary .npy, then publish atomically."""
     tmp: Path | None = None
+    held = None  # the builder's flock on its temporary file: a file nobody holds was left by a killed build
     try:
         folder.mkdir(parents=True, exist_ok=True)
+        remove_abandoned_builds(folder)
         fd, tmp_name = tempfile.mkstemp(prefix=f".{key}.", suffix=".npy.tmp", dir=folder)
-        os.close(fd)
+        held = os.fdopen(fd, "rb")
+        fcntl.flock(held.fileno(), fcntl.LOCK_EX)
         tmp = Path(tmp_name)
         os.chmod(tmp, default_file_mode())  # mkstemp makes it 0600; the index is a plain 0666 & ~umask file
         packed = np.lib.format.open_memmap(tmp, mode="w+", dtype=np.uint8, shape=(len(frame_ids), *grid))
@@ -329,6 +365,8 @@ def _build(reader: DatasetReader, frame_ids: list[str], grid: tuple[int, ...], f
         if tmp is not None:
             packed = None  # unmap before the file goes
             _remove(tmp)
+        if held is not None:
+            held.close()
         for fid in frame_ids:
             target = _checked(reader, fid, grid)
             yield fid, target, (target_digest(fid, target) if with_digests else b"")
@@ -356,6 +394,7 @@ def _build(reader: DatasetReader, frame_ids: list[str], grid: tuple[int, ...], f
     finally:
         if not complete:  # error, or the consumer stopped early: leave nothing half-written behind
             _remove(tmp)
+        held.close()
 
 
 def verify_cache_sources(reader: DatasetReader, *, cache_dir: str | Path | None = None,
