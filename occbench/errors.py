@@ -50,6 +50,11 @@ class UsageError(OccbenchError):
     """Options that do not fit together (unknown split, unknown dataset, ...)."""
 
 
+class OutputError(OccbenchError, OSError):
+    """An output file could not be written (disk full, file-size limit, read-only place); nothing was written
+    there. Also an :class:`OSError`, so code that falls back on a failed write (an uncached pass) still does."""
+
+
 def printable(text: object) -> str:
     """``text`` with every non-printable character escaped (``\\n`` -> ``\\x0a``, ``\\u2028`` -> ``\\u2028``).
 

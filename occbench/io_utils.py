@@ -9,14 +9,22 @@ import tempfile
 from collections.abc import Iterable, Sequence
 from pathlib import Path
 
-from occbench.errors import UsageError
+from occbench.errors import OutputError, UsageError
 
 
 def atomic_write_bytes(path: Path, data: bytes) -> None:
-    """Write ``data`` to ``path`` through a temporary file in the same directory and ``os.replace``."""
+    """Write ``data`` to ``path`` through a temporary file in the same directory and ``os.replace``.
+
+    Raises:
+        OutputError: the file cannot be written (disk full, file-size limit, read-only): one line naming
+            ``path``; nothing was written there and the temporary file is gone.
+    """
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    except OSError as exc:
+        raise OutputError(f"{path}: cannot be written ({exc.strerror or type(exc).__name__})") from exc
     try:
         # mkstemp creates the file 0600; give the result the mode a plain open() would (0666 & ~umask)
         os.fchmod(fd, default_file_mode())
@@ -25,6 +33,10 @@ def atomic_write_bytes(path: Path, data: bytes) -> None:
             fh.flush()
             os.fsync(fh.fileno())
         os.replace(tmp, path)
+    except OSError as exc:
+        Path(tmp).unlink(missing_ok=True)
+        raise OutputError(f"{path}: cannot be written ({exc.strerror or type(exc).__name__}); nothing was "
+                          "written there") from exc
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
         raise

@@ -119,6 +119,26 @@ def test_eval_writes_when_the_output_is_fine(nyu: tuple[MockBenchmark, Path], tm
     assert json.loads(out.read_text())["schema_version"] == 2
 
 
+def test_eval_on_a_full_disk_is_one_line_and_writes_nothing(nyu: tuple[MockBenchmark, Path], tmp_path: Path,
+                                                            monkeypatch: pytest.MonkeyPatch) -> None:
+    """Old code: with the disk full (a 3 MB tmpfs) or over `ulimit -f`, `eval --out` scored everything, then
+    died with an OSError traceback (exit 1) writing the result; the ground-truth cache's index write did too."""
+    import errno
+
+    def disk_full(fd: int) -> None:
+        raise OSError(errno.ENOSPC, "No space left on device")
+
+    monkeypatch.setattr(os, "fsync", disk_full)  # every atomic write: the cache index, then the result
+    bench, pred_dir = nyu
+    out = tmp_path / "new" / "r.json"
+    r = run("eval", "--pred", pred_dir, "--dataset", bench.name, "--split", "test", "--data-root", bench.root,
+            "--out", out)
+    assert r.exit_code == 2, r.output
+    assert r.stderr.strip().splitlines()[-1] == (f"error: {out}: cannot be written (No space left on device); "
+                                                 "nothing was written there")
+    assert "Traceback" not in r.output and list(out.parent.iterdir()) == []
+
+
 # ------------------------------------------------------------------------------- merge, compare, report
 
 

@@ -385,11 +385,14 @@ def _build(reader: DatasetReader, frame_ids: list[str], grid: tuple[int, ...], f
         packed.flush()
         del packed
         _refuse_non_files(npy, index)  # something may have appeared there while we were building
-        os.replace(tmp, npy)
         meta = {"version": CACHE_FORMAT_VERSION, "reader": f"{type(reader).__module__}.{type(reader).__qualname__}",
                 "root": str(reader.root.resolve()), "shape": [len(frame_ids), *grid], "frame_ids": frame_ids,
                 "checksum": CHECKSUM_NAME, "checksums": checksums, "digests": digests}
-        atomic_write_text(index, json.dumps(meta))  # written last: the index is the commit marker
+        try:
+            os.replace(tmp, npy)
+            atomic_write_text(index, json.dumps(meta))  # written last: the index is the commit marker
+        except OSError:  # no room for the index: every frame was served; the entry is simply not kept
+            _remove(npy)
         complete = True
     finally:
         if not complete:  # error, or the consumer stopped early: leave nothing half-written behind
