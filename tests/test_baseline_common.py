@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import os
 from pathlib import Path
 
 import numpy as np
@@ -122,6 +123,24 @@ def test_frame_cache_roundtrip(tmp_path: Path) -> None:
     assert 0.05 < tensors.fov_mask.mean() and abs(tensors.fov_mask.mean() - full.fov_mask.mean()) < 0.02
     inside = tensors.fov_mask
     assert tensors.projected_pix[inside].max(axis=0).tolist() <= [159, 119]
+
+
+def test_frame_cache_on_a_full_disk_is_skipped_not_fatal(tmp_path: Path, monkeypatch) -> None:
+    """Old code: a derived-tensor cache write on a full disk raised out of the data loader and ended the
+    training run mid-epoch; now the frame is simply not cached."""
+    import errno
+
+    def disk_full(fd: int) -> None:
+        raise OSError(errno.ENOSPC, "No space left on device")
+
+    rng = np.random.default_rng(0)
+    target = rng.choice([0, 0, 2, 255], size=(60, 60, 36)).astype(np.uint8)
+    pose, k, origin = np.eye(4), np.array([[300.0, 0, 80], [0, 300.0, 60], [0, 0, 1]]), np.zeros(3)
+    tensors = P.compute_frame_tensors(pose, k, origin, target, None, ("x", "y", "z"), (160, 120), with_cp=False)
+    monkeypatch.setattr(os, "fsync", disk_full)
+    cache = P.FrameCache(tmp_path)
+    assert cache.save("scene0000_00/00000", "d" * 20, tensors) is False
+    assert list(tmp_path.iterdir()) == [] and cache.load("scene0000_00/00000", "d" * 20) is None
 
 
 def test_select_fraction_deterministic_and_stratified() -> None:

@@ -220,8 +220,9 @@ class FrameCache:
         except (OSError, ValueError, KeyError):
             return None
 
-    def save(self, frame_id: str, digest: str, tensors: FrameTensors) -> None:
-        """Write one entry atomically."""
+    def save(self, frame_id: str, digest: str, tensors: FrameTensors) -> bool:
+        """Write one entry atomically; False (nothing written) when the cache folder has no room or cannot be
+        written: the run goes on uncached, as with the ground-truth cache."""
         import io
 
         arrays = {"projected_pix": tensors.projected_pix, "fov_mask": tensors.fov_mask,
@@ -232,7 +233,11 @@ class FrameCache:
             arrays["cp_shape"] = np.array(tensors.cp_matrix.shape)
         buf = io.BytesIO()
         np.savez_compressed(buf, **arrays)
-        atomic_write_bytes(self.path(frame_id, digest), buf.getvalue())
+        try:
+            atomic_write_bytes(self.path(frame_id, digest), buf.getvalue())
+        except OSError:  # occbench.errors.OutputError: disk full, file-size limit, read-only
+            return False
+        return True
 
 
 def unpack_cp(packed: np.ndarray, shape: tuple[int, ...]) -> np.ndarray:
