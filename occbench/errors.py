@@ -52,7 +52,13 @@ class UsageError(OccbenchError):
 
 class OutputError(OccbenchError, OSError):
     """An output file could not be written (disk full, file-size limit, read-only place); nothing was written
-    there. Also an :class:`OSError`, so code that falls back on a failed write (an uncached pass) still does."""
+    there. Also an :class:`OSError` with the ``errno`` and ``strerror`` of ``cause``, so code that falls back
+    on a failed write (an uncached pass) or names its reason still does."""
+
+    def __init__(self, problems: str | Iterable[str], cause: OSError | None = None) -> None:
+        super().__init__(problems)
+        if cause is not None:
+            self.errno, self.strerror, self.filename = cause.errno, cause.strerror, cause.filename
 
 
 def printable(text: object) -> str:

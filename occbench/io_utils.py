@@ -24,7 +24,7 @@ def atomic_write_bytes(path: Path, data: bytes) -> None:
         path.parent.mkdir(parents=True, exist_ok=True)
         fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
     except OSError as exc:
-        raise OutputError(f"{path}: cannot be written ({exc.strerror or type(exc).__name__})") from exc
+        raise OutputError(f"{path}: cannot be written ({exc.strerror or type(exc).__name__})", exc) from exc
     try:
         # mkstemp creates the file 0600; give the result the mode a plain open() would (0666 & ~umask)
         os.fchmod(fd, default_file_mode())
@@ -36,7 +36,7 @@ def atomic_write_bytes(path: Path, data: bytes) -> None:
     except OSError as exc:
         Path(tmp).unlink(missing_ok=True)
         raise OutputError(f"{path}: cannot be written ({exc.strerror or type(exc).__name__}); nothing was "
-                          "written there") from exc
+                          "written there", exc) from exc
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
         raise

@@ -110,3 +110,29 @@ def test_atomic_write_uses_the_mode_of_a_plain_new_file(tmp_path: Path) -> None:
         assert (tmp_path / "x.txt").stat().st_mode & 0o777 == (tmp_path / "plain.txt").stat().st_mode & 0o777
     finally:
         os.umask(old)
+
+
+def test_atomic_write_on_a_full_disk_is_an_output_error_keeping_the_reason(tmp_path, monkeypatch) -> None:
+    """A failed atomic write is one OutputError line naming the file; it is still an OSError with the errno,
+    so callers that fall back on OSError or name its reason (``os_reason``) work as before."""
+    import errno
+    import os
+
+    from occbench.errors import OutputError
+    from occbench.io_utils import atomic_write_bytes
+    from occbench.safe_io import os_reason
+
+    def disk_full(fd: int) -> None:
+        raise OSError(errno.ENOSPC, "No space left on device")
+
+    monkeypatch.setattr(os, "fsync", disk_full)
+    target = tmp_path / "out.json"
+    try:
+        atomic_write_bytes(target, b"{}")
+    except OutputError as exc:
+        assert isinstance(exc, OSError) and exc.errno == errno.ENOSPC
+        assert os_reason(exc) == "No space left on device"
+        assert exc.problems == [f"{target}: cannot be written (No space left on device); nothing was written there"]
+    else:
+        raise AssertionError("no error")
+    assert list(tmp_path.iterdir()) == []
