@@ -284,6 +284,7 @@ def run_folder_lock(out_dir: Path) -> Iterator[None]:
     Raises:
         UsageError: another process holds it.
     """
+    created = not out_dir.exists()
     out_dir.mkdir(parents=True, exist_ok=True)
     with open(out_dir / RUN_LOCK_FILE, "a+b") as lock:
         try:
@@ -293,6 +294,12 @@ def run_folder_lock(out_dir: Path) -> Iterator[None]:
                              "or give another --out") from None
         try:
             yield
+        except BaseException:
+            if created and [p.name for p in out_dir.iterdir()] == [RUN_LOCK_FILE]:
+                # refused before it wrote anything (bad options): leave no folder behind
+                (out_dir / RUN_LOCK_FILE).unlink()
+                out_dir.rmdir()
+            raise
         finally:
             fcntl.flock(lock.fileno(), fcntl.LOCK_UN)
 
