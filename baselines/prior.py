@@ -109,6 +109,7 @@ class PriorBaseline:
                                    "train_fraction": options.train_fraction,
                                    "fraction_unit": getattr(options, "fraction_unit", "scene")},
                            "training": {"n_train_frames": len(chosen), "n_train_frames_available": len(train_ids),
+                                        "n_train_frames_expected": protocol.resolve_split("train").expected_frames,
                                         "empty_frames_skipped": len(empty)},
                            "data_root": str(root), "timings_s": {"total": round(time.perf_counter() - t0, 1)}}
         write_result(result, out_dir / "results.json")

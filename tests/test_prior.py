@@ -67,7 +67,7 @@ def test_unknown_baseline_is_a_usage_error(name: str) -> None:
     assert proc.returncode == 2 and "unknown baseline" in proc.stderr
 
 
-def test_prior_rerun_replaces_old_predictions_whole(tmp_path: Path) -> None:
+def test_prior_rerun_replaces_old_predictions_whole_and_warns_of_a_partial_train_split(tmp_path: Path) -> None:
     """Old code wrote a rerun's frames over the old predictions/: frames it does not predict stayed there."""
     from click.testing import CliRunner
 
@@ -78,7 +78,11 @@ def test_prior_rerun_replaces_old_predictions_whole(tmp_path: Path) -> None:
     generate_dataset(SynthConfig("occscannet", scenes=2, views_per_scene=2, seed=0), root)
     out = tmp_path / "prior"
     args = ["run-baseline", "prior", "--data-root", str(root), "--out", str(out)]
-    assert CliRunner().invoke(cli, args).exit_code == 0
+    first = CliRunner().invoke(cli, args)
+    assert first.exit_code == 0
+    # trained on 2 of the 210 training frames the protocol expects: said, not silent (old code said nothing)
+    assert (f"warning: {root}: the training split holds 2 of the 210 frames protocol synth-occscannet expects"
+            in first.stderr)
     stale = out / "predictions" / "scene0099_00" / "00000.npy"
     stale.parent.mkdir()
     stale.write_bytes(b"from an earlier run")

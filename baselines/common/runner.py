@@ -469,7 +469,8 @@ def _run_torch_baseline(spec: TorchBaseline, options: RunOptions, *, show_progre
             report["predicted_with"] = {"checkpoint": "best.ckpt", **T.load_checkpoint(best)["position"]}
         report.update({"epochs": rep.epochs, "steps": rep.steps, "resumed_from_step": rep.resumed_from_step,
                        "final_losses": rep.final_losses, "n_train_frames": rep.n_train_frames,
-                       "n_train_frames_available": len(all_train), "empty_frames_skipped": len(empty),
+                       "n_train_frames_available": len(all_train),
+                       "n_train_frames_expected": train_split.expected_frames, "empty_frames_skipped": len(empty),
                        "empty_frame_ids": empty[:20], "validation": rep.validation, "budget": rep.budget})
     else:
         report["note"] = "epochs = 0 and no --weights: an untrained model was evaluated"

@@ -27,6 +27,18 @@ def format_result_table(result: dict[str, Any], label: str = "result") -> str:
     return f"{table}\n{head}"
 
 
+def training_warnings(result: dict[str, Any]) -> list[str]:
+    """Warning lines about what a run trained on: a training split with fewer frames than its protocol expects
+    (an interrupted copy or download) is trained on as it is, so the user must hear of it."""
+    extra = result.get("extra") or {}
+    training = extra.get("training") or {}
+    available, expected = training.get("n_train_frames_available"), training.get("n_train_frames_expected")
+    if isinstance(available, int) and isinstance(expected, int) and available < expected:
+        return [f"warning: {extra.get('data_root')}: the training split holds {available} of the {expected} frames "
+                f"protocol {result['protocol']['name']} expects (an incomplete copy?); trained on those"]
+    return []
+
+
 def register(cli: click.Group, data: click.Group) -> None:
     """Add ``run-baseline`` to the top-level group."""
 
@@ -102,4 +114,6 @@ def register(cli: click.Group, data: click.Group) -> None:
         if not result:  # a non-main rank of a distributed run
             return
         click.echo(format_result_table(result, spec.name))
+        for line in training_warnings(result):
+            click.echo(line, err=True)
         click.echo(f"wrote {options.output_dir(spec.name) / 'results.json'}")
