@@ -21,11 +21,14 @@ of the preset's model / data / train config (parsed after the field's current ty
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
+import fcntl
 import math
 import os
+import shutil
 import time
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Iterator, Mapping
 from dataclasses import dataclass, fields, replace
 from pathlib import Path
 from typing import Any
@@ -35,6 +38,7 @@ import numpy as np
 from occbench.baseline_api import ExtraOption, RunOptions, check_overrides
 from occbench.datasets import dataset_info, open_dataset, resolve_root
 from occbench.errors import DataError, UsageError
+from occbench.io_utils import replace_dir
 from occbench.protocol import Protocol, load_protocol
 from occbench.threads import CpuSampler, ThreadGovernor
 from occbench_baselines.common.ranks import default_ranks, rank_thread_sampler, under_launcher
@@ -157,6 +161,20 @@ def find_empty_frames(reader: Any, frame_ids: list[str], cache_dir: Path | None)
     return [f for f in frame_ids if frame_is_empty(np.asarray(reader.load_target(f)))]
 
 
+def training_data_digest(reader: Any, all_train: list[str], chosen: list[str], cache_dir: Path | None) -> str:
+    """``sha256:<hex>`` over the stored targets of the ``chosen`` training frames, in order: the identity of the
+    data a checkpoint was trained on (same frame ids at another root, or regenerated in place, differ here).
+
+    The per-frame digests come from the ground-truth cache entry of ``all_train`` (built by
+    :func:`find_empty_frames` just before), so this reads no target again.
+    """
+    from occbench.datasets.cache import target_digests
+    from occbench.results import gt_digest
+
+    by_frame = dict(zip(all_train, target_digests(reader, all_train, cache_dir=cache_dir), strict=True))
+    return gt_digest([by_frame[f] for f in chosen])
+
+
 #: how ``--train-fraction`` draws its subset (``RunOptions.fraction_unit``; :func:`select_fraction`)
 FRACTION_UNITS: tuple[str, ...] = ("scene", "frame")
 
@@ -251,8 +269,100 @@ class TorchBaseline:
         return run_torch_baseline(self, options)
 
 
+#: the lock file of a run folder (:func:`run_folder_lock`)
+RUN_LOCK_FILE = ".run-baseline.lock"
+
+#: where predictions are written before they replace ``<out>/predictions`` (:func:`run_torch_baseline`)
+PARTIAL_PREDICTIONS = ".predictions.partial"
+
+
+@contextlib.contextmanager
+def run_folder_lock(out_dir: Path) -> Iterator[None]:
+    """Hold an exclusive ``flock`` on ``<out_dir>/.run-baseline.lock`` for the run (released when the process
+    ends, also when it is killed), so two runs never write one folder at once.
+
+    Raises:
+        UsageError: another process holds it.
+    """
+    created = not out_dir.exists()
+    out_dir.mkdir(parents=True, exist_ok=True)
+    with open(out_dir / RUN_LOCK_FILE, "a+b") as lock:
+        try:
+            fcntl.flock(lock.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            raise UsageError(f"{out_dir}: another run-baseline is writing this folder now; wait for it to end "
+                             "or give another --out") from None
+        try:
+            yield
+        except BaseException:
+            if created and [p.name for p in out_dir.iterdir()] == [RUN_LOCK_FILE]:
+                # refused before it wrote anything (bad options): leave no folder behind
+                (out_dir / RUN_LOCK_FILE).unlink()
+                out_dir.rmdir()
+            raise
+        finally:
+            fcntl.flock(lock.fileno(), fcntl.LOCK_UN)
+
+
+def prepare_run_folder(out_dir: Path) -> None:
+    """Before a run writes ``out_dir`` (its lock held, :func:`run_folder_lock`): refuse a ``predictions/`` that
+    holds anything but predictions (a run replaces that folder whole, :func:`publish_predictions`), and remove
+    the temporary files a killed run left (``.predictions.partial``, half-written checkpoints and result).
+
+    Raises:
+        UsageError: ``predictions`` is not a folder of ``.npy`` predictions and a ``submission.json``.
+    """
+    pred_dir = out_dir / "predictions"
+    if os.path.lexists(pred_dir):
+        if pred_dir.is_symlink() or not pred_dir.is_dir():
+            raise UsageError(f"{pred_dir}: not a folder of predictions; a run replaces it whole: move it or "
+                             "give another --out")
+        foreign = [Path(folder, name) for folder, dirs, files in os.walk(pred_dir)  # links are not followed
+                   for name in [*files, *(d for d in dirs if os.path.islink(os.path.join(folder, d)))]
+                   if not _is_prediction_file(Path(folder, name))]
+        if foreign:
+            raise UsageError(f"{pred_dir}: holds {len(foreign)} file(s) that are not predictions (e.g. "
+                             f"{foreign[0].relative_to(pred_dir)}); a run replaces this folder whole: move "
+                             "them or give another --out")
+    if (out_dir / PARTIAL_PREDICTIONS).exists():
+        shutil.rmtree(out_dir / PARTIAL_PREDICTIONS)
+    for leftover in [*out_dir.glob(".results.json.*.tmp"), *(out_dir / "checkpoints").glob(".*.ckpt.*.tmp")]:
+        leftover.unlink(missing_ok=True)
+
+
+def _is_prediction_file(path: Path) -> bool:
+    """What a run's ``predictions/`` holds: ``.npy`` frames, the manifest, a temporary file of an atomic write."""
+    if path.is_symlink():
+        return False
+    return path.suffix == ".npy" or path.name == "submission.json" or (path.name.startswith(".")
+                                                                       and path.suffix == ".tmp")
+
+
+def publish_predictions(out_dir: Path) -> Path:
+    """Put the finished ``<out_dir>/.predictions.partial`` in place of ``<out_dir>/predictions`` (swapped in one
+    step, :func:`occbench.io_utils.replace_dir`; the previous predictions are deleted) and remove the
+    ``results.json`` that scored the previous ones; returns the predictions folder."""
+    pred_dir = out_dir / "predictions"
+    (out_dir / "results.json").unlink(missing_ok=True)
+    if replace_dir(out_dir / PARTIAL_PREDICTIONS, pred_dir):
+        shutil.rmtree(out_dir / PARTIAL_PREDICTIONS)
+    return pred_dir
+
+
 def run_torch_baseline(spec: TorchBaseline, options: RunOptions, *, show_progress: bool = True) -> dict[str, Any]:
-    """Run a torch baseline end to end (module docstring) and return its result dict."""
+    """Run a torch baseline end to end (module docstring) and return its result dict.
+
+    The run folder is locked for the run (:func:`run_folder_lock`; inside ranks the process that started
+    them holds it; ``torchrun`` ranks take no lock).
+    """
+    if under_launcher():
+        return _run_torch_baseline(spec, options, show_progress=show_progress)
+    with run_folder_lock(options.output_dir(spec.name)):
+        prepare_run_folder(options.output_dir(spec.name))
+        return _run_torch_baseline(spec, options, show_progress=show_progress)
+
+
+def _run_torch_baseline(spec: TorchBaseline, options: RunOptions, *, show_progress: bool) -> dict[str, Any]:
     import torch
 
     from occbench.evaluate import add_confidence_intervals, evaluate
@@ -339,7 +449,8 @@ def run_torch_baseline(spec: TorchBaseline, options: RunOptions, *, show_progres
         if not chosen:
             raise DataError(f"{root}: no non-empty training frame in split {train_split.name!r}")
         train_ds = SSCDataset(reader, chosen, preset.data, train=True, cache_dir=cache_dir, seed=options.seed)
-        meta = {"config_hash": T.config_hash({**settings, "frames": chosen}), "settings": _jsonable(settings)}
+        meta = {"config_hash": T.config_hash({**settings, "frames": chosen}), "settings": _jsonable(settings),
+                "data_digest": training_data_digest(reader, all_train, chosen, cache_dir)}
         validator = None
         if preset.train.validate_every:
             val_ds = SSCDataset(reader, reader.frame_ids(eval_split), replace(preset.data, with_cp=False),
@@ -358,7 +469,8 @@ def run_torch_baseline(spec: TorchBaseline, options: RunOptions, *, show_progres
             report["predicted_with"] = {"checkpoint": "best.ckpt", **T.load_checkpoint(best)["position"]}
         report.update({"epochs": rep.epochs, "steps": rep.steps, "resumed_from_step": rep.resumed_from_step,
                        "final_losses": rep.final_losses, "n_train_frames": rep.n_train_frames,
-                       "n_train_frames_available": len(all_train), "empty_frames_skipped": len(empty),
+                       "n_train_frames_available": len(all_train),
+                       "n_train_frames_expected": train_split.expected_frames, "empty_frames_skipped": len(empty),
                        "empty_frame_ids": empty[:20], "validation": rep.validation, "budget": rep.budget})
     else:
         report["note"] = "epochs = 0 and no --weights: an untrained model was evaluated"
@@ -368,10 +480,19 @@ def run_torch_baseline(spec: TorchBaseline, options: RunOptions, *, show_progres
     eval_data = replace(preset.data, with_cp=False)  # the relation matrix is only used by the loss
     eval_ds = SSCDataset(reader, eval_ids, eval_data, train=False, cache_dir=cache_dir, seed=options.seed)
     pred_dir = out_dir / "predictions"
+    # predictions go to a fresh folder that replaces predictions/ only once complete: an interrupted rerun
+    # never leaves the old manifest over a mix of old and new frames, nor old frames the new run lacks
+    partial_dir = out_dir / PARTIAL_PREDICTIONS
+    if dist_info.is_main and partial_dir.exists():
+        shutil.rmtree(partial_dir)
+    if dist_info.world > 1:
+        import torch.distributed as dist
+
+        dist.barrier()
     t_pred = time.perf_counter()
     manifest = {"dataset": options.dataset, "split": eval_split.name, "method": spec.name,
                 "protocol": protocol.name}
-    writer = SubmissionWriter(pred_dir, manifest if dist_info.is_main else None,
+    writer = SubmissionWriter(partial_dir, manifest if dist_info.is_main else None,
                               grid_shape=tuple(protocol.grid_shape))  # type: ignore[arg-type]
 
     def sink(frame_id: str, pred: np.ndarray) -> None:
@@ -387,6 +508,7 @@ def run_torch_baseline(spec: TorchBaseline, options: RunOptions, *, show_progres
     pred_s = time.perf_counter() - t_pred
     if not dist_info.is_main:
         return {}
+    publish_predictions(out_dir)
     results = evaluate(pred_dir, split=eval_split.name, dataset=options.dataset, data_root=root,
                        protocols=protocol.name, partial=True)
     result = results[0]

@@ -10,7 +10,10 @@ The key is a SHA-256 of the reader class, the resolved root, the frame ids in or
 path, size and ``mtime_ns`` (``reader.source_files``), so a changed, touched, added or removed source gives a
 new key. Size and mtime can be fooled (an edit that keeps both); :func:`verify_cache_sources`
 (``occbench data check --deep``) re-reads the sources of every entry of a root and compares their content
-digests with the index. The JSON index is written last, and both files atomically: an interrupted build
+digests with the index. The packed file's blocks are allocated before it is written (``posix_fallocate``): a
+cache folder without room for it serves the targets uncached instead of dying of SIGBUS mid-build. A build
+holds an ``flock`` on its temporary file; one left by a killed build (unlocked, a minute old) is deleted by the
+next build in that folder (:func:`remove_abandoned_builds`). The JSON index is written last, and both files atomically: an interrupted build
 leaves no index and is simply rebuilt. A cache whose index or array does not match (truncated, wrong shape,
 bad JSON) is rebuilt; each yielded frame's checksum is checked, and on a mismatch the frame comes from its
 source instead, the cache files are deleted and the next pass rebuilds them: a corrupt cache is never
@@ -27,6 +30,7 @@ evaluator records which ground truth it scored against (``gt_digest`` in a resul
 
 from __future__ import annotations
 
+import fcntl
 import hashlib
 import json
 import os
@@ -301,17 +305,73 @@ def _checked(reader: DatasetReader, frame_id: str, grid: tuple[int, ...]) -> np.
     return target
 
 
+#: a temporary packed file untouched this long and locked by no process is a killed build's (seconds)
+ABANDONED_AFTER_S: float = 60.0
+
+
+def remove_abandoned_builds(folder: Path) -> int:
+    """Delete the temporary packed files (``.<key>.*.npy.tmp``) in ``folder`` that a killed build left (SIGKILL,
+    OOM killer, power loss: as large as the split, e.g. GBs); returns how many.
+
+    A build holds an ``flock`` on its file until it ends; one that nobody holds and that is older than
+    :data:`ABANDONED_AFTER_S` (not one just created, before its lock) is abandoned.
+    """
+    import time
+
+    removed = 0
+    for path in folder.glob(".*.npy.tmp"):
+        try:
+            with open(path, "rb") as fh:
+                if time.time() - os.fstat(fh.fileno()).st_mtime < ABANDONED_AFTER_S:
+                    continue
+                try:
+                    fcntl.flock(fh.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
+                except BlockingIOError:
+                    continue  # a build in progress
+                path.unlink()
+                removed += 1
+        except OSError:
+            continue
+    return removed
+
+
+def _reserve(path: Path) -> None:
+    """Allocate the disk blocks of the (sparse) file ``path`` now, so that a full disk is an OSError here and
+    not a SIGBUS that kills the process at the first memory-mapped write to a page it cannot back."""
+    import errno
+
+    with open(path, "r+b") as fh:
+        size = os.fstat(fh.fileno()).st_size
+        try:
+            if size:
+                os.posix_fallocate(fh.fileno(), 0, size)
+        except OSError as exc:
+            if exc.errno not in (errno.EINVAL, errno.EOPNOTSUPP, errno.ENOSYS):
+                raise  # no room (ENOSPC), over the file-size limit (EFBIG): not cached
+            # a file system that cannot reserve blocks: written as before, unreserved
+
+
 def _build(reader: DatasetReader, frame_ids: list[str], grid: tuple[int, ...], folder: Path, npy: Path,
            index: Path, key: str, with_digests: bool) -> Iterator[tuple[str, np.ndarray, bytes]]:
     """First pass: stream from the reader while packing into a temporary .npy, then publish atomically."""
+    tmp: Path | None = None
+    held = None  # the builder's flock on its temporary file: a file nobody holds was left by a killed build
     try:
         folder.mkdir(parents=True, exist_ok=True)
+        remove_abandoned_builds(folder)
         fd, tmp_name = tempfile.mkstemp(prefix=f".{key}.", suffix=".npy.tmp", dir=folder)
-        os.close(fd)
+        held = os.fdopen(fd, "rb")
+        fcntl.flock(held.fileno(), fcntl.LOCK_EX)
         tmp = Path(tmp_name)
         os.chmod(tmp, default_file_mode())  # mkstemp makes it 0600; the index is a plain 0666 & ~umask file
         packed = np.lib.format.open_memmap(tmp, mode="w+", dtype=np.uint8, shape=(len(frame_ids), *grid))
+        _reserve(tmp)
     except OSError:  # read-only or full cache folder: serve without caching
+        if tmp is not None:
+            packed = None  # unmap before the file goes
+            _remove(tmp)
+        if held is not None:
+            held.close()
         for fid in frame_ids:
             target = _checked(reader, fid, grid)
             yield fid, target, (target_digest(fid, target) if with_digests else b"")
@@ -330,15 +390,19 @@ def _build(reader: DatasetReader, frame_ids: list[str], grid: tuple[int, ...], f
         packed.flush()
         del packed
         _refuse_non_files(npy, index)  # something may have appeared there while we were building
-        os.replace(tmp, npy)
         meta = {"version": CACHE_FORMAT_VERSION, "reader": f"{type(reader).__module__}.{type(reader).__qualname__}",
                 "root": str(reader.root.resolve()), "shape": [len(frame_ids), *grid], "frame_ids": frame_ids,
                 "checksum": CHECKSUM_NAME, "checksums": checksums, "digests": digests}
-        atomic_write_text(index, json.dumps(meta))  # written last: the index is the commit marker
+        try:
+            os.replace(tmp, npy)
+            atomic_write_text(index, json.dumps(meta))  # written last: the index is the commit marker
+        except OSError:  # no room for the index: every frame was served; the entry is simply not kept
+            _remove(npy)
         complete = True
     finally:
         if not complete:  # error, or the consumer stopped early: leave nothing half-written behind
             _remove(tmp)
+        held.close()
 
 
 def verify_cache_sources(reader: DatasetReader, *, cache_dir: str | Path | None = None,
@@ -425,5 +489,5 @@ def clear_cache(cache_dir: str | Path | None = None) -> int:
     return removed
 
 
-__all__ = ["cache_key", "clear_cache", "default_cache_root", "empty_frames", "iter_targets",
+__all__ = ["cache_key", "clear_cache", "default_cache_root", "empty_frames", "iter_targets", "target_digests",
            "iter_targets_with_digests", "target_digest", "verify_cache_sources"]
