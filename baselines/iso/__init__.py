@@ -11,8 +11,8 @@ network):
   DepthNet(17, 32, 16, 64),
   official fusion, DepthNet at the base lr (x 1.0, not the paper's x 0.05: see docs/iso.md) and once per
   batch; the encoder trains in train mode;
-* ``cpu-ranks``: the same on MonoScene's cpu-ranks preset (batch 4 in one-frame passes on 4 ranks, for a
-  shared machine);
+* ``cpu-ranks``: the same on MonoScene's cpu-ranks preset (batch 4 in one-frame passes on 4 ranks: against
+  competitors of its own session);
 * ``paper``: the release as it trains (``iso.py``): 640x480, EfficientNet-B7, 200 features, the official
   prior (Depth-Anything V1 ViT-L + ZoeDepth metric head, :mod:`.official_prior`; ``--set
   depth_model_dir=FILE``, the metric-indoor checkpoint, to train) **frozen, without gradients**,

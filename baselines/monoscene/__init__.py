@@ -16,7 +16,7 @@ Presets:
   of :data:`CPU_STEPS` optimisation steps for every training fraction, lr x0.1 after 2/3 of them.
   Measured CPU time per step (batch 2, one thread, idle core): forward ~0.4 s, losses ~0.17 s, backward +
   AdamW ~0.7 s; the full-resolution 3D part dominates on a CPU;
-* ``cpu-ranks``: the cpu preset for a shared machine: batch 4 in forward passes of one frame
+* ``cpu-ranks``: the cpu preset against competitors of the same session: batch 4 in forward passes of one frame
   (``train.micro_batch=1``: BatchNorm statistics and loss per frame, gradients and running statistics
   averaged), which ``run-baseline`` runs as 4 single-threaded ranks (:mod:`occbench_baselines.common.ranks`),
   AdamW lr 2e-3 (1e-3 at batch 2, scaled linearly), :data:`CPU_RANKS_STEPS` steps (the cpu preset's frames

@@ -49,7 +49,8 @@ def register(cli: click.Group, data: click.Group) -> None:
     @click.option("--data-root", type=click.Path(path_type=Path), default=None,
                   help="Ground-truth root (default: the dataset's environment variable / synthetic default).")
     @click.option("--preset", default=None,
-                  help="cpu (default), paper, or cpu-ranks (the cpu preset in 4 ranks, for a shared machine).")
+                  help="cpu (default), paper, or cpu-ranks (the cpu preset in 4 ranks: holds up against "
+                       "competitors of its own session, not against other sessions).")
     @click.option("--train-fraction", type=float, default=1.0, show_default=True,
                   help="Seeded fraction of the training data (of its scenes, all their frames; see --fraction-unit).")
     @click.option("--fraction-unit", type=click.Choice(["scene", "frame"]), default="scene", show_default=True,
