@@ -12,14 +12,11 @@ torch = pytest.importorskip("torch")
 
 from click.testing import CliRunner  # noqa: E402
 
+from baseline_fixtures import TINY_ISO  # noqa: E402
 from occbench.cli import cli  # noqa: E402
 from occbench.synth.generator import SynthConfig, generate_dataset  # noqa: E402
 
-#: the cpu ISO preset shrunk to seconds (tests/test_iso_run.py): one step, 2 train and 2 eval frames
-TINY = ["--set", "data.image_size=64x48", "--set", "model.feature=4", "--set", "model.decoder_features=32",
-        "--set", "model.depthnet_mid=8", "--set", "model.context_prior=false", "--set", "data.with_cp=false",
-        "--set", "train.max_steps=1", "--set", "train.checkpoint_every=1", "--set", "preset.eval_batch_size=2",
-        "--epochs", "1"]
+TINY = TINY_ISO
 
 
 @pytest.fixture(scope="module")
