@@ -195,6 +195,8 @@ def test_leaderboard_recomputes_the_digest_when_the_data_is_here(nyu: tuple[Mock
 
 
 def test_data_check_deep_finds_a_same_size_same_mtime_change(tmp_path: Path) -> None:
+    """An edit that keeps size and mtime is served fresh (the key holds the change time), and ``data check
+    --deep`` still finds the entry built before it, reports the frame and removes the entry."""
     from datasets_fixtures import occscannet_record, random_occ_target, write_occscannet
 
     from occbench.datasets.cache import iter_targets, verify_cache_sources
@@ -216,13 +218,15 @@ def test_data_check_deep_finds_a_same_size_same_mtime_change(tmp_path: Path) -> 
     pkl.write_bytes(pickle.dumps(occscannet_record(changed), protocol=4))
     os.utime(pkl, ns=(st.st_atime_ns, st.st_mtime_ns))
     assert pkl.stat().st_size == st.st_size and pkl.stat().st_mtime_ns == st.st_mtime_ns
-    stale = dict(iter_targets(reader, ids, cache_dir=cache))  # the cache cannot tell by size and mtime
-    assert not np.array_equal(stale["scene0001_00/00000"], changed)
+    built_before = {p.name for p in (cache / "gt").glob("*.json")}
+    served = dict(iter_targets(reader, ids, cache_dir=cache))  # the key's change time moved: a new entry
+    assert np.array_equal(served["scene0001_00/00000"], changed)
     r = run("data", "check", "--dataset", "occscannet", "--data-root", root, "--targets-only", "--deep")
-    assert "deep check: 4 frames of 1 ground-truth cache entry re-read from the sources, 1 changed" in r.stdout
+    assert "deep check: 8 frames of 2 ground-truth cache entries re-read from the sources, 1 changed" in r.stdout
     changed_lines = [line for line in r.stderr.splitlines() if "scene0001_00/00000" in line]
-    assert r.exit_code == 2 and len(changed_lines) == 1 and "size and mtime are unchanged" in changed_lines[0]
-    assert not list((cache / "gt").glob("*.json")), "the stale entry is removed"
+    assert r.exit_code == 2 and len(changed_lines) == 1 and "differs from the cache entry" in changed_lines[0]
+    left = {p.name for p in (cache / "gt").glob("*.json")}
+    assert len(left) == 1 and not left & built_before, "the entry built before the edit is removed"
     fresh = dict(iter_targets(reader, ids, cache_dir=cache))
     assert np.array_equal(fresh["scene0001_00/00000"], changed)
 

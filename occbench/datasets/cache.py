@@ -454,8 +454,7 @@ def verify_cache_sources(reader: DatasetReader, *, cache_dir: str | Path | None 
                 continue
             if got.hex() != want:
                 problems.append(f"frame {fid}: ground truth differs from the cache entry {index.stem} built from "
-                                "it although size and mtime are unchanged; entry removed (rebuilt on the next "
-                                "evaluation)")
+                                "it; entry removed (rebuilt on the next evaluation)")
                 changed = True
         if changed:
             _remove(index, index.with_suffix(".npy"))
