@@ -40,6 +40,9 @@ MAX_MATRIX_TOTAL = MAX_FRAME_VOXELS * MAX_RESULT_FRAMES
 #: largest bootstrap seed: the one bound of ``--seed`` (eval, compare, breakdown), of a result's ``ci.seed`` and of
 #: comparisons.json's ``seed``, so whatever one command writes the others read back
 MAX_SEED = 2**63 - 1
+#: the most bootstrap resamples one interval or comparison may ask for (``occbench.stats``): every resample's
+#: scores are kept (17 floats), so 10**6 hold about 140 MB and take minutes; 10**9 asked for 130 GB
+MAX_RESAMPLES = 1_000_000
 #: classes of every result's confusion matrices (occbench.labels.CLASS_NAMES)
 _N_CLASSES = 12
 

@@ -41,6 +41,7 @@ from occbench.errors import ResultError, UsageError
 from occbench.labels import CLASS_NAMES
 from occbench.metrics import confusion_matrix, scores_from_confusion
 from occbench.protocol import Protocol, protocols_for_dataset
+from occbench.result_schema import MAX_RESAMPLES
 
 #: cap on the number of float64 entries of one (chunk, scenes) count block (~64 MB), to bound memory
 _MAX_BLOCK_ENTRIES = 8_000_000
@@ -169,8 +170,10 @@ def _interval(values: np.ndarray, level: float) -> list[float]:
 
 
 def _check_options(n_resamples: int, level: float) -> None:
-    if not isinstance(n_resamples, (int, np.integer)) or n_resamples < 1:
+    if isinstance(n_resamples, bool) or not isinstance(n_resamples, (int, np.integer)) or n_resamples < 1:
         raise UsageError(f"n_resamples must be a positive integer, got {n_resamples!r}")
+    if n_resamples > MAX_RESAMPLES:
+        raise UsageError(f"n_resamples must be at most {MAX_RESAMPLES:,}, got {n_resamples:,}")
     if not 0.0 < level < 1.0:
         raise UsageError(f"confidence level must be in (0, 1), got {level!r}")
 

@@ -182,6 +182,9 @@ def test_bootstrap_rejects_bad_input() -> None:
         bootstrap_ci(cms, ["a", "b", "c"], level=1.5)
     with pytest.raises(UsageError, match="n_resamples"):
         bootstrap_ci(cms, ["a", "b", "c"], n_resamples=0)
+    # every resample's scores are kept: 10**9 asked for ~130 GB before a MemoryError traceback
+    with pytest.raises(UsageError, match=r"n_resamples must be at most 1,000,000, got 1,000,000,000"):
+        bootstrap_ci(cms, ["a", "b", "c"], n_resamples=10**9)
 
 
 # -------------------------------------------------------------------------------------------- comparison
@@ -400,3 +403,14 @@ def test_a_negative_seed_is_refused_by_the_option(command: list[str]) -> None:
     assert res.exit_code == 2 and "'--seed': -1 is not in the range 0<=x<=9223372036854775807" in res.output, res.output
     assert res.exception is None or isinstance(res.exception, SystemExit)
 
+
+
+def test_cli_refuses_more_resamples_than_the_bound_in_one_line(tmp_path) -> None:
+    """``occbench compare --n-resamples 10**9`` is one line and exit 2, before any resample is drawn."""
+    from click.testing import CliRunner
+
+    from occbench.cli import cli
+
+    res = CliRunner().invoke(cli, ["compare", str(tmp_path / "a.json"), str(tmp_path / "b.json"),
+                                   "--n-resamples", str(10**9)])
+    assert res.exit_code == 2 and "1000000000 is not in the range" in res.output

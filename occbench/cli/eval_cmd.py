@@ -27,7 +27,7 @@ import click
 
 from occbench.errors import DataError, UsageError, printable
 from occbench.labels import CLASS_NAMES
-from occbench.result_schema import MAX_SEED, MAX_SHARD_COUNT
+from occbench.result_schema import MAX_RESAMPLES, MAX_SEED, MAX_SHARD_COUNT
 
 if TYPE_CHECKING:
     from occbench.submission import Submission
@@ -243,7 +243,7 @@ def register(cli: click.Group, data: click.Group) -> None:
                   help="Threads reading predictions.")
     @click.option("--shard", default=None, help="Score frames i::N only (i/N); merge with 'occbench merge'.")
     @click.option("--ci", is_flag=True, help="Add scene-clustered bootstrap confidence intervals.")
-    @click.option("--n-resamples", default=10000, show_default=True, type=click.IntRange(1),
+    @click.option("--n-resamples", default=10000, show_default=True, type=click.IntRange(1, MAX_RESAMPLES),
                   help="Bootstrap resamples for --ci.")
     @click.option("--seed", default=0, show_default=True, type=click.IntRange(0, MAX_SEED),
                   help="Bootstrap seed for --ci (0 to 2**63 - 1).")

@@ -7,7 +7,7 @@ from pathlib import Path
 import click
 
 from occbench.errors import ResultError
-from occbench.result_schema import MAX_SEED
+from occbench.result_schema import MAX_RESAMPLES, MAX_SEED
 
 
 def _load_checked(path: str) -> dict:
@@ -29,7 +29,7 @@ def register(cli: click.Group, data: click.Group) -> None:
     @click.argument("result_b", type=click.Path(dir_okay=False))
     @click.option("--out", type=click.Path(), default=None,
                   help="Write the comparison as JSON (atomically) to this file (never one of the inputs).")
-    @click.option("--n-resamples", type=click.IntRange(min=1), default=10000, show_default=True,
+    @click.option("--n-resamples", type=click.IntRange(1, MAX_RESAMPLES), default=10000, show_default=True,
                   help="Bootstrap resamples / permutations.")
     @click.option("--seed", type=click.IntRange(0, MAX_SEED), default=0, show_default=True,
                   help="Random seed (0 to 2**63 - 1, the bound a result's ci.seed is read back with).")
@@ -64,7 +64,7 @@ def register(cli: click.Group, data: click.Group) -> None:
     @click.argument("result", type=click.Path(dir_okay=False))
     @click.option("--ci", "compute_ci", is_flag=True,
                   help="Compute a scene bootstrap interval from the per-frame matrices when the result has none.")
-    @click.option("--n-resamples", type=click.IntRange(min=1), default=10000, show_default=True)
+    @click.option("--n-resamples", type=click.IntRange(1, MAX_RESAMPLES), default=10000, show_default=True)
     @click.option("--seed", type=click.IntRange(0, MAX_SEED), default=0, show_default=True)
     @click.option("--level", type=click.FloatRange(0, 1, min_open=True, max_open=True), default=0.95,
                   show_default=True)
