@@ -58,15 +58,12 @@ class PriorBaseline:
     def run(self, options: RunOptions) -> dict[str, Any]:
         """Count, predict, score; writes ``<out>/predictions`` (replaced whole once complete) and
         ``<out>/results.json``, holding the run folder's lock (as the torch baselines)."""
-        from occbench_baselines.common.runner import prepare_run_folder, run_folder_lock
+        from occbench_baselines.common.runner import run_folder_lock
 
         with run_folder_lock(options.output_dir(self.name)):
-            prepare_run_folder(options.output_dir(self.name))
             return self._run(options)
 
     def _run(self, options: RunOptions) -> dict[str, Any]:
-        import shutil
-
         from occbench.evaluate import add_confidence_intervals, evaluate
         from occbench.results import write_result
         from occbench.submission import SubmissionWriter
@@ -92,9 +89,7 @@ class PriorBaseline:
                           unknown_as_empty=protocol.unknown_policy == "as_empty")
         pred = np.transpose(mode, protocol.gt_axes_transform) if protocol.gt_axes_transform else mode
         eval_split = protocol.resolve_split(protocol.evaluation_split)
-        partial_dir = out_dir / PARTIAL_PREDICTIONS
-        if partial_dir.exists():  # what an interrupted run left
-            shutil.rmtree(partial_dir)
+        partial_dir = out_dir / PARTIAL_PREDICTIONS  # what a killed run left there: gone (run_folder_lock)
         manifest = {"dataset": options.dataset, "split": eval_split.name, "method": self.name,
                     "protocol": protocol.name}
         with SubmissionWriter(partial_dir, manifest, grid_shape=tuple(protocol.grid_shape)) as writer:  # type: ignore[arg-type]

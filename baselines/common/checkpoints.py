@@ -610,6 +610,6 @@ def nonfinite_problem(state: Mapping[str, torch.Tensor], path: str | Path) -> st
     return f"{path}: {counted} NaN or infinite values (first: {'; '.join(bad[:3])}); a diverged run's checkpoint?"
 
 
-__all__ = ["CheckpointInfo", "OPAQUE_MODULES", "RefusedGlobal", "check_torch_file", "dtype_kind", "dtype_problem", "is_opaque", "layout_diff", "layout_problem",
-           "nonfinite_problem",
-           "read_checkpoint", "read_state_dict", "shape_of", "state_dict_from"]
+__all__ = ["CheckpointInfo", "OPAQUE_MODULES", "RefusedGlobal", "check_torch_file", "dtype_kind", "dtype_problem",
+           "is_opaque", "layout_diff", "layout_problem", "nonfinite_problem", "read_checkpoint", "read_state_dict",
+           "shape_of", "state_dict_from"]

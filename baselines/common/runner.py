@@ -279,10 +279,11 @@ PARTIAL_PREDICTIONS = ".predictions.partial"
 @contextlib.contextmanager
 def run_folder_lock(out_dir: Path) -> Iterator[None]:
     """Hold an exclusive ``flock`` on ``<out_dir>/.run-baseline.lock`` for the run (released when the process
-    ends, also when it is killed), so two runs never write one folder at once.
+    ends, also when it is killed), so two runs never write one folder at once, and, once held, prepare the
+    folder (:func:`prepare_run_folder`).
 
     Raises:
-        UsageError: another process holds it.
+        UsageError: another process holds it, or :func:`prepare_run_folder` refuses the folder.
     """
     created = not out_dir.exists()
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -293,6 +294,7 @@ def run_folder_lock(out_dir: Path) -> Iterator[None]:
             raise UsageError(f"{out_dir}: another run-baseline is writing this folder now; wait for it to end "
                              "or give another --out") from None
         try:
+            prepare_run_folder(out_dir)
             yield
         except BaseException:
             if created and [p.name for p in out_dir.iterdir()] == [RUN_LOCK_FILE]:
@@ -358,7 +360,6 @@ def run_torch_baseline(spec: TorchBaseline, options: RunOptions, *, show_progres
     if under_launcher():
         return _run_torch_baseline(spec, options, show_progress=show_progress)
     with run_folder_lock(options.output_dir(spec.name)):
-        prepare_run_folder(options.output_dir(spec.name))
         return _run_torch_baseline(spec, options, show_progress=show_progress)
 
 

@@ -14,8 +14,8 @@ the fractions ``decay_at`` of the budget (stepped per step). Reproducibility: th
 run replays exactly what the uninterrupted run would have done: ``checkpoints/last.ckpt`` holds the model,
 optimiser, scheduler and the position (epoch, batches done), written atomically every ``checkpoint_every``
 steps, at each epoch end (after that epoch's validation, whose history it records, so a resumed run keeps
-``best.ckpt`` the best of the whole run) and where a fixed-step budget ends mid-epoch. On a CPU this is bit-exact with one
-intra-op thread only (parallel reductions reorder float sums).
+``best.ckpt`` the best of the whole run) and where a fixed-step budget ends mid-epoch. On a CPU this is
+bit-exact with one intra-op thread only (parallel reductions reorder float sums).
 
 Distributed (``torchrun``, or the CPU ranks ``run-baseline`` starts itself, :mod:`.ranks`): each rank trains on
 ``perm[rank::world]`` (equal lengths), gradients are averaged by DDP, BatchNorm is synchronised on GPUs

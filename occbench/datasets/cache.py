@@ -7,14 +7,15 @@ The first pass over a split reads every target through its reader and packs them
 else ``~/.cache/occbench``. Both files get the mode a plain new file gets (``0666 & ~umask``).
 
 The key is a SHA-256 of the reader class, the resolved root, the frame ids in order and each source file's
-path, size and ``mtime_ns`` (``reader.source_files``), so a changed, touched, added or removed source gives a
-new key. Size and mtime can be fooled (an edit that keeps both); :func:`verify_cache_sources`
-(``occbench data check --deep``) re-reads the sources of every entry of a root and compares their content
-digests with the index. The packed file's blocks are allocated before it is written (``posix_fallocate``): a
-cache folder without room for it serves the targets uncached instead of dying of SIGBUS mid-build. A build
-holds an ``flock`` on its temporary file; one left by a killed build (unlocked, a minute old) is deleted by the
-next build in that folder (:func:`remove_abandoned_builds`). The JSON index is written last, and both files atomically: an interrupted build
-leaves no index and is simply rebuilt. A cache whose index or array does not match (truncated, wrong shape,
+path, size, ``mtime_ns``, inode and ``ctime_ns`` (``reader.source_files``, :func:`cache_key`), so a changed,
+touched, replaced, added or removed source gives a new key, also one rewritten with its mtime put back. What
+file metadata cannot show (a change below the file system) :func:`verify_cache_sources` (``occbench data
+check --deep``) finds: it re-reads the sources of every entry of a root and compares their content digests
+with the index. The packed file's blocks are allocated before it is written (``posix_fallocate``): a cache
+folder without room for it serves the targets uncached instead of dying of SIGBUS mid-build. A build holds an
+``flock`` on its temporary file; one left by a killed build (unlocked, a minute old) is deleted by the next
+build in that folder (:func:`remove_abandoned_builds`). The JSON index is written last, and both files
+atomically: an interrupted build leaves no index and is simply rebuilt. A cache whose index or array does not match (truncated, wrong shape,
 bad JSON) is rebuilt; each yielded frame's checksum is checked, and on a mismatch the frame comes from its
 source instead, the cache files are deleted and the next pass rebuilds them: a corrupt cache is never
 trusted. A directory (or anything but a file) where a cache file belongs is an error, not silently skipped.
@@ -360,9 +361,9 @@ def _build(reader: DatasetReader, frame_ids: list[str], grid: tuple[int, ...], f
         folder.mkdir(parents=True, exist_ok=True)
         remove_abandoned_builds(folder)
         fd, tmp_name = tempfile.mkstemp(prefix=f".{key}.", suffix=".npy.tmp", dir=folder)
+        tmp = Path(tmp_name)
         held = os.fdopen(fd, "rb")
         fcntl.flock(held.fileno(), fcntl.LOCK_EX)
-        tmp = Path(tmp_name)
         os.chmod(tmp, default_file_mode())  # mkstemp makes it 0600; the index is a plain 0666 & ~umask file
         packed = np.lib.format.open_memmap(tmp, mode="w+", dtype=np.uint8, shape=(len(frame_ids), *grid))
         _reserve(tmp)
