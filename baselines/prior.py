@@ -16,7 +16,7 @@ from typing import Any
 
 import numpy as np
 
-from occbench.baseline_api import ExtraOption, RunOptions, check_overrides
+from occbench.runs.api import ExtraOption, RunOptions, check_overrides
 
 
 def voxel_mode(targets: Any, grid: tuple[int, int, int], *, unknown_as_empty: bool,
@@ -47,7 +47,7 @@ def voxel_mode(targets: Any, grid: tuple[int, int, int], *, unknown_as_empty: bo
 
 @dataclass
 class PriorBaseline:
-    """The ``prior`` entry point (fulfils :class:`occbench.baseline_api.BaselineSpec`)."""
+    """The ``prior`` entry point (fulfils :class:`occbench.runs.api.BaselineSpec`)."""
 
     name: str = "prior"
     description: str = "non-learned floor: per-voxel most frequent training label"
@@ -64,9 +64,9 @@ class PriorBaseline:
             return self._run(options)
 
     def _run(self, options: RunOptions) -> dict[str, Any]:
-        from occbench.evaluate import add_confidence_intervals, evaluate
+        from occbench.evaluation.score import add_confidence_intervals, evaluate
         from occbench.results import write_result
-        from occbench.submission import SubmissionWriter
+        from occbench.submissions.scan import SubmissionWriter
         from occbench_baselines.common.runner import (PARTIAL_PREDICTIONS, find_empty_frames, open_data,
                                                       publish_predictions, select_fraction)
 

@@ -16,7 +16,7 @@ competitors in their own sessions a run gets ``cores / (sessions busy)`` whateve
 processes, while inside one session each runnable thread gets an equal share. Policies:
 
 * ``new``: what ``occbench run-baseline iso`` does by default (``cpu`` preset, batch 2, one process): intra-op
-  threads from the cores not busy with other processes, re-evaluated every 5 s (:mod:`occbench.threads`);
+  threads from the cores not busy with other processes, re-evaluated every 5 s (:mod:`occbench.runs.threads`);
   the OpenMP runtime's default wait policy;
 * ``new-passive``: the same with ``OMP_WAIT_POLICY=PASSIVE`` (idle workers sleep at once), for contrast;
 * ``ranks``: ``run-baseline iso --preset cpu-ranks``: batch 4 in one-frame passes, one single-threaded rank per
@@ -50,7 +50,7 @@ from typing import Any
 GOALS = {1: 1.5, 3: 3.5}
 SPINNER = "while True: pass"
 _CLEAR = {"OMP_NUM_THREADS": None, "MKL_NUM_THREADS": None, "OCCBENCH_THREADS": None, "GOMP_SPINCOUNT": None}
-#: policy -> (ISO preset and its ``--set`` overrides, space-separated; thread rule: "auto" = occbench.threads
+#: policy -> (ISO preset and its ``--set`` overrides, space-separated; thread rule: "auto" = occbench.runs.threads
 #: in one process, "ranks" = run-baseline's ranks, "cores" = one process fixed at torch's default; environment)
 POLICIES: dict[str, tuple[str, str, dict[str, str | None]]] = {
     "new": ("cpu", "auto", {**_CLEAR, "OMP_WAIT_POLICY": None}),
@@ -66,7 +66,7 @@ POLICIES: dict[str, tuple[str, str, dict[str, str | None]]] = {
 
 def load_preset(spec: str) -> Any:
     """The ISO preset of ``spec`` ("NAME [key=value ...]", the ``--set`` overrides) for the default data."""
-    from occbench.baseline_api import parse_overrides
+    from occbench.runs.api import parse_overrides
     from occbench_baselines.common.runner import apply_overrides
     from occbench_baselines.iso import SPEC
 
@@ -77,7 +77,7 @@ def load_preset(spec: str) -> Any:
 def train_steps(steps: int, warmup: int, preset_name: str, rule: str, n_frames: int) -> dict | None:
     """Train ``warmup + steps`` steps of the ISO preset ``preset_name`` in this process (a rank when ``rule``
     is ``ranks``) and time each; the timing dict on rank 0 (None on the other ranks)."""
-    from occbench.threads import CpuSampler, ThreadGovernor
+    from occbench.runs.threads import CpuSampler, ThreadGovernor
 
     sampler = CpuSampler()  # as run-baseline: the others' load is measured over the setup below
     import tempfile

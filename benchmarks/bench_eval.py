@@ -5,7 +5,7 @@ Run: ``nice python benchmarks/bench_eval.py [--frames 19764] [--workers 2] [--di
 Writes (into a temporary folder, removed afterwards unless ``--keep``):
 
 * mock ground truth for ``--frames`` frames of 60x60x36 (packed into one file, read with ``os.pread`` by
-  :class:`occbench.mocks.MockReader`; the evaluator goes through the ground-truth cache
+  :class:`occbench.testing.mocks.MockReader`; the evaluator goes through the ground-truth cache
   :mod:`occbench.datasets.cache` when it exists), under a copy of ISO's Occ-ScanNet protocol (255 -> empty,
   all 129,600 voxels scored) expecting that many frames, plus variants scoring the first 1/4 and 1/2;
 * a submission of one ``.npy`` per frame in ~100-frame scene folders (``scene0000_00/00000.npy``).
@@ -32,7 +32,7 @@ from pathlib import Path
 
 import numpy as np
 
-from occbench.mocks import MockBenchmark
+from occbench.testing.mocks import MockBenchmark
 
 CHILD_FLAG = "--child"
 
@@ -47,9 +47,9 @@ def _status_kib(field: str) -> int:
 def child(root: str, pred: str, protocol: str, workers: int) -> None:
     """One evaluation in this process; prints a JSON line with time and memory."""
     from occbench.datasets import DATASETS, DatasetInfo
-    from occbench.evaluate import evaluate
+    from occbench.evaluation.score import evaluate
 
-    DATASETS.register("bench-occscannet", DatasetInfo("bench-occscannet", "occbench.mocks:MockReader", protocol,
+    DATASETS.register("bench-occscannet", DatasetInfo("bench-occscannet", "occbench.testing.mocks:MockReader", protocol,
                                                       (protocol,), "OCCBENCH_BENCH_ROOT"), replace=True)
     peak_anon = [0]
     stop = threading.Event()
@@ -100,7 +100,7 @@ def write_protocol(root: Path, name: str, n_frames: int, head: int | None) -> st
 
 def write_data(work: Path, n_frames: int) -> tuple[MockBenchmark, list[str], Path]:
     """Mock GT (packed, 64 distinct grids cycled) and one .npy prediction per frame in scene folders."""
-    from occbench.mocks import make_mock_benchmark, mock_target
+    from occbench.testing.mocks import make_mock_benchmark, mock_target
 
     bench = make_mock_benchmark(work / "gt", "occscannet", n_frames=n_frames, split="val", packed=True,
                                 scenes=max(1, n_frames // 100), distinct_targets=64)

@@ -103,7 +103,7 @@ def main() -> None:
     cpu = pin_one_core()
 
     from occbench.metrics import confusion_matrix
-    from occbench.mocks import mock_target
+    from occbench.testing.mocks import mock_target
 
     print(f"pinned to CPU {cpu}; NUMBA_NUM_THREADS={os.environ['NUMBA_NUM_THREADS']}")
     for like, shape in (("nyuv2", (60, 36, 60)), ("occscannet", (60, 60, 36))):

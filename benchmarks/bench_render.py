@@ -1,4 +1,4 @@
-"""Speed of the isometric voxel splatter (occbench.render) against matplotlib's 3D ``voxels``.
+"""Speed of the isometric voxel splatter (occbench.reporting.render) against matplotlib's 3D ``voxels``.
 
 Run: ``nice python benchmarks/bench_render.py``. Prints seconds per render of a full
 60x60x36 grid (a furnished room, and a worst case with 30 % random occupancy, which defeats the hidden-voxel
@@ -13,7 +13,7 @@ import time
 import numpy as np
 
 from occbench.labels import CLASS_COLORS
-from occbench.render import render_grids_png, render_voxels
+from occbench.reporting.render import render_grids_png, render_voxels
 
 
 def room(shape: tuple[int, int, int] = (60, 60, 36)) -> np.ndarray:

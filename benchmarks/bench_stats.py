@@ -1,4 +1,4 @@
-"""Speed of occbench.stats and occbench.breakdowns on Occ-ScanNet-sized inputs (prints measured figures).
+"""Speed of occbench.stats and occbench.evaluation.breakdowns on Occ-ScanNet-sized inputs (prints measured figures).
 
 Run: ``nice python benchmarks/bench_stats.py [--frames 20000] [--scenes 681] [--resamples 10000]``
 
@@ -16,7 +16,7 @@ import time
 
 import numpy as np
 
-from occbench.breakdowns import BreakdownAccumulator
+from occbench.evaluation.breakdowns import BreakdownAccumulator
 from occbench.datasets.base import Frame
 from occbench.geometry import vox2pix
 from occbench.metrics import confusion_matrix, scores_from_confusion

@@ -1,4 +1,4 @@
-"""Update throughput of occbench.torchmetrics against the official SSCMetrics.add_batch and the numba kernel.
+"""Update throughput of occbench.integrations.torchmetrics against the official SSCMetrics.add_batch and the numba kernel.
 
 Run: ``nice python benchmarks/bench_torchmetric.py [--frames 64] [--batch 4] [--device cpu|cuda]``
 
@@ -132,8 +132,8 @@ def main() -> None:  # noqa: PLR0915 - one linear script
     import torch
 
     from occbench.metrics import confusion_matrix
-    from occbench.mocks import mock_target
-    from occbench.torchmetrics import SSCMetric, SSCMetrics
+    from occbench.testing.mocks import mock_target
+    from occbench.integrations.torchmetrics import SSCMetric, SSCMetrics
 
     torch.set_num_threads(1)
     device = torch.device(args.device)

@@ -31,7 +31,7 @@ from occbench.labels import CLASS_NAMES, N_CLASSES
 from occbench.metrics import SSCConfusion, SSCScores, confusion_matrix, scores_from_confusion
 from occbench.protocol import Protocol, list_protocols, load_protocol
 from occbench.results import load_result, write_result
-from occbench.safe_pickle import safe_load
+from occbench.io.safe_pickle import safe_load
 
 __all__ = [
     "CLASS_NAMES", "N_CLASSES", "DataError", "DatasetReader", "Frame", "OccbenchError", "Protocol",

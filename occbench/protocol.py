@@ -339,7 +339,7 @@ def _protocol_dir() -> Path:
 
 
 def _read_protocol_file(path: Path, *, registered: bool) -> Protocol:
-    from occbench.safe_json import load_json_file
+    from occbench.io.safe_json import load_json_file
 
     data = load_json_file(path, ProtocolError, what="protocol file", max_bytes=MAX_PROTOCOL_BYTES)
     return parse_protocol(data, str(path), registered=registered)
@@ -400,7 +400,7 @@ def load_protocol(name_or_path: str, *, allow_path: bool = False) -> Protocol:
     person running the command gave it (``allow_path=True``: the CLI's ``--protocol path.json``).
 
     Registered = shipped in ``occbench/protocols/``, or a protocol file named by a registered dataset. A
-    file given with ``allow_path`` is read through :mod:`occbench.safe_json`, validated like a shipped one,
+    file given with ``allow_path`` is read through :mod:`occbench.io.safe_json`, validated like a shipped one,
     and marked ``registered=False`` (results record ``protocol.registered: false``, and the leaderboard
     refuses them). Names that come from files (a submission's manifest, a result's protocol name) are
     always looked up with the default, so a submission can never choose its own scoring rules.

@@ -138,7 +138,7 @@ def dumps_result(result: dict[str, Any]) -> str:
 
 def write_result(result: dict[str, Any], path: str | Path) -> None:
     """Write a result atomically (temporary file in the same folder, then rename)."""
-    from occbench.io_utils import atomic_write_text
+    from occbench.io.outputs import atomic_write_text
 
     atomic_write_text(Path(path), dumps_result(result))
 
@@ -159,10 +159,10 @@ def load_result(path: str | Path) -> dict[str, Any]:
         ResultError: unreadable, not a result, from a newer schema, or a field of the wrong type or size
             (one line per field, naming the file).
     """
-    from occbench.safe_json import load_json_file
+    from occbench.io.safe_json import load_json_file
 
     p = Path(path)
-    # bounded: regular files only, size and nesting capped, no NaN (occbench.safe_json)
+    # bounded: regular files only, size and nesting capped, no NaN (occbench.io.safe_json)
     data = load_json_file(p, ResultError, problem="not a readable result file", what="result file")
     if not isinstance(data, dict) or "schema_version" not in data:
         raise ResultError(f"{p}: not an occbench result (no schema_version)")
@@ -181,7 +181,7 @@ def load_result(path: str | Path) -> dict[str, Any]:
 
 def gt_digest(frame_digests: Sequence[bytes]) -> str:
     """``sha256:<hex>`` over the per-frame ground-truth digests in frame order (as ``predictions_digest``)."""
-    from occbench.submission import predictions_digest
+    from occbench.submissions.scan import predictions_digest
 
     return predictions_digest(frame_digests)
 

@@ -11,7 +11,7 @@ import pytest
 
 torch = pytest.importorskip("torch")
 
-from occbench.baseline_api import ExtraOption, RunOptions, check_overrides, parse_overrides  # noqa: E402
+from occbench.runs.api import ExtraOption, RunOptions, check_overrides, parse_overrides  # noqa: E402
 from occbench.errors import UsageError  # noqa: E402
 from occbench.geometry import vox2pix  # noqa: E402
 from occbench_baselines.common import losses as L  # noqa: E402

@@ -1,4 +1,4 @@
-"""Tests of occbench.breakdowns on a tiny mock reader with a hand-checkable camera.
+"""Tests of occbench.evaluation.breakdowns on a tiny mock reader with a hand-checkable camera.
 
 Camera: identity pose (camera at the world origin, optical axis = world +Z), fx = fy = 50, cx = 320,
 cy = 240; voxel origin (-2.4, -2.4, 0.5), so voxel (i, j, k) has centre
@@ -15,7 +15,7 @@ import json
 import numpy as np
 import pytest
 
-from occbench.breakdowns import BreakdownAccumulator, band_names, format_breakdowns, miou_present
+from occbench.evaluation.breakdowns import BreakdownAccumulator, band_names, format_breakdowns, miou_present
 from occbench.datasets.base import Frame
 from occbench.errors import SubmissionError
 from occbench.metrics import confusion_matrix
@@ -242,7 +242,7 @@ def test_format_breakdowns_after_json_round_trip() -> None:
 
 
 def test_merging_shard_breakdowns_equals_the_unsharded_run() -> None:
-    from occbench.breakdowns import merge_breakdowns
+    from occbench.evaluation.breakdowns import merge_breakdowns
     from occbench.errors import ResultError
 
     rng = np.random.default_rng(2)

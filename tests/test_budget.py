@@ -105,7 +105,7 @@ def test_run_records_budget_threads_and_intervals_and_a_rerun_does_not_train_aga
     assert training["steps"] == 5 and training["n_train_frames"] == 2
     threads = result["extra"]["threads"]
     assert threads["source"] == "--threads" and threads["initial"] == threads["final"] == 1
-    assert threads["omp_wait_policy"] is None  # the OpenMP runtime's default (occbench.threads docstring)
+    assert threads["omp_wait_policy"] is None  # the OpenMP runtime's default (occbench.runs.threads docstring)
     assert result["ci"]["unit"] == "scene" and result["ci"]["n_resamples"] == 10000  # as `occbench eval --ci`
     again = subprocess.run(args, capture_output=True, text=True, timeout=600, env=env)
     assert again.returncode == 0, again.stderr[-2000:]

@@ -16,8 +16,8 @@ import pytest
 from click.testing import CliRunner, Result
 
 from occbench.cli import cli
-from occbench.mocks import MockBenchmark, make_mock_benchmark, mock_dataset_registered, mock_predictions
-from occbench.submission import write_submission
+from occbench.testing.mocks import MockBenchmark, make_mock_benchmark, mock_dataset_registered, mock_predictions
+from occbench.submissions.scan import write_submission
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -41,13 +41,13 @@ def no_scoring(monkeypatch: pytest.MonkeyPatch) -> None:
 
 def forbid_scoring(monkeypatch: pytest.MonkeyPatch) -> None:
     """From now on, any evaluation fails loudly (:func:`no_scoring` for part of a test)."""
-    import occbench.evaluate
+    import occbench.evaluation.score
 
     def boom(*args: object, **kwargs: object) -> None:
         raise AssertionError("the scorer ran although --out was refused")
 
-    monkeypatch.setattr(occbench.evaluate, "evaluate", boom)
-    monkeypatch.setattr(occbench.evaluate, "_score_all", boom)
+    monkeypatch.setattr(occbench.evaluation.score, "evaluate", boom)
+    monkeypatch.setattr(occbench.evaluation.score, "_score_all", boom)
 
 
 def run(*args: str | Path) -> Result:
@@ -216,7 +216,7 @@ def test_data_commands_check_their_output_folders(tmp_path: Path) -> None:
 
 def test_a_directory_where_a_cache_file_belongs(nyu: tuple[MockBenchmark, Path], tmp_path: Path) -> None:
     from occbench.datasets.cache import cache_key
-    from occbench.mocks import MockReader
+    from occbench.testing.mocks import MockReader
 
     bench, pred_dir = nyu
     ids = bench.frame_ids["test"]

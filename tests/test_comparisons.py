@@ -1,4 +1,4 @@
-"""Tests of submissions/comparisons.json (occbench.comparisons) and its section of the leaderboard."""
+"""Tests of submissions/comparisons.json (occbench.leaderboard.comparisons) and its section of the leaderboard."""
 
 from __future__ import annotations
 
@@ -11,7 +11,7 @@ import pytest
 from click.testing import CliRunner
 
 from occbench.cli import cli
-from occbench.comparisons import (
+from occbench.leaderboard.comparisons import (
     COMPARISONS_FILE,
     collect_comparisons,
     comparison_rows,
@@ -19,7 +19,7 @@ from occbench.comparisons import (
     render_comparisons,
 )
 from occbench.errors import ResultError
-from occbench.leaderboard import collect_entries, render_leaderboard
+from occbench.leaderboard.markdown import collect_entries, render_leaderboard
 from occbench.results import write_result
 from occbench.stats import compare_results
 from historic import make_historic

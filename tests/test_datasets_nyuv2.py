@@ -15,7 +15,7 @@ from occbench.datasets.nyuv2 import NYU_CAM_K, PKL_KEYS, NYUv2Reader, prepare_ny
 from occbench.errors import DataError, UsageError
 from occbench.labels import nyu36_to_11_table
 from occbench.protocol import SplitSpec, load_protocol
-from occbench.safe_pickle import safe_load
+from occbench.io.safe_pickle import safe_load
 
 TEST = SplitSpec("test", {"kind": "directory", "dir": "NYUtest"}, 654)
 TRAIN = SplitSpec("train", {"kind": "directory", "dir": "NYUtrain"}, 795)

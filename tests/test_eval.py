@@ -1,4 +1,4 @@
-"""evaluate() / merge_results() / validate() on mock ground truth (occbench.mocks)."""
+"""evaluate() / merge_results() / validate() on mock ground truth (occbench.testing.mocks)."""
 
 from __future__ import annotations
 
@@ -11,9 +11,9 @@ import numpy as np
 import pytest
 
 from occbench.errors import DataError, ResultError, SubmissionError, UsageError
-from occbench.evaluate import evaluate, infer_dataset, merge_results, validate
+from occbench.evaluation.score import evaluate, infer_dataset, merge_results, validate
 from occbench.metrics import confusion_matrix, scores_from_confusion
-from occbench.mocks import (
+from occbench.testing.mocks import (
     MockBenchmark,
     MockReader,
     make_mock_benchmark,
@@ -22,7 +22,7 @@ from occbench.mocks import (
 )
 from occbench.protocol import load_protocol
 from occbench.results import decode_frame_confusions, dumps_result, verify_result
-from occbench.submission import open_submission, write_submission
+from occbench.submissions.scan import open_submission, write_submission
 
 RESULT_FIELDS = {
     "schema_version", "occbench_version", "dataset", "split", "protocol", "complete", "n_frames",
@@ -343,7 +343,7 @@ def test_hdf5_and_official_pickle_submissions_score_like_npy(scannet: tuple[Mock
 
 
 def test_breakdowns_hook_is_called_when_available(nyu: tuple[MockBenchmark, Path]) -> None:
-    pytest.importorskip("occbench.breakdowns")
+    pytest.importorskip("occbench.evaluation.breakdowns")
     bench, pred_dir = nyu
     [result] = evaluate(pred_dir, dataset=bench.name, split="test", data_root=bench.root, breakdowns=True)
     assert isinstance(result["breakdowns"], dict) and result["breakdowns"]

@@ -15,9 +15,9 @@ import pytest
 from click.testing import CliRunner, Result
 
 from occbench.cli import cli
-from occbench.mocks import MockBenchmark, make_mock_benchmark, mock_dataset_registered, mock_predictions
+from occbench.testing.mocks import MockBenchmark, make_mock_benchmark, mock_dataset_registered, mock_predictions
 from occbench.results import load_result, verify_result
-from occbench.submission import write_submission
+from occbench.submissions.scan import write_submission
 
 NYU = (60, 36, 60)
 

@@ -1,5 +1,5 @@
 """The size of a variable-length ``submission.json`` attribute is read from the file's bytes before HDF5
-reads it (occbench.hdf5_extent), and the evaluator refuses what it cannot bound."""
+reads it (occbench.submissions.hdf5_extent), and the evaluator refuses what it cannot bound."""
 
 from __future__ import annotations
 
@@ -17,9 +17,9 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from occbench.cli import cli
-from occbench.hdf5_extent import (ExtentUnknown, FileLayout, VlenExtent, object_problems, read_layout,
+from occbench.submissions.hdf5_extent import (ExtentUnknown, FileLayout, VlenExtent, object_problems, read_layout,
                                   root_vlen_attribute_extent)
-from occbench.mocks import MockBenchmark, make_mock_benchmark, mock_dataset_registered, mock_predictions
+from occbench.testing.mocks import MockBenchmark, make_mock_benchmark, mock_dataset_registered, mock_predictions
 
 NAME = "submission.json"
 
@@ -69,7 +69,7 @@ def test_continuation_blocks_are_followed(tmp_path: Path, monkeypatch: pytest.Mo
         fh.attrs[NAME] = '{"a": 1}'
     assert libver == "earliest" or path.read_bytes().count(b"OCHK") > 1
     assert extent(path) == VlenExtent(8, 4096)
-    monkeypatch.setattr("occbench.hdf5_extent.MAX_CONTINUATIONS", 0)
+    monkeypatch.setattr("occbench.submissions.hdf5_extent.MAX_CONTINUATIONS", 0)
     with pytest.raises(ExtentUnknown, match="too many continuation blocks"):
         extent(path)
 

@@ -36,10 +36,10 @@ from click.testing import CliRunner, Result
 
 from occbench.cli import cli
 from occbench.errors import SubmissionError, UnsafePickleError
-from occbench.mocks import MockBenchmark, make_mock_benchmark, mock_dataset_registered, mock_predictions
+from occbench.testing.mocks import MockBenchmark, make_mock_benchmark, mock_dataset_registered, mock_predictions
 from occbench.results import load_result
-from occbench.safe_pickle import PickleBudget, safe_loads
-from occbench.submission import SubmissionWriter, open_submission, write_submission
+from occbench.io.safe_pickle import PickleBudget, safe_loads
+from occbench.submissions.scan import SubmissionWriter, open_submission, write_submission
 
 NYU = (60, 36, 60)
 FRAME = "NYU0001_0000"
@@ -161,8 +161,8 @@ def test_malformed_protocol_file_is_one_line_per_problem(nyu: tuple[MockBenchmar
 
 def test_command_line_protocol_file_is_marked_unregistered_and_kept_off_the_leaderboard(
         nyu: tuple[MockBenchmark, Path], tmp_path: Path) -> None:
-    from occbench.leaderboard import check_result
-    from occbench.submission_meta import parse_meta
+    from occbench.leaderboard.markdown import check_result
+    from occbench.leaderboard.entries import parse_meta
 
     bench, pred = nyu
     proto = passwd_protocol(bench, tmp_path, miou_classes=[3])  # same name and id as the registered one
@@ -400,7 +400,7 @@ MEMORY_CASES: dict[str, tuple[Callable[[Path], None], str]] = {
 _RUNNER = """
 import contextlib, io, json, os, signal, sys
 from pathlib import Path
-from occbench.mocks import MockBenchmark, register_mock_dataset
+from occbench.testing.mocks import MockBenchmark, register_mock_dataset
 from occbench.cli import main
 
 def status(field):
@@ -737,7 +737,7 @@ def test_written_ids_are_read_back_unchanged(tmp_path: Path) -> None:
 ])
 def test_safe_json_refusals_quote_no_content(text: bytes, expected: str) -> None:
     from occbench.errors import ResultError
-    from occbench.safe_json import loads_json
+    from occbench.io.safe_json import loads_json
 
     with pytest.raises(ResultError) as info:
         loads_json(text, "f.json", ResultError)

@@ -28,8 +28,8 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from occbench.cli import cli
-from occbench.mocks import MockBenchmark, make_mock_benchmark, mock_dataset_registered
-from occbench.submission import close_hdf5_handles
+from occbench.testing.mocks import MockBenchmark, make_mock_benchmark, mock_dataset_registered
+from occbench.submissions.scan import close_hdf5_handles
 
 NYU = (60, 36, 60)
 FRAME = "NYU0001_0000"

@@ -1,4 +1,4 @@
-"""occbench.io_utils: atomic writes keep the normal file mode; the output-path check every writing command
+"""occbench.io.outputs: atomic writes keep the normal file mode; the output-path check every writing command
 runs first refuses directories, unwritable places and anything that resolves to an input."""
 
 from __future__ import annotations
@@ -9,7 +9,7 @@ from pathlib import Path
 import pytest
 
 from occbench.errors import UsageError
-from occbench.io_utils import (
+from occbench.io.outputs import (
     atomic_write_text,
     check_output_dir,
     check_output_path,
@@ -119,8 +119,8 @@ def test_atomic_write_on_a_full_disk_is_an_output_error_keeping_the_reason(tmp_p
     import os
 
     from occbench.errors import OutputError
-    from occbench.io_utils import atomic_write_bytes
-    from occbench.safe_io import os_reason
+    from occbench.io.outputs import atomic_write_bytes
+    from occbench.io.safe_io import os_reason
 
     def disk_full(fd: int) -> None:
         raise OSError(errno.ENOSPC, "No space left on device")

@@ -17,8 +17,8 @@ SCRIPT = textwrap.dedent(
     assert "torch" not in sys.modules, "import occbench / occbench.cli imported torch"
 
     from click.testing import CliRunner
-    from occbench.mocks import make_mock_benchmark, mock_predictions, register_mock_dataset
-    from occbench.submission import write_submission
+    from occbench.testing.mocks import make_mock_benchmark, mock_predictions, register_mock_dataset
+    from occbench.submissions.scan import write_submission
 
     tmp = Path(sys.argv[1])
     bench = make_mock_benchmark(tmp / "gt", "occscannet", n_frames=3)
@@ -50,13 +50,13 @@ def test_core_and_cli_do_not_import_torch(tmp_path: Path) -> None:
 #: the only modules of occbench/ allowed to import torch (and torchmetrics): the optional training-loop metric
 #: and its import helper, which the baselines share
 TORCH_MODULES = {"occbench/torchmetrics.py", "occbench/torch_compat.py"}
-TORCH_MODULE_NAMES = {"occbench.torchmetrics", "occbench.torch_compat"}
+TORCH_MODULE_NAMES = {"occbench.integrations.torchmetrics", "occbench.integrations.torch_compat"}
 FORBIDDEN_TOP = {"torch", "torchmetrics", "torchvision", "occbench_baselines"}
 
 
 def forbidden_imports(source: str, origin: str) -> list[str]:
     """Static imports (and ``importlib.import_module`` / ``__import__`` with a literal name) in ``source`` of
-    torch, torchmetrics, torchvision, the baselines, or of ``occbench.torchmetrics`` (which pulls torch in)."""
+    torch, torchmetrics, torchvision, the baselines, or of ``occbench.integrations.torchmetrics`` (which pulls torch in)."""
     import ast
 
     found: list[str] = []
@@ -75,7 +75,7 @@ def forbidden_imports(source: str, origin: str) -> list[str]:
                 base = (node.module or "")
                 names = [f"{base}.{a.name}" if base else a.name for a in node.names]
                 if base.split(".")[0] in ("torchmetrics", "torch_compat") or {"torchmetrics", "torch_compat"} & set(names):
-                    found.append(f"{origin}:{node.lineno}: imports occbench.torchmetrics (relative)")
+                    found.append(f"{origin}:{node.lineno}: imports occbench.integrations.torchmetrics (relative)")
             else:
                 module = node.module or ""
                 check(module, node.lineno)
@@ -95,10 +95,10 @@ def test_the_checker_catches_each_kind_of_torch_import() -> None:
     planted = {
         "import torch": 1, "import torch.nn as nn": 1, "from torch import nn": 1, "import torchmetrics": 1,
         "from torchvision import ops": 1, "import occbench_baselines.common": 1,
-        "from occbench import torchmetrics": 1, "import occbench.torchmetrics": 1,
-        "from occbench.torchmetrics import SSCMetric": 1, "from . import torchmetrics": 1,
+        "from occbench import torchmetrics": 1, "import occbench.integrations.torchmetrics": 1,
+        "from occbench.integrations.torchmetrics import SSCMetric": 1, "from . import torchmetrics": 1,
         "from .torchmetrics import SSCMetric": 1, "import importlib\nimportlib.import_module('torch')": 1,
-        "from occbench.torch_compat import import_beside_cpu_torch": 1, "from . import torch_compat": 1,
+        "from occbench.integrations.torch_compat import import_beside_cpu_torch": 1, "from . import torch_compat": 1,
         "__import__('torchmetrics')": 1,
         "def f():\n    import torch\n    return torch": 1,
         "import numpy\nfrom occbench import metrics\nfrom .metrics import confusion_matrix\n"
@@ -128,7 +128,7 @@ IMPORT_ALL = textwrap.dedent(
     import importlib, pkgutil, sys
     import occbench
 
-    skipped = {"occbench.torchmetrics", "occbench.torch_compat", "occbench.__main__"}
+    skipped = {"occbench.integrations.torchmetrics", "occbench.integrations.torch_compat", "occbench.__main__"}
     names = sorted(m.name for m in pkgutil.walk_packages(occbench.__path__, "occbench.") if m.name not in skipped)
     for name in names:
         importlib.import_module(name)

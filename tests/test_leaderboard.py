@@ -12,7 +12,7 @@ from click.testing import CliRunner
 
 from occbench.cli import cli
 from occbench.errors import SubmissionError
-from occbench.leaderboard import (
+from occbench.leaderboard.markdown import (
     HEADER,
     build_leaderboard,
     check_leaderboard,
@@ -23,7 +23,7 @@ from occbench.leaderboard import (
     verify_reproduced,
 )
 from occbench.results import write_result
-from occbench.submission_meta import load_meta, parse_meta, parse_reported
+from occbench.leaderboard.entries import load_meta, parse_meta, parse_reported
 from historic import make_historic
 
 REPO = Path(__file__).resolve().parents[1]
@@ -492,7 +492,7 @@ def test_only_entries_the_project_regenerates_are_labelled_reproduced_here(tmp_p
     """F11: a forged results.json passed `render --check` as "reproduced here". A result file proves only that
     its scores follow from its own matrices: it is a "submitted result file" unless its slug is one that
     scripts/reproduce_submissions.sh regenerates (occbench/reproduced_entries.txt)."""
-    from occbench.leaderboard import reproducible_slugs
+    from occbench.leaderboard.markdown import reproducible_slugs
 
     subs, out = tmp_path / "submissions", tmp_path / "LB.md"
     shutil.copytree(SUBMISSIONS / "synth-prior", subs / "synth-prior")
@@ -508,7 +508,7 @@ def test_only_entries_the_project_regenerates_are_labelled_reproduced_here(tmp_p
     assert "reproduced here (`submissions/forged`" not in text
     assert "| floor | prior (non-learned) | reproduced here (`submissions/synth-prior`, 90 frames) |" in text
     assert "nothing here checks that those matrices come from real predictions" in text
-    from occbench.leaderboard_html import render_site
+    from occbench.leaderboard.site import render_site
 
     site = render_site(collect_entries(subs).rows)
     index = site["index.html"].decode()
@@ -529,9 +529,9 @@ def _verify(subs: Path, runs: Path, bench: Any) -> Any:
 
 def _honest_run(tmp_path: Path, bench: Any, slug: str = "honest") -> tuple[Path, Path, dict[str, Any]]:
     """An entry ``slug`` of submissions/ and its predictions in runs/ (under ``mock_dataset_registered``)."""
-    from occbench.evaluate import evaluate
-    from occbench.mocks import mock_predictions
-    from occbench.submission import write_submission
+    from occbench.evaluation.score import evaluate
+    from occbench.testing.mocks import mock_predictions
+    from occbench.submissions.scan import write_submission
 
     subs, runs = tmp_path / "submissions", tmp_path / "runs"
     write_submission(runs / slug / "predictions", mock_predictions(bench), {"dataset": bench.name})
@@ -544,21 +544,21 @@ def test_verify_never_opens_a_protocol_path_named_by_the_entry(tmp_path: Path,
     """`leaderboard verify` passed the result's protocol.name to evaluate(), which loads protocol files
     (allow_path=True): an entry naming a path made verify open it. It re-scores under meta.json's protocol,
     registered only, and the result must name that one."""
-    import occbench.evaluate
-    from occbench.mocks import make_mock_benchmark, mock_dataset_registered
+    import occbench.evaluation.score
+    from occbench.testing.mocks import make_mock_benchmark, mock_dataset_registered
 
     monkeypatch.setenv("OCCBENCH_CACHE", str(tmp_path / "cache"))
     bench = make_mock_benchmark(tmp_path / "gt", "occscannet", n_frames=4, seed=3)
     secret = tmp_path / "secret.json"
     secret.write_text("{}")
     asked: list[str] = []
-    real_load = occbench.evaluate.load_protocol
+    real_load = occbench.evaluation.score.load_protocol
 
     def spy(name: str, **kw: Any) -> Any:
         asked.append(name)
         return real_load(name, **kw)
 
-    monkeypatch.setattr(occbench.evaluate, "load_protocol", spy)
+    monkeypatch.setattr(occbench.evaluation.score, "load_protocol", spy)
     with mock_dataset_registered(bench):
         subs, runs, result = _honest_run(tmp_path, bench)
         _write_entry(subs, "honest", _meta(dataset=bench.name, protocol=bench.name),
@@ -588,7 +588,7 @@ def test_verify_never_opens_a_protocol_path_named_by_the_entry(tmp_path: Path,
 def test_verify_refuses_an_entry_folder_symlinked_out_of_submissions(tmp_path: Path,
                                                                      monkeypatch: pytest.MonkeyPatch) -> None:
     """verify_reproduced called load_meta(folder) without submissions_dir: a symlinked entry was followed."""
-    from occbench.mocks import make_mock_benchmark, mock_dataset_registered
+    from occbench.testing.mocks import make_mock_benchmark, mock_dataset_registered
 
     monkeypatch.setenv("OCCBENCH_CACHE", str(tmp_path / "cache"))
     bench = make_mock_benchmark(tmp_path / "gt", "occscannet", n_frames=4, seed=3)
@@ -610,9 +610,9 @@ def test_verify_rescores_predictions_and_catches_a_forged_result(tmp_path: Path,
                                                                  monkeypatch: pytest.MonkeyPatch) -> None:
     """F11: `leaderboard verify --runs DIR` ties a result file to predictions: DIR/<slug>/predictions are
     re-scored and must give the entry's digests and per-frame matrices."""
-    from occbench.evaluate import evaluate
-    from occbench.mocks import make_mock_benchmark, mock_dataset_registered, mock_predictions
-    from occbench.submission import write_submission
+    from occbench.evaluation.score import evaluate
+    from occbench.testing.mocks import make_mock_benchmark, mock_dataset_registered, mock_predictions
+    from occbench.submissions.scan import write_submission
 
     monkeypatch.setenv("OCCBENCH_CACHE", str(tmp_path / "cache"))
     bench = make_mock_benchmark(tmp_path / "gt", "occscannet", n_frames=4, seed=3)
@@ -679,7 +679,7 @@ def test_verify_checks_named_entries_against_run_baseline_out_folders(tmp_path: 
     """`leaderboard verify --run SLUG=DIR` checks one entry against one `run-baseline --out DIR` folder (its
     predictions/), whatever the folder is called; only the named entries are checked, and a name that is no
     reproduced entry, a folder without predictions or a malformed pair is one error line, exit 2."""
-    from occbench.mocks import make_mock_benchmark, mock_dataset_registered
+    from occbench.testing.mocks import make_mock_benchmark, mock_dataset_registered
 
     monkeypatch.setenv("OCCBENCH_CACHE", str(tmp_path / "cache"))
     bench = make_mock_benchmark(tmp_path / "gt", "occscannet", n_frames=4, seed=3)
@@ -785,7 +785,7 @@ def test_a_listed_slug_is_reproduced_here_only_with_the_listed_run(tmp_path: Pat
 ])
 def test_malformed_lines_of_the_entries_table_are_refused(line: str, message: str) -> None:
     from occbench.errors import SubmissionError
-    from occbench.leaderboard import parse_reproduced_entries
+    from occbench.leaderboard.markdown import parse_reproduced_entries
 
     with pytest.raises(SubmissionError) as err:
         parse_reproduced_entries(f"b|prior|1.0|0|m|none|null|[]|true\n{line}\n", "entries.txt")
@@ -795,7 +795,7 @@ def test_malformed_lines_of_the_entries_table_are_refused(line: str, message: st
 
 def test_entries_are_trimmed_and_printed_for_the_script() -> None:
     """The script reads the parse of the leaderboard (`leaderboard reproduced-entries`): fields trimmed."""
-    from occbench.leaderboard import parse_reproduced_entries, reproduced_entries
+    from occbench.leaderboard.markdown import parse_reproduced_entries, reproduced_entries
 
     [entry] = parse_reproduced_entries("# c\n\n  a | prior | 1.0 | 0 | m | none | null | [] | true \n", "e").values()
     assert entry.fields == ("a", "prior", "1.0", "0", "m", "none", "null", "[]", "true")

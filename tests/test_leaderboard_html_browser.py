@@ -19,8 +19,8 @@ from typing import Any, NoReturn
 import numpy as np
 import pytest
 
-from occbench.leaderboard import collect_entries, grouped_rows
-from occbench.leaderboard_html import build_site, write_site
+from occbench.leaderboard.markdown import collect_entries, grouped_rows
+from occbench.leaderboard.site import build_site, write_site
 
 REPO = Path(__file__).resolve().parents[1]
 SUBMISSIONS = REPO / "submissions"

@@ -12,7 +12,7 @@ from pathlib import Path
 
 import pytest
 
-from occbench.leaderboard import collect_entries, reproducible_slugs
+from occbench.leaderboard.markdown import collect_entries, reproducible_slugs
 
 REPO = Path(__file__).resolve().parents[1]
 SCRIPT = REPO / "scripts" / "reproduce_submissions.sh"

@@ -12,7 +12,7 @@ from PIL import Image
 
 from occbench.cli import cli
 from occbench.labels import CLASS_COLORS
-from occbench.render import (
+from occbench.reporting.render import (
     BACKGROUND,
     camera_basis,
     camera_facing_azimuth,

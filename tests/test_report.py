@@ -13,7 +13,7 @@ from click.testing import CliRunner
 
 from occbench.cli import cli
 from occbench.errors import ResultError
-from occbench.report import comparison_table, load_report_entries, scaling_series
+from occbench.reporting.report import comparison_table, load_report_entries, scaling_series
 from occbench.results import write_result
 from historic import make_historic
 

@@ -19,12 +19,12 @@ from click.testing import CliRunner, Result
 
 from occbench.cli import cli
 from occbench.errors import ResultError
-from occbench.evaluate import evaluate, ground_truth_problems, merge_results
-from occbench.mocks import MockBenchmark, make_mock_benchmark, mock_dataset_registered, mock_predictions
+from occbench.evaluation.score import evaluate, ground_truth_problems, merge_results
+from occbench.testing.mocks import MockBenchmark, make_mock_benchmark, mock_dataset_registered, mock_predictions
 from occbench.protocol import fingerprint_v1, frame_list_hash, load_protocol
-from occbench.report import comparison_table, escape_markdown_cell, load_report_entries
+from occbench.reporting.report import comparison_table, escape_markdown_cell, load_report_entries
 from occbench.results import dumps_result, load_result, verify_result, write_result
-from occbench.submission import write_submission
+from occbench.submissions.scan import write_submission
 from historic import make_historic
 
 
@@ -162,7 +162,7 @@ def _v2(result: dict[str, Any], gt: str) -> dict[str, Any]:
 
 
 def test_leaderboard_check_catches_a_changed_ground_truth(tmp_path: Path) -> None:
-    from occbench.leaderboard import check_leaderboard, collect_entries
+    from occbench.leaderboard.markdown import check_leaderboard, collect_entries
 
     frames = ["scene0000_00/00000", "scene0001_00/00000", "scene0002_00/00000"]
     subs = tmp_path / "subs"
@@ -183,7 +183,7 @@ def test_leaderboard_check_catches_a_changed_ground_truth(tmp_path: Path) -> Non
 
 
 def test_leaderboard_recomputes_the_digest_when_the_data_is_here(nyu: tuple[MockBenchmark, Path]) -> None:
-    from occbench.leaderboard import ground_truth_problems as board_problems
+    from occbench.leaderboard.markdown import ground_truth_problems as board_problems
 
     bench, pred_dir = nyu
     [result] = evaluate(pred_dir, dataset=bench.name, split="test", data_root=bench.root)
@@ -286,7 +286,7 @@ def test_markdown_escaping() -> None:
 
 
 def test_leaderboard_escapes_names_methods_and_notes(tmp_path: Path) -> None:
-    from occbench.leaderboard import build_leaderboard
+    from occbench.leaderboard.markdown import build_leaderboard
 
     subs = tmp_path / "subs"
     folder = subs / "evil"

@@ -1,4 +1,4 @@
-"""occbench.safe_pickle: hostile pickles are refused before anything runs; numpy data loads under protocols 2-5.
+"""occbench.io.safe_pickle: hostile pickles are refused before anything runs; numpy data loads under protocols 2-5.
 
 Also through the dataset readers (NYUv2 preprocessed pickles, Occ-ScanNet frame pickles) and through
 ``occbench eval`` on an official-output-style ``.pkl``.
@@ -21,7 +21,7 @@ from occbench.datasets.nyuv2 import NYUv2Reader
 from occbench.datasets.occscannet import OccScanNetReader
 from occbench.errors import DataError, UnsafePickleError
 from occbench.protocol import SplitSpec
-from occbench.safe_pickle import safe_load, safe_loads
+from occbench.io.safe_pickle import safe_load, safe_loads
 
 PROTOCOLS = [2, 3, 4, 5]
 

@@ -1,4 +1,4 @@
-"""Reading, validating and writing submissions (occbench.submission), at the library level."""
+"""Reading, validating and writing submissions (occbench.submissions.scan), at the library level."""
 
 from __future__ import annotations
 
@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 from occbench.errors import SubmissionError
-from occbench.submission import (
+from occbench.submissions.scan import (
     MANIFEST_FILE,
     SubmissionWriter,
     check_coverage,

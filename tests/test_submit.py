@@ -1,4 +1,4 @@
-"""`occbench submit` (occbench.submit + occbench.cli.submit_cmd): one command per entry, checked as CI checks it.
+"""`occbench submit` (occbench.leaderboard.submit + occbench.cli.submit_cmd): one command per entry, checked as CI checks it.
 
 Every test works on a temporary copy of submissions/ and LEADERBOARD.md; the real ones are never touched.
 """
@@ -17,9 +17,9 @@ from click.testing import CliRunner
 
 from occbench.cli import cli
 from occbench.errors import SubmissionError
-from occbench.leaderboard import check_leaderboard, collect_entries
+from occbench.leaderboard.markdown import check_leaderboard, collect_entries
 from occbench.results import dumps_result, write_result
-from occbench.submit import (
+from occbench.leaderboard.submit import (
     changed_rows,
     derive_slug,
     parse_scores_text,
@@ -423,8 +423,8 @@ def test_submit_rerenders_the_site_when_asked(board: tuple[Path, Path], tmp_path
 def test_submit_pred_refuses_a_protocol_only_the_manifest_names(board: tuple[Path, Path], tmp_path: Path) -> None:
     """F12: `submit --pred` scores as `eval` does, so a submission.json naming a protocol does not choose it:
     a one-line error, and no entry is written."""
-    from occbench.mocks import make_mock_benchmark, mock_dataset_registered, mock_predictions
-    from occbench.submission import write_submission
+    from occbench.testing.mocks import make_mock_benchmark, mock_dataset_registered, mock_predictions
+    from occbench.submissions.scan import write_submission
 
     bench = make_mock_benchmark(tmp_path / "gt", "occscannet", n_frames=3)
     with mock_dataset_registered(bench):
@@ -445,7 +445,7 @@ def test_submit_scores_predictions_like_eval(board: tuple[Path, Path], tmp_path:
     """--pred on the embedded default data: the entry's result is byte for byte what `occbench eval` writes."""
     from occbench.datasets import open_dataset
     from occbench.protocol import load_protocol
-    from occbench.submission import SubmissionWriter
+    from occbench.submissions.scan import SubmissionWriter
     from occbench.synth import default_root
 
     name = "synth-occscannet"
@@ -475,7 +475,7 @@ def test_submit_scores_predictions_like_eval(board: tuple[Path, Path], tmp_path:
 
 @pytest.mark.parametrize("exchange", [True, False], ids=["renameat2", "two-renames"])
 def test_replace_dir_swaps_whole_folders(tmp_path: Path, monkeypatch: pytest.MonkeyPatch, exchange: bool) -> None:
-    import occbench.io_utils as io_utils
+    import occbench.io.outputs as io_utils
 
     if not exchange:  # the fallback for kernels / file systems without RENAME_EXCHANGE
         monkeypatch.setattr(io_utils, "_exchange", lambda a, b: False)
@@ -533,14 +533,14 @@ def test_submit_checks_the_leaderboard_against_the_predictions_before_scoring(
         board: tuple[Path, Path], tmp_path: Path, private_cache: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     """`submit --pred P --leaderboard P/submission.json` used to overwrite the manifest (after scoring), and a
     frame file given as the leaderboard gave a UnicodeDecodeError traceback."""
-    import occbench.evaluate
-    from occbench.mocks import make_mock_benchmark, mock_dataset_registered, mock_predictions
-    from occbench.submission import write_submission
+    import occbench.evaluation.score
+    from occbench.testing.mocks import make_mock_benchmark, mock_dataset_registered, mock_predictions
+    from occbench.submissions.scan import write_submission
 
     def boom(*args: object, **kwargs: object) -> None:
         raise AssertionError("scored although --leaderboard was refused")
 
-    monkeypatch.setattr(occbench.evaluate, "evaluate", boom)
+    monkeypatch.setattr(occbench.evaluation.score, "evaluate", boom)
     subs, _ = board
     bench = make_mock_benchmark(tmp_path / "gt", "occscannet", n_frames=3, seed=2)
     with mock_dataset_registered(bench):

@@ -19,7 +19,7 @@ from occbench.datasets.formats import decode_depth_png_values, decode_sscnet_bin
 from occbench.errors import DataError, UsageError
 from occbench.geometry import VIS_SURFACE, vox2pix, voxel_centres, voxel_visibility
 from occbench.protocol import load_protocol
-from occbench.safe_pickle import safe_load
+from occbench.io.safe_pickle import safe_load
 from occbench.synth.generator import (
     AUTHOR_PREFIX,
     NYU_CAM_K,

@@ -1,4 +1,4 @@
-"""Tests of the thread policy (occbench.threads): a pure function of cores, load and environment."""
+"""Tests of the thread policy (occbench.runs.threads): a pure function of cores, load and environment."""
 
 from __future__ import annotations
 
@@ -10,7 +10,7 @@ from pathlib import Path
 import pytest
 
 from occbench.errors import UsageError
-from occbench.threads import (
+from occbench.runs.threads import (
     CpuSampler,
     ThreadGovernor,
     auto_threads,

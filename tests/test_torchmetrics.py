@@ -1,4 +1,4 @@
-"""occbench.torchmetrics: SSCMetric against `occbench eval` bit for bit, and SSCMetrics against the official
+"""occbench.integrations.torchmetrics: SSCMetric against `occbench eval` bit for bit, and SSCMetrics against the official
 class (golden values) and a slow reference written here from its definition (monoscene/loss/sscMetrics.py,
 protocols.md §2).
 
@@ -17,16 +17,16 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 torch = pytest.importorskip("torch")
-pytest.importorskip("occbench.torchmetrics")  # needs torchmetrics (extra "torch"); imports it safely
+pytest.importorskip("occbench.integrations.torchmetrics")  # needs torchmetrics (extra "torch"); imports it safely
 
 from click.testing import CliRunner  # noqa: E402
 
 from occbench.cli import cli  # noqa: E402
-from occbench.mocks import MockReader, make_mock_benchmark, mock_dataset_registered, mock_predictions  # noqa: E402
+from occbench.testing.mocks import MockReader, make_mock_benchmark, mock_dataset_registered, mock_predictions  # noqa: E402
 from occbench.protocol import load_protocol  # noqa: E402
 from occbench.results import load_result  # noqa: E402
-from occbench.submission import write_submission  # noqa: E402
-from occbench.torchmetrics import (  # noqa: E402
+from occbench.submissions.scan import write_submission  # noqa: E402
+from occbench.integrations.torchmetrics import (  # noqa: E402
     MetricInputError,
     SSCMetric,
     SSCMetrics,

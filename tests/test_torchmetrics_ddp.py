@@ -15,15 +15,15 @@ import numpy as np
 import pytest
 
 pytest.importorskip("torch")
-pytest.importorskip("occbench.torchmetrics")  # needs torchmetrics (extra "torch")
+pytest.importorskip("occbench.integrations.torchmetrics")  # needs torchmetrics (extra "torch")
 
 from click.testing import CliRunner  # noqa: E402
 
 from occbench.cli import cli  # noqa: E402
-from occbench.mocks import make_mock_benchmark, mock_dataset_registered, mock_predictions  # noqa: E402
+from occbench.testing.mocks import make_mock_benchmark, mock_dataset_registered, mock_predictions  # noqa: E402
 from occbench.protocol import load_protocol  # noqa: E402
 from occbench.results import load_result  # noqa: E402
-from occbench.submission import write_submission  # noqa: E402
+from occbench.submissions.scan import write_submission  # noqa: E402
 
 WORKER = textwrap.dedent(
     """
@@ -33,9 +33,9 @@ WORKER = textwrap.dedent(
     import torch.distributed as dist
     from torch import nn
 
-    from occbench.mocks import MockReader
+    from occbench.testing.mocks import MockReader
     from occbench.protocol import load_protocol
-    from occbench.torchmetrics import SSCMetric, SSCMetrics
+    from occbench.integrations.torchmetrics import SSCMetric, SSCMetrics
     from occbench_baselines.common.trainer import DistInfo, validation_miou
 
     rank, world = int(sys.argv[1]), 2

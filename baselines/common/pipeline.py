@@ -24,7 +24,7 @@ from pathlib import Path
 import numpy as np
 
 from occbench.geometry import WORLD_GRID, vox2pix
-from occbench.io_utils import atomic_write_bytes
+from occbench.io.outputs import atomic_write_bytes
 
 #: bump when a derived tensor's definition changes (invalidates every cache entry)
 CACHE_VERSION = 1

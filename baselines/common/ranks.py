@@ -29,7 +29,7 @@ from typing import Any
 
 from occbench import errors as occbench_errors
 from occbench.errors import OccbenchError, UsageError
-from occbench.threads import CpuSampler
+from occbench.runs.threads import CpuSampler
 
 
 def default_ranks(batch_size: int, micro_batch: int | None, requested: int | None) -> int:
@@ -162,7 +162,7 @@ def local_siblings() -> tuple[int, ...]:
     """Process ids of the other ranks of the running process group on this machine (empty when not distributed).
 
     A collective: every rank must call it. Used so that the thread policy counts the sibling ranks' CPU time
-    as the run's own (:class:`occbench.threads.CpuSampler`), not as load from other processes.
+    as the run's own (:class:`occbench.runs.threads.CpuSampler`), not as load from other processes.
     """
     import torch
     import torch.distributed as dist

@@ -1,6 +1,6 @@
 """``run-baseline`` machinery shared by the torch baselines: data, presets, overrides, train, predict, score.
 
-A torch baseline is a :class:`TorchBaseline` (it fulfils :class:`occbench.baseline_api.BaselineSpec`):
+A torch baseline is a :class:`TorchBaseline` (it fulfils :class:`occbench.runs.api.BaselineSpec`):
 a name, a dict of :class:`Preset` factories, and ``build_model(preset, grid_shape, extra) -> nn.Module``
 (the model follows :class:`occbench_baselines.common.trainer.SSCModel`). Everything else is here:
 
@@ -10,8 +10,8 @@ a name, a dict of :class:`Preset` factories, and ``build_model(preset, grid_shap
    ``--train-fraction`` of its scenes (``--fraction-unit frame``: of its frames, scene-stratified;
    :func:`select_fraction`); the eval split is ``val`` (NYUv2: ``test``);
 3. train (resuming from ``<out>/checkpoints/last.ckpt``) or load ``--weights`` strictly;
-4. predict the eval split into ``<out>/predictions`` (``occbench.submission.SubmissionWriter``);
-5. score it with ``occbench.evaluate`` and write ``<out>/results.json`` (the result schema), with the run
+4. predict the eval split into ``<out>/predictions`` (``occbench.submissions.scan.SubmissionWriter``);
+5. score it with ``occbench.evaluation.score`` and write ``<out>/results.json`` (the result schema), with the run
    settings under ``extra``.
 
 Generic overrides: ``--set model.FIELD=V``, ``--set data.FIELD=V``, ``--set train.FIELD=V`` change a field
@@ -35,12 +35,12 @@ from typing import Any
 
 import numpy as np
 
-from occbench.baseline_api import ExtraOption, RunOptions, check_overrides
+from occbench.runs.api import ExtraOption, RunOptions, check_overrides
 from occbench.datasets import dataset_info, open_dataset, resolve_root
 from occbench.errors import DataError, UsageError
-from occbench.io_utils import replace_dir
+from occbench.io.outputs import replace_dir
 from occbench.protocol import Protocol, load_protocol
-from occbench.threads import CpuSampler, ThreadGovernor
+from occbench.runs.threads import CpuSampler, ThreadGovernor
 from occbench_baselines.common.ranks import default_ranks, rank_thread_sampler, under_launcher
 
 GENERIC_PREFIXES = ("model", "data", "train")
@@ -222,7 +222,7 @@ def select_fraction(frame_ids: list[str], fraction: float, seed: int, scene_of: 
 
 
 class TorchBaseline:
-    """A torch baseline for ``occbench run-baseline`` (fulfils :class:`occbench.baseline_api.BaselineSpec`).
+    """A torch baseline for ``occbench run-baseline`` (fulfils :class:`occbench.runs.api.BaselineSpec`).
 
     Args:
         name, description: as shown by the CLI.
@@ -342,7 +342,7 @@ def _is_prediction_file(path: Path) -> bool:
 
 def publish_predictions(out_dir: Path) -> Path:
     """Put the finished ``<out_dir>/.predictions.partial`` in place of ``<out_dir>/predictions`` (swapped in one
-    step, :func:`occbench.io_utils.replace_dir`; the previous predictions are deleted) and remove the
+    step, :func:`occbench.io.outputs.replace_dir`; the previous predictions are deleted) and remove the
     ``results.json`` that scored the previous ones; returns the predictions folder."""
     pred_dir = out_dir / "predictions"
     (out_dir / "results.json").unlink(missing_ok=True)
@@ -366,9 +366,9 @@ def run_torch_baseline(spec: TorchBaseline, options: RunOptions, *, show_progres
 def _run_torch_baseline(spec: TorchBaseline, options: RunOptions, *, show_progress: bool) -> dict[str, Any]:
     import torch
 
-    from occbench.evaluate import add_confidence_intervals, evaluate
+    from occbench.evaluation.score import add_confidence_intervals, evaluate
     from occbench.results import write_result
-    from occbench.submission import SubmissionWriter
+    from occbench.submissions.scan import SubmissionWriter
     from occbench_baselines.common import trainer as T
     from occbench_baselines.common.data import SSCDataset, hash_seed
 
@@ -426,7 +426,7 @@ def _run_torch_baseline(spec: TorchBaseline, options: RunOptions, *, show_progre
                 "seed": options.seed, "extra": extra,
                 "weights": str(options.weights) if options.weights else None}
     report: dict[str, Any] = {}
-    # intra-op threads from the cores actually free, re-evaluated during the run (occbench.threads)
+    # intra-op threads from the cores actually free, re-evaluated during the run (occbench.runs.threads)
     governor = ThreadGovernor(apply=torch.set_num_threads, requested=options.threads, env=os.environ,
                               sampler=sampler, wait_policy=os.environ.get("OMP_WAIT_POLICY"), share=share)
     governor.start()
@@ -553,7 +553,7 @@ def _run_in_ranks(spec: TorchBaseline, options: RunOptions, world: int, show_pro
 
 def _run_rank(name: str, options: RunOptions, show_progress: bool) -> None:
     """One rank of :func:`_run_in_ranks` (a spawned process): the baseline by its registered name, the run."""
-    from occbench.baseline_api import load_baseline
+    from occbench.runs.api import load_baseline
 
     spec = load_baseline(name)
     if not isinstance(spec, TorchBaseline):

@@ -23,7 +23,7 @@ unless the recipe has micro-batches (``TrainConfig.micro_batch``: statistics per
 statistics averaged by :class:`MicroBatchNormStats`, so a step computes the same for any number of ranks);
 prediction and validation shard the frames
 ``frame_ids[rank::world]`` with no padding duplicates; validation sums the int64 confusion matrices of
-:class:`occbench.torchmetrics.SSCMetric` over ranks.
+:class:`occbench.integrations.torchmetrics.SSCMetric` over ranks.
 """
 
 from __future__ import annotations
@@ -43,7 +43,7 @@ import torch
 from torch import nn
 
 from occbench.errors import RunError, UsageError
-from occbench.io_utils import atomic_write_bytes
+from occbench.io.outputs import atomic_write_bytes
 from occbench_baselines.common.data import SSCDataset, collate, hash_seed, to_device
 
 
@@ -592,16 +592,16 @@ def predict(model: nn.Module, dataset: SSCDataset, *, device: torch.device, batc
 @torch.no_grad()
 def validation_miou(model: nn.Module, dataset: SSCDataset, protocol: Any, *, device: torch.device,
                     batch_size: int, dist_info: DistInfo) -> float:
-    """mIoU of ``dataset`` under ``protocol`` with :class:`occbench.torchmetrics.SSCMetric`: the number
+    """mIoU of ``dataset`` under ``protocol`` with :class:`occbench.integrations.torchmetrics.SSCMetric`: the number
     ``occbench eval`` gives on the same predictions.
 
     Each rank counts its shard ``range(rank, n, world)`` (no padding duplicates) on ``device``: predictions
     (stored grid, as the models make them) go into the protocol's grid with
-    :func:`occbench.torchmetrics.to_protocol_grid`, targets go in as stored (read with the dataset's reader);
+    :func:`occbench.integrations.torchmetrics.to_protocol_grid`, targets go in as stored (read with the dataset's reader);
     ``compute()`` sums the int64 confusion matrices over ranks, a collective, so every rank calls this.
     ``protocol`` is a :class:`occbench.protocol.Protocol` or a protocol name.
     """
-    from occbench.torchmetrics import SSCMetric, to_protocol_grid
+    from occbench.integrations.torchmetrics import SSCMetric, to_protocol_grid
 
     metric = SSCMetric(protocol).to(device)
     base = unwrap(model)

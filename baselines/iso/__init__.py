@@ -33,7 +33,7 @@ from __future__ import annotations
 from dataclasses import fields, replace
 from typing import Any
 
-from occbench.baseline_api import ExtraOption
+from occbench.runs.api import ExtraOption
 from occbench.errors import UsageError
 from occbench_baselines.common.runner import Preset, TorchBaseline, parse_value
 

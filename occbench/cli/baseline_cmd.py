@@ -1,6 +1,6 @@
 """``occbench run-baseline NAME``: train (or load weights), predict, score; generic over installed baselines.
 
-Baselines are found through the ``occbench.baselines`` entry points (:mod:`occbench.baseline_api`); this
+Baselines are found through the ``occbench.baselines`` entry points (:mod:`occbench.runs.api`); this
 module never imports one by name, and imports torch only through the baseline it runs.
 """
 
@@ -11,7 +11,7 @@ from typing import Any
 
 import click
 
-from occbench.baseline_api import RunOptions, available_baselines, load_baseline, parse_overrides
+from occbench.runs.api import RunOptions, available_baselines, load_baseline, parse_overrides
 from occbench.errors import UsageError
 
 
@@ -81,7 +81,7 @@ def register(cli: click.Group, data: click.Group) -> None:
         """Run baseline NAME end to end: data -> train (or --weights) -> predict -> DIR/results.json."""
         import os
 
-        from occbench.threads import explicit_threads
+        from occbench.runs.threads import explicit_threads
         if list_only or name is None:
             eps = available_baselines()
             if not eps:
@@ -103,7 +103,7 @@ def register(cli: click.Group, data: click.Group) -> None:
         if options.preset not in spec.presets:
             raise UsageError(f"unknown preset {options.preset!r} for {name}; known: {', '.join(spec.presets)}")
         from occbench.datasets import dataset_info, ground_truth_dirs
-        from occbench.io_utils import check_output_dir
+        from occbench.io.outputs import check_output_dir
 
         dataset_info(dataset)  # an unknown dataset is refused here, before anything else
 

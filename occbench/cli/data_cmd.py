@@ -36,7 +36,7 @@ def register(cli: click.Group, data: click.Group) -> None:
     def prepare_nyuv2_cmd(raw: Path, out: Path, overwrite: bool) -> None:
         """MonoScene's preprocess.py: x4 / x16 block-downsampled targets with the 36->11 class map."""
         from occbench.datasets.nyuv2 import prepare_nyuv2
-        from occbench.io_utils import check_output_dir
+        from occbench.io.outputs import check_output_dir
 
         # --out may be the raw root itself (the usual setup): the pickles go to OUT/base/, beside the inputs
         check_output_dir(out)

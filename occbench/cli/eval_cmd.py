@@ -1,18 +1,18 @@
 """``occbench eval``, ``validate``, ``merge`` and ``list``: the evaluator's commands.
 
 They parse options, resolve the ground-truth root (``--data-root``, else the dataset's environment variable,
-else for synthetic datasets :func:`occbench.synth.default_root`), call :mod:`occbench.evaluate`, and print.
+else for synthetic datasets :func:`occbench.synth.default_root`), call :mod:`occbench.evaluation.score`, and print.
 
 ``--out results.json`` writes the result atomically. With several protocols (``--protocol all`` or a comma
 list) one file per protocol is written, the protocol name inserted before the suffix:
 ``results.json`` -> ``results.occscannet.json``, ``results.occscannet-embodiedocc.json``. Every output path
-is checked before any work starts (:func:`occbench.io_utils.check_output_paths`): not a directory, writable,
+is checked before any work starts (:func:`occbench.io.outputs.check_output_paths`): not a directory, writable,
 and never one of the inputs (the submission and anything in it, anything in the data root or the
 ground-truth cache, a protocol file; for ``merge`` the shard results), also through symlinks and hard links.
 
 When the dataset was guessed from the frame ids, the first line on stderr says which one and why. The dataset
 and protocol are the options' (or the guess / the dataset's default protocol), never the submission's:
-what its ``submission.json`` declares is checked against them (:mod:`occbench.evaluate`).
+what its ``submission.json`` declares is checked against them (:mod:`occbench.evaluation.score`).
 """
 
 from __future__ import annotations
@@ -30,7 +30,7 @@ from occbench.labels import CLASS_NAMES
 from occbench.result_schema import MAX_RESAMPLES, MAX_SEED, MAX_SHARD_COUNT
 
 if TYPE_CHECKING:
-    from occbench.submission import Submission
+    from occbench.submissions.scan import Submission
 
 FORMATS = ("table", "json", "markdown", "csv")
 
@@ -86,7 +86,7 @@ def check_eval_outputs(out: Path | None, protocol_names: list[str], sub: Submiss
     never the submission or anything in it, the ground-truth root or cache of ``dataset``
     (:func:`occbench.datasets.ground_truth_dirs`), or a protocol file."""
     from occbench.datasets import ground_truth_dirs
-    from occbench.io_utils import check_output_paths
+    from occbench.io.outputs import check_output_paths
 
     if out is None:
         return []
@@ -252,9 +252,9 @@ def register(cli: click.Group, data: click.Group) -> None:
                      partial: bool, out: Path | None, fmt: str, workers: int, shard: str | None, ci: bool,
                      n_resamples: int, seed: int, breakdowns: bool) -> None:
         """Score a submission against the ground truth of a split; prints the per-class table."""
-        from occbench.evaluate import add_confidence_intervals, evaluate, guess_dataset, resolve_protocols
+        from occbench.evaluation.score import add_confidence_intervals, evaluate, guess_dataset, resolve_protocols
         from occbench.results import write_result
-        from occbench.submission import open_submission
+        from occbench.submissions.scan import open_submission
 
         shard_spec = parse_shard(shard)
         sub = open_submission(pred)
@@ -282,7 +282,7 @@ def register(cli: click.Group, data: click.Group) -> None:
             click.echo(f"warning: {printable(line)}", err=True)
         click.echo(render(results, fmt, label))
         if breakdowns and fmt in ("table", "markdown"):
-            from occbench.breakdowns import format_breakdowns
+            from occbench.evaluation.breakdowns import format_breakdowns
 
             for result in results:
                 text = format_breakdowns(result)
@@ -305,8 +305,8 @@ def register(cli: click.Group, data: click.Group) -> None:
     def validate_command(pred: Path, dataset: str | None, split: str | None, data_root: str | None,
                          protocol: str | None, workers: int) -> None:
         """Check a submission without scoring it (exit 0 when valid, 2 with every problem listed)."""
-        from occbench.evaluate import guess_dataset, validate
-        from occbench.submission import open_submission
+        from occbench.evaluation.score import guess_dataset, validate
+        from occbench.submissions.scan import open_submission
 
         sub = open_submission(pred)
         choice = guess_dataset(sub, dataset)
@@ -336,8 +336,8 @@ def register(cli: click.Group, data: click.Group) -> None:
         """
         from occbench.datasets import ground_truth_cache_dir, ground_truth_dirs, resolve_root
         from occbench.errors import OccbenchError, ResultError
-        from occbench.evaluate import ground_truth_problems, merge_results
-        from occbench.io_utils import check_output_path
+        from occbench.evaluation.score import ground_truth_problems, merge_results
+        from occbench.io.outputs import check_output_path
         from occbench.results import load_result, write_result
 
         given_root = [data_root] if data_root is not None else []

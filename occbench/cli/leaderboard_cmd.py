@@ -1,7 +1,7 @@
 """``occbench leaderboard render``, ``occbench report`` and ``occbench render`` (tables, plots, voxel views).
 
-The commands only parse options, call the pure library functions (:mod:`occbench.leaderboard`,
-:mod:`occbench.report`, :mod:`occbench.render`) and write their outputs atomically.
+The commands only parse options, call the pure library functions (:mod:`occbench.leaderboard.markdown`,
+:mod:`occbench.reporting.report`, :mod:`occbench.reporting.render`) and write their outputs atomically.
 """
 
 from __future__ import annotations
@@ -11,7 +11,7 @@ from pathlib import Path
 import click
 
 from occbench.errors import ResultError, UsageError, printable
-from occbench.io_utils import atomic_write_text
+from occbench.io.outputs import atomic_write_text
 
 
 def _parse_data_roots(pairs: tuple[str, ...]) -> dict[str, Path]:
@@ -57,8 +57,8 @@ def register(cli: click.Group, data: click.Group) -> None:
           occbench leaderboard render --html build/site   # and the static site
           occbench leaderboard render --check     # in CI
         """
-        from occbench.io_utils import check_output_path
-        from occbench.leaderboard import check_leaderboard, collect_entries, input_dirs, render_leaderboard
+        from occbench.io.outputs import check_output_path
+        from occbench.leaderboard.markdown import check_leaderboard, collect_entries, input_dirs, render_leaderboard
 
         roots = _parse_data_roots(data_roots)
         # what collect_entries reads: the entries and the ground truth their digests are checked against
@@ -66,14 +66,14 @@ def register(cli: click.Group, data: click.Group) -> None:
         if not check:
             check_output_path(out, input_dirs=inputs)  # before any work
             if html_dir is not None:
-                from occbench.leaderboard_html import check_site_dir
+                from occbench.leaderboard.site import check_site_dir
 
                 check_site_dir(html_dir, inputs=[*inputs, out])
         collected = collect_entries(submissions_dir, data_roots=roots)  # once: it runs the paired bootstraps
         if check:
             problems = check_leaderboard(submissions_dir, out, collected=collected)
             if html_dir is not None:
-                from occbench.leaderboard_html import check_site
+                from occbench.leaderboard.site import check_site
 
                 problems += check_site(submissions_dir, html_dir, collected=collected)
             if problems:
@@ -85,7 +85,7 @@ def register(cli: click.Group, data: click.Group) -> None:
         text = render_leaderboard(collected.rows, collected.comparisons)
         site = None
         if html_dir is not None:
-            from occbench.leaderboard_html import render_site, write_site
+            from occbench.leaderboard.site import render_site, write_site
 
             # all rendered (the folder was checked before any work) before anything is written
             site = render_site(collected.rows, collected.comparisons)
@@ -120,7 +120,7 @@ def register(cli: click.Group, data: click.Group) -> None:
           occbench run-baseline iso --threads 1 --out runs/iso1 && occbench leaderboard verify --run synth-iso=runs/iso1
         """
         from occbench.cli.eval_cmd import _Progress
-        from occbench.leaderboard import verify_reproduced
+        from occbench.leaderboard.markdown import verify_reproduced
 
         bars: list[_Progress] = []
 
@@ -161,7 +161,7 @@ def register(cli: click.Group, data: click.Group) -> None:
         For scripts/reproduce_submissions.sh: it runs what the leaderboard labels, read by the same parser
         (a malformed line is one error line, exit 2, before anything runs).
         """
-        from occbench.leaderboard import reproduced_entries
+        from occbench.leaderboard.markdown import reproduced_entries
 
         for entry in reproduced_entries().values():
             click.echo("|".join(entry.fields))
@@ -186,8 +186,8 @@ def register(cli: click.Group, data: click.Group) -> None:
         Example:
           occbench report a/results.json b/results.json --format latex --out table.tex --plot-dir plots
         """
-        from occbench import report as rep
-        from occbench.io_utils import check_output_dir, check_output_path, check_output_paths
+        from occbench.reporting import report as rep
+        from occbench.io.outputs import check_output_dir, check_output_path, check_output_paths
 
         inputs = rep.report_inputs(results)  # the results and the meta.json beside each
         if out is not None:
@@ -228,12 +228,12 @@ def register(cli: click.Group, data: click.Group) -> None:
         Example:
           occbench render --pred preds/ --frame scene0000_00/00000 --out frame.png
         """
-        from occbench import render as rnd
+        from occbench.reporting import render as rnd
         from occbench.cli.eval_cmd import submission_inputs
         from occbench.datasets import ground_truth_dirs
-        from occbench.evaluate import DatasetChoice, guess_dataset
-        from occbench.io_utils import atomic_write_bytes, check_output_path
-        from occbench.submission import open_submission
+        from occbench.evaluation.score import DatasetChoice, guess_dataset
+        from occbench.io.outputs import atomic_write_bytes, check_output_path
+        from occbench.submissions.scan import open_submission
 
         sub = open_submission(pred_dir) if pred_dir is not None else None
         choice = guess_dataset(sub, dataset) if sub is not None else DatasetChoice(dataset or "synth-occscannet")

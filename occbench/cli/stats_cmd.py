@@ -47,7 +47,7 @@ def register(cli: click.Group, data: click.Group) -> None:
         """
         import json
 
-        from occbench.io_utils import atomic_write_text, check_output_path
+        from occbench.io.outputs import atomic_write_text, check_output_path
         from occbench.stats import compare_results, format_comparison
 
         if out is not None:
@@ -70,7 +70,7 @@ def register(cli: click.Group, data: click.Group) -> None:
                   show_default=True)
     def breakdown_cmd(result: str, compute_ci: bool, n_resamples: int, seed: int, level: float) -> None:
         """Print the axis-order check, confidence-interval and breakdown tables of RESULT (x100, 2 decimals)."""
-        from occbench.breakdowns import format_breakdowns
+        from occbench.evaluation.breakdowns import format_breakdowns
         from occbench.stats import bootstrap_ci, format_axis_check, format_ci, result_frames
 
         res = _load_checked(result)

@@ -2,7 +2,7 @@
 
 The command gathers the fields (options; on a terminal it asks for the required ones that are missing,
 otherwise it refuses, listing them), scores predictions when given ``--pred`` (as ``occbench eval`` does),
-and hands over to :mod:`occbench.submit`, which validates, writes atomically and checks like CI.
+and hands over to :mod:`occbench.leaderboard.submit`, which validates, writes atomically and checks like CI.
 """
 
 from __future__ import annotations
@@ -16,15 +16,15 @@ import click
 from occbench.errors import SubmissionError, UsageError
 
 if TYPE_CHECKING:
-    from occbench.submission import Submission
+    from occbench.submissions.scan import Submission
 
 #: at most this many bytes of a --scores file are read (a few numbers; anything larger is not one)
 MAX_SCORES_BYTES = 64 * 1024
 
 
 def _read_scores_file(path: Path) -> dict[str, Any]:
-    from occbench.safe_io import read_regular
-    from occbench.submit import parse_scores_text
+    from occbench.io.safe_io import read_regular
+    from occbench.leaderboard.submit import parse_scores_text
 
     # a regular file only (never a FIFO or device), at most a few kB, read with a bound
     data = read_regular(path, str(path), SubmissionError, max_bytes=MAX_SCORES_BYTES, what="scores file")
@@ -38,7 +38,7 @@ def _read_scores_file(path: Path) -> dict[str, Any]:
 def _reported_scores(values: dict[str, str | None], classes: tuple[str, ...], scores_file: Path | None,
                      printed_decimals: int | None) -> dict[str, Any]:
     """The reported.json dict from --iou/--miou/... and --class NAME=VALUE options and/or a --scores file."""
-    from occbench.submit import _SCORE_ALIASES, reported_values
+    from occbench.leaderboard.submit import _SCORE_ALIASES, reported_values
 
     problems: list[str] = []
     flat: dict[str, str | None] = dict(values)
@@ -71,7 +71,7 @@ def stdin_is_terminal() -> bool:
 
 def _ask_missing(source: str, given: dict[str, Any]) -> None:
     """Prompt for the missing required fields on a terminal; refuse (listing them all) otherwise."""
-    from occbench.submit import FIELD_PROMPTS, missing_fields, missing_message
+    from occbench.leaderboard.submit import FIELD_PROMPTS, missing_fields, missing_message
 
     missing = missing_fields(source, given)
     if not missing:
@@ -88,7 +88,7 @@ def _score_predictions(sub: Submission, name: str, split: str, data_root: str | 
     """Score ``sub`` against dataset ``name`` exactly as ``occbench eval`` does (same functions, no --partial,
     no --shard)."""
     from occbench.cli.eval_cmd import _with_progress, resolve_data_root
-    from occbench.evaluate import evaluate
+    from occbench.evaluation.score import evaluate
 
     root = resolve_data_root(name, data_root)
     results = _with_progress("eval", lambda bar: evaluate(sub, split=split, dataset=name, data_root=root,
@@ -172,7 +172,7 @@ def register(cli: click.Group, data: click.Group) -> None:
               --extra-data none --iou 45.10 --miou 30.02 --scores per_class.csv
         Required fields that are missing are asked for on a terminal; otherwise the command lists them.
         """
-        from occbench import submit as sb
+        from occbench.leaderboard import submit as sb
 
         sources = [name for name, on in (("--result", result_file is not None), ("--pred", pred is not None),
                                          ("--reported", reported)) if on]
@@ -202,8 +202,8 @@ def register(cli: click.Group, data: click.Group) -> None:
         if pred is not None:
             from occbench.cli.eval_cmd import protocol_files, submission_inputs
             from occbench.datasets import ground_truth_dirs
-            from occbench.evaluate import infer_dataset
-            from occbench.submission import open_submission
+            from occbench.evaluation.score import infer_dataset
+            from occbench.submissions.scan import open_submission
 
             sub = open_submission(pred)
             pred_dataset = infer_dataset(sub, dataset)

@@ -103,7 +103,7 @@ def ground_truth_cache_dir(cache_dir: str | Path | None = None) -> Path:
 
 def ground_truth_dirs(name: str, data_root: str | Path | None = None) -> list[Path]:
     """Every folder that scoring against dataset ``name`` reads ground truth from, for the output-path checks
-    (:func:`occbench.io_utils.check_output_path`): the root :func:`resolve_root` finds (never generated here;
+    (:func:`occbench.io.outputs.check_output_path`): the root :func:`resolve_root` finds (never generated here;
     for a synthetic dataset whose default data are not there yet, the folder they will be generated in) and
     the ground-truth cache (:func:`ground_truth_cache_dir`). An unregistered ``name`` gives ``data_root``
     (when given) and the cache."""

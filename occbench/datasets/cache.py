@@ -45,7 +45,7 @@ import numpy as np
 from occbench.datasets import default_cache_root, ground_truth_cache_dir
 from occbench.datasets.base import DatasetReader
 from occbench.errors import DataError
-from occbench.io_utils import atomic_write_text, default_file_mode
+from occbench.io.outputs import atomic_write_text, default_file_mode
 
 try:  # numba is a hard dependency; without it the checksum falls back to zlib's CRC-32
     from numba import njit
@@ -152,7 +152,7 @@ def _read_index(index: Path) -> str:
     Raises:
         DataError: not a regular file, too large, unreadable.
     """
-    from occbench.safe_io import read_regular
+    from occbench.io.safe_io import read_regular
 
     return read_regular(index, str(index), DataError, max_bytes=MAX_INDEX_BYTES,
                         what="ground-truth cache index").decode("utf-8")

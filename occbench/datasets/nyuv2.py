@@ -30,11 +30,11 @@ from occbench.datasets.base import DatasetReader, Frame
 from occbench.datasets.formats import (SSCNET_BIN_MAX_BYTES, decode_depth_png_values, decode_sscnet_bin_mapped,
                                        downsample_labels)
 from occbench.errors import DataError, UsageError, printable
-from occbench.io_utils import atomic_write_bytes
+from occbench.io.outputs import atomic_write_bytes
 from occbench.labels import nyu36_to_11_table
 from occbench.protocol import SplitSpec
-from occbench.safe_io import os_reason, read_regular, require_regular
-from occbench.safe_pickle import safe_load
+from occbench.io.safe_io import os_reason, read_regular, require_regular
+from occbench.io.safe_pickle import safe_load
 
 #: fixed NYU intrinsics for the native 640x480 image (SSCNet ``volume_param.m``, formats.md §2.5)
 NYU_CAM_K: np.ndarray = np.array([[518.8579, 0.0, 320.0], [0.0, 518.8579, 240.0], [0.0, 0.0, 1.0]])
@@ -89,7 +89,7 @@ def _check_array(problems: list[str], path: Path, key: str, value: Any, shape: t
 
 
 def targets_from_pkl(path: Path) -> NYUFrameTargets:
-    """Read a MonoScene-preprocessed pickle (through :mod:`occbench.safe_pickle`) and check its fields.
+    """Read a MonoScene-preprocessed pickle (through :mod:`occbench.io.safe_pickle`) and check its fields.
 
     Raises:
         DataError: unreadable or unsafe pickle, not a dict, missing keys, wrong shapes or dtypes.

@@ -4,7 +4,7 @@ Layout under ``root``::
 
     train_subscenes.txt, val_subscenes.txt          ISO's lists (one ``gathered_data/<scene>/<frame>.pkl`` a line)
     train_final.txt, test_final.txt, *_mini_final.txt   EmbodiedOcc's filtered lists, when present
-    gathered_data/<scene>/<frame>.pkl               one pickle per frame (read with occbench.safe_pickle)
+    gathered_data/<scene>/<frame>.pkl               one pickle per frame (read with occbench.io.safe_pickle)
     posed_images/<scene>/<frame>.jpg | .png         RGB and 16-bit depth (mm)
 
 The split spec is ``{"kind": "list_file", "file": "val_subscenes.txt", "head": 2007}`` (``head`` optional:
@@ -29,7 +29,7 @@ from occbench.datasets.base import DatasetReader, Frame
 from occbench.datasets.nyuv2 import read_png_uint16, read_rgb_640x480
 from occbench.errors import DataError, UsageError
 from occbench.protocol import SplitSpec
-from occbench.safe_pickle import safe_load
+from occbench.io.safe_pickle import safe_load
 
 TARGET_1_4_SHAPE: tuple[int, int, int] = (60, 60, 36)
 TARGET_1_16_SHAPE: tuple[int, int, int] = (15, 15, 9)
@@ -52,7 +52,7 @@ def parse_list_file(path: Path, head: int | None = None) -> list[str]:
     Raises:
         DataError: missing file, or malformed lines (each named with its line number).
     """
-    from occbench.safe_io import read_regular
+    from occbench.io.safe_io import read_regular
 
     if not os.path.lexists(path):
         raise DataError(f"{path}: split list file not found")

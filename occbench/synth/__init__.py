@@ -28,7 +28,7 @@ from occbench.synth.generator import (
     generate_dataset,
     read_info,
 )
-from occbench.synth.preview import render_frame_png
+from occbench.reporting.preview import render_frame_png
 
 #: the default configuration of each registered synthetic dataset; their protocol files state the counts
 DEFAULT_CONFIGS: dict[str, SynthConfig] = {

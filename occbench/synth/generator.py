@@ -35,8 +35,8 @@ from PIL import Image
 
 from occbench.datasets.formats import encode_depth_png_values, encode_sscnet_bin
 from occbench.errors import UsageError
-from occbench.io_utils import atomic_write_text
-from occbench.io_utils import check_output_dir as check_writable_dir
+from occbench.io.outputs import atomic_write_text
+from occbench.io.outputs import check_output_dir as check_writable_dir
 from occbench.synth.layout import Camera, Scene, generate_scene, sample_cameras
 from occbench.synth.raycast import render
 from occbench.synth.voxelize import raw_fine_grid, targets_from_fine
@@ -281,7 +281,7 @@ def write_nyuv2(root: Path, config: SynthConfig, progress: Callable[[int, int], 
 # ---------------------------------------------------------------------------------------------- driver
 def check_output_dir(out: Path) -> None:
     """Raise :class:`UsageError` unless ``out`` is absent or an empty directory, in a place where files can
-    be created (:func:`occbench.io_utils.check_output_dir`)."""
+    be created (:func:`occbench.io.outputs.check_output_dir`)."""
     if out.exists() and (not out.is_dir() or any(out.iterdir())):
         raise UsageError(f"{out}: output exists and is not an empty directory; choose a new --out")
     check_writable_dir(out)

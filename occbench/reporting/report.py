@@ -25,7 +25,7 @@ from pathlib import Path
 from typing import Any
 
 from occbench.errors import ResultError
-from occbench.io_utils import atomic_write_bytes
+from occbench.io.outputs import atomic_write_bytes
 from occbench.labels import CLASS_COLORS, CLASS_NAMES
 from occbench.results import comparison_key, load_result, verify_result
 
@@ -100,10 +100,10 @@ def _describe(path: Path, result: dict[str, Any]) -> tuple[str, float]:
     fraction = extra.get("train_fraction", run.get("train_fraction", extra.get("training_data_fraction", 1.0)))
     meta_path = meta_beside(path)
     if meta_path.is_file():
-        from occbench.safe_json import load_json_file
+        from occbench.io.safe_json import load_json_file
 
         try:
-            meta = load_json_file(meta_path, ResultError, max_bytes=1 << 20)  # bounded (occbench.safe_json)
+            meta = load_json_file(meta_path, ResultError, max_bytes=1 << 20)  # bounded (occbench.io.safe_json)
             if isinstance(meta, dict):
                 label = meta.get("method", label) if isinstance(meta.get("method", label), str) else label
                 fraction = meta.get("training_data_fraction", fraction)

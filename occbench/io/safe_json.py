@@ -4,7 +4,7 @@
 ``leaderboard``), ``meta.json`` / ``reported.json`` and protocol files given with ``--protocol`` all go
 through :func:`load_json_file` / :func:`loads_json`, which refuse, with one line naming the file:
 
-* a file that is not a regular file (FIFO, device, directory: never opened, :mod:`occbench.safe_io`) or
+* a file that is not a regular file (FIFO, device, directory: never opened, :mod:`occbench.io.safe_io`) or
   larger than ``max_bytes`` (checked before reading);
 * text that is not UTF-8 (the message gives the byte offset, never the byte);
 * invalid JSON (message: the parser's reason with line and column, never the text);
@@ -29,7 +29,7 @@ from pathlib import Path
 from typing import Any
 
 from occbench.errors import OccbenchError
-from occbench.safe_io import read_regular
+from occbench.io.safe_io import read_regular
 
 #: default size bound of a JSON input (a full Occ-ScanNet train result is about 15 MB)
 MAX_JSON_BYTES = 64 * 1024 * 1024

@@ -18,7 +18,7 @@ from PIL import Image, ImageDraw
 from occbench.datasets.base import DatasetReader
 from occbench.errors import DataError
 from occbench.geometry import VOXEL_SIZE, stored_to_world
-from occbench.io_utils import atomic_write_bytes
+from occbench.io.outputs import atomic_write_bytes
 from occbench.labels import CLASS_COLORS
 
 PANEL_W, PANEL_H = 320, 240

@@ -9,13 +9,13 @@ A submission is one of (formats.md §5, design-notes.md §8.3):
   all frames: datasets named by frame id, groups for scene folders (``/scene0000_00/00000``);
 * the **official MonoScene/ISO output pickles** ``<name>.pkl`` (``generate_output.py``: a dict whose
   ``y_pred`` is a uint16 array), possibly under a ``NYU/`` subfolder. They are read only through
-  :mod:`occbench.safe_pickle`, which refuses anything but numpy arrays and plain containers and never runs
+  :mod:`occbench.io.safe_pickle`, which refuses anything but numpy arrays and plain containers and never runs
   a payload.
 
 An optional manifest ``submission.json`` at the top describes it (``dataset``, ``protocol``, ``split``,
 ``method`` and free-form fields); an HDF5 file may carry it as a JSON string attribute ``submission.json``
 of its root group. Its ``dataset``, ``protocol`` and ``split`` are declarations, checked against what the
-person running the evaluation chose (:mod:`occbench.evaluate`); they never choose anything.
+person running the evaluation chose (:mod:`occbench.evaluation.score`); they never choose anything.
 
 A prediction is an integer array in the protocol's grid (``protocol.grid_shape``) with class ids 0..11
 (any integer dtype; 255 "unknown" is a ground-truth value, never a prediction). :func:`check_prediction`
@@ -23,12 +23,12 @@ lists every problem of one array; :func:`check_coverage` lists missing, unknown 
 Every problem is one line naming the file and what is wrong.
 
 The reader treats every submission as possibly hostile (docs/evaluator.md, "What the reader refuses"):
-only regular files inside the submission are opened (:mod:`occbench.safe_io`: FIFOs, devices, loops and
+only regular files inside the submission are opened (:mod:`occbench.io.safe_io`: FIFOs, devices, loops and
 symlinks leaving it are refused by type, never opened), HDF5 links, external storage and virtual datasets
 are refused, and what a file *declares* (``.npy`` header, ``.npz`` member header and size, HDF5 shape,
 dtype, filters and chunks, each array of a pickle) is checked against the grid before its body is read,
 so no file makes the evaluator allocate more than a few grids' worth of memory. The manifest is read
-through :mod:`occbench.safe_json` and may only name registered protocols.
+through :mod:`occbench.io.safe_json` and may only name registered protocols.
 """
 
 from __future__ import annotations
@@ -49,11 +49,11 @@ from typing import Any, Literal
 import numpy as np
 
 from occbench.errors import SubmissionError, UnsafePickleError, printable
-from occbench.hdf5_extent import (MAX_HEADER_BYTES, ExtentUnknown, FileLayout, object_problems, read_layout,
+from occbench.submissions.hdf5_extent import (MAX_HEADER_BYTES, ExtentUnknown, FileLayout, object_problems, read_layout,
                                   vlen_attribute_extent)
-from occbench.io_utils import atomic_write_bytes, atomic_write_text, is_inside
-from occbench.safe_io import file_kind, open_regular, os_reason, read_fd, require_regular
-from occbench.safe_json import load_json_file, loads_json
+from occbench.io.outputs import atomic_write_bytes, atomic_write_text, is_inside
+from occbench.io.safe_io import file_kind, open_regular, os_reason, read_fd, require_regular
+from occbench.io.safe_json import load_json_file, loads_json
 
 MANIFEST_FILE = "submission.json"
 ARRAY_SUFFIXES: tuple[str, ...] = (".npy", ".npz", ".pkl")
@@ -432,7 +432,7 @@ def _load_npz(fd: int, size: int, where: str, grid: tuple[int, ...] | None) -> n
 def _load_official_pkl(fd: int, size: int, where: str, grid: tuple[int, ...] | None) -> np.ndarray:
     """``y_pred`` of an official MonoScene/ISO output pickle, through the restricted unpickler with a budget
     sized to the grid (no array larger than the grid is ever built)."""
-    from occbench.safe_pickle import PickleBudget, safe_loads
+    from occbench.io.safe_pickle import PickleBudget, safe_loads
 
     budget = PickleBudget.for_prediction(_voxels(grid), MAX_ITEMSIZE)
     if size > budget.max_bytes:
@@ -849,7 +849,7 @@ def _scan_hdf5(path: Path, sub: Submission) -> None:
             sub.problems.append(f"{path}: empty file")
             return
         # every object's metadata is bounded from the file's bytes before HDF5 loads it (names, attributes,
-        # headers: occbench.hdf5_extent); the root group and superblock extension before the file is opened
+        # headers: occbench.submissions.hdf5_extent); the root group and superblock extension before the file is opened
         # (a file refused here is refused whole: nothing in it, the manifest included, can be read)
         try:
             layout = read_layout(fd)
@@ -1003,7 +1003,7 @@ def _read_manifest(path: Path, problems: list[str]) -> dict[str, Any] | None:
 def _check_manifest(data: Any, where: str, problems: list[str]) -> dict[str, Any] | None:
     """Type-check a manifest; its ``protocol`` may only name registered protocols (by name or id, a comma
     list, a list, or ``all``). It is a declaration, checked against the protocols the person running the
-    command chose (:func:`occbench.evaluate.resolve_protocols`): the scoring rules never come from the
+    command chose (:func:`occbench.evaluation.score.resolve_protocols`): the scoring rules never come from the
     submission. A protocol file path is refused here (it is accepted only as ``--protocol`` on the command
     line)."""
     if not isinstance(data, dict):

@@ -24,7 +24,7 @@ Rules (published-results.md §5-§6, protocols.md §4):
   leaderboard verify --runs DIR`` re-scores a run's predictions against it, :func:`verify_reproduced`);
   any other result file is a *submitted result file*: its scores follow from its confusion matrices, but
   the predictions are not shipped, so nothing ties those matrices to real predictions;
-* text from ``meta.json`` is escaped in the markdown (:func:`occbench.report.escape_markdown_cell`).
+* text from ``meta.json`` is escaped in the markdown (:func:`occbench.reporting.report.escape_markdown_cell`).
 """
 
 from __future__ import annotations
@@ -38,9 +38,9 @@ from typing import TYPE_CHECKING, Any
 
 from occbench.errors import OccbenchError, ResultError, UsageError, printable
 from occbench.protocol import Protocol, load_protocol
-from occbench.report import escape_markdown_cell
+from occbench.reporting.report import escape_markdown_cell
 from occbench.results import DERIVED_FIELDS, PER_CLASS_FIELDS, load_result, verify_result
-from occbench.submission_meta import (
+from occbench.leaderboard.entries import (
     META_FILE,
     SEMANTIC_CLASSES,
     ReportedScores,
@@ -50,8 +50,8 @@ from occbench.submission_meta import (
     load_reported,
 )
 
-if TYPE_CHECKING:  # only for annotations: occbench.evaluate is loaded lazily (verify)
-    from occbench.evaluate import ProgressFn
+if TYPE_CHECKING:  # only for annotations: occbench.evaluation.score is loaded lazily (verify)
+    from occbench.evaluation.score import ProgressFn
 
 #: column headers of the per-class columns, as the papers abbreviate them
 CLASS_HEADERS: dict[str, str] = {
@@ -97,7 +97,7 @@ class Collected:
     problems: list[str] = field(default_factory=list)
     #: where the entries were read from (``comparisons.json`` lies there)
     submissions_dir: Path | None = None
-    #: the paired comparisons of ``comparisons.json`` (:mod:`occbench.comparisons`), computed from the rows
+    #: the paired comparisons of ``comparisons.json`` (:mod:`occbench.leaderboard.comparisons`), computed from the rows
     comparisons: list[Any] = field(default_factory=list)
 
 
@@ -248,7 +248,7 @@ def collect_entries(submissions_dir: str | Path, *, data_roots: Mapping[str, str
             if row.result is not None:
                 reproduced.append((meta, row.result))
     out.problems.extend(ground_truth_problems(reproduced, data_roots))
-    from occbench.comparisons import collect_comparisons
+    from occbench.leaderboard.comparisons import collect_comparisons
 
     out.comparisons, comparison_problems = collect_comparisons(out)
     out.problems.extend(comparison_problems)
@@ -257,7 +257,7 @@ def collect_entries(submissions_dir: str | Path, *, data_roots: Mapping[str, str
 
 def input_dirs(submissions_dir: str | Path, data_roots: Mapping[str, str | Path] | None = None) -> list[Path]:
     """Every folder :func:`collect_entries` may read, for the output-path checks of the commands that write a
-    leaderboard (:func:`occbench.io_utils.check_output_path`): the submissions folder and, for every
+    leaderboard (:func:`occbench.io.outputs.check_output_path`): the submissions folder and, for every
     registered dataset and every dataset of ``data_roots``, its ground-truth root and the ground-truth cache
     (:func:`occbench.datasets.ground_truth_dirs`; which datasets the entries use is only known once they are
     read, and the check comes before that)."""
@@ -278,11 +278,11 @@ def read_leaderboard(path: str | Path, error: type[OccbenchError] = ResultError,
                      label: str | None = None) -> str | None:
     """The text of an existing leaderboard file, or None when there is none.
 
-    Read as any input (:func:`occbench.safe_io.read_regular`: a regular file only, bounded) and refused with
+    Read as any input (:func:`occbench.io.safe_io.read_regular`: a regular file only, bounded) and refused with
     one line naming it (``label`` before the path, e.g. ``--leaderboard``) when it is not UTF-8 text: such a
     file is not a leaderboard, and it is never overwritten.
     """
-    from occbench.safe_io import read_regular
+    from occbench.io.safe_io import read_regular
 
     path = Path(path)
     where = f"{label} {path}" if label else str(path)
@@ -305,11 +305,11 @@ def ground_truth_problems(entries: Sequence[tuple[SubmissionMeta, dict[str, Any]
     so results carry a ``gt_digest`` (schema 2). Here: (1) every result of one dataset, protocol and frame
     list must carry the same digest; (2) when that dataset's ground truth is here (``data_roots[dataset]``,
     else its root variable, else the generated synthetic default, never generated for this), the digest is
-    recomputed from it (:func:`occbench.evaluate.ground_truth_problems`, through the cache) and must match.
+    recomputed from it (:func:`occbench.evaluation.score.ground_truth_problems`, through the cache) and must match.
     Schema-1 results carry no digest and are not checked here (``_synthetic_data_drift`` still applies).
     """
     from occbench.datasets import resolve_root
-    from occbench.evaluate import ground_truth_problems as check_against_data
+    from occbench.evaluation.score import ground_truth_problems as check_against_data
 
     groups: dict[tuple[str, str, str], list[tuple[SubmissionMeta, dict[str, Any]]]] = defaultdict(list)
     for meta, result in entries:
@@ -600,7 +600,7 @@ def grouped_rows(rows: list[Row]) -> list[tuple[tuple[str, str | None, str], lis
 
     ``split`` is ``""`` for rows with a protocol; rows without a protocol are grouped by split as well, so
     that e.g. mini and full splits stay apart. Shared by the markdown and the HTML renderer
-    (:mod:`occbench.leaderboard_html`), so both show the same tables.
+    (:mod:`occbench.leaderboard.site`), so both show the same tables.
     """
     groups: dict[tuple[str, str | None, str], list[Row]] = defaultdict(list)
     for r in rows:
@@ -617,8 +617,8 @@ def grouped_rows(rows: list[Row]) -> list[tuple[tuple[str, str | None, str], lis
 
 def render_leaderboard(rows: list[Row], comparisons: Sequence[Any] = ()) -> str:
     """The markdown of LEADERBOARD.md for ``rows`` (deterministic: same rows -> same text); ``comparisons``
-    (:class:`occbench.comparisons.ComparisonRow`) go after their protocol's tables."""
-    from occbench.comparisons import render_comparisons
+    (:class:`occbench.leaderboard.comparisons.ComparisonRow`) go after their protocol's tables."""
+    from occbench.leaderboard.comparisons import render_comparisons
 
     parts = [HEADER, "# occbench leaderboard\n\n",
              "Scores in % (x100), 2 decimals as computed, or exactly as printed for reported rows. IoU = scene "
@@ -748,10 +748,10 @@ def verify_reproduced(submissions_dir: str | Path, runs_dir: str | Path | None =
     records them) and the protocol fingerprint. This
     is what ties an entry's confusion matrices to predictions: the render check cannot, since predictions
     are not shipped. Entries without predictions there are listed as not checked. ``progress(slug)`` gives
-    the ``progress(done, total)`` callback of each entry's re-scoring (:func:`occbench.evaluate.evaluate`).
+    the ``progress(done, total)`` callback of each entry's re-scoring (:func:`occbench.evaluation.score.evaluate`).
     """
     from occbench.datasets import resolve_root
-    from occbench.evaluate import evaluate
+    from occbench.evaluation.score import evaluate
 
     if (runs_dir is None) == (runs is None):
         raise UsageError("verify needs one of: the folder of the reproduction runs, or the runs of named entries")

@@ -57,9 +57,9 @@ from occbench.errors import OccbenchError
 from occbench.metrics import scores_from_confusion
 from occbench.protocol import Protocol, load_protocol
 from occbench.results import scores_dict
-from occbench.torch_compat import import_beside_cpu_torch
+from occbench.integrations.torch_compat import import_beside_cpu_torch
 
-# torchmetrics imports torchvision when installed; see occbench.torch_compat for why this is not a plain import
+# torchmetrics imports torchvision when installed; see occbench.integrations.torch_compat for why this is not a plain import
 _torchmetrics = import_beside_cpu_torch("torchmetrics")
 
 TargetGrid = Literal["stored", "protocol"]
@@ -339,7 +339,7 @@ def _mask_tensor(mask: Any, name: str, where: str) -> torch.Tensor:
 
 
 class SSCMetrics:
-    """Drop-in for MonoScene's / ISO's ``SSCMetrics`` (``from occbench.torchmetrics import SSCMetrics``).
+    """Drop-in for MonoScene's / ISO's ``SSCMetrics`` (``from occbench.integrations.torchmetrics import SSCMetrics``).
 
     The official counts (``monoscene/loss/sscMetrics.py``, protocols.md §2): a voxel is scored where
     ``y_true != 255`` and ``nonempty`` (when given); the completion counts additionally need ``nonsurface``

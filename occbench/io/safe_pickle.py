@@ -476,7 +476,7 @@ def _reason(exc: Exception) -> str:
 def safe_load(path: str | Path, *, budget: PickleBudget = DEFAULT_BUDGET) -> Any:
     """Read and unpickle a file with the restricted loader (see :func:`safe_loads`); the file must be a
     regular file no larger than ``budget.max_bytes`` (checked before it is read)."""
-    from occbench.safe_io import read_regular
+    from occbench.io.safe_io import read_regular
 
     p = Path(path)
     data = read_regular(p, str(p), UnsafePickleError, max_bytes=budget.max_bytes, what="pickle")

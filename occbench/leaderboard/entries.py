@@ -43,7 +43,7 @@ states that the original source printed fewer per-class decimals than the transc
 Nothing outside an entry is read: :func:`load_meta` refuses, with one line naming the ``meta.json``, an entry
 folder that resolves outside the submissions folder, and a ``meta.json``, ``reported.json`` or result file that
 resolves (symlinks followed) outside its entry folder; the readers accept regular files only
-(:mod:`occbench.safe_io`).
+(:mod:`occbench.io.safe_io`).
 """
 
 from __future__ import annotations
@@ -56,7 +56,7 @@ from pathlib import Path
 from typing import Any
 
 from occbench.errors import SubmissionError, printable
-from occbench.io_utils import resolves_below
+from occbench.io.outputs import resolves_below
 from occbench.labels import CLASS_NAMES
 from occbench.result_schema import describe_value, is_number
 
@@ -253,8 +253,8 @@ MAX_META_BYTES = 1 << 20
 
 
 def _read_json(path: Path) -> Any:
-    """A bounded JSON read (:mod:`occbench.safe_json`: regular file, size and nesting capped, no NaN)."""
-    from occbench.safe_json import load_json_file
+    """A bounded JSON read (:mod:`occbench.io.safe_json`: regular file, size and nesting capped, no NaN)."""
+    from occbench.io.safe_json import load_json_file
 
     if not path.exists() and not path.is_symlink():
         raise SubmissionError(f"{path}: file not found")

@@ -39,11 +39,11 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from occbench.errors import OccbenchError, ResultError
-from occbench.io_utils import resolves_below
+from occbench.io.outputs import resolves_below
 from occbench.result_schema import MAX_SEED, describe_value, is_integer, is_number
 
-if TYPE_CHECKING:  # only for annotations: occbench.leaderboard imports this module
-    from occbench.leaderboard import Collected
+if TYPE_CHECKING:  # only for annotations: occbench.leaderboard.markdown imports this module
+    from occbench.leaderboard.markdown import Collected
 
 #: the file name inside the submissions folder
 COMPARISONS_FILE = "comparisons.json"
@@ -161,7 +161,7 @@ def load_comparisons(path: str | Path) -> ComparisonsFile | None:
                           f"{path.parent}")
     if not path.is_file():
         return None  # a dangling link inside the folder: no comparisons, as with no file
-    from occbench.safe_json import load_json_file
+    from occbench.io.safe_json import load_json_file
 
     data = load_json_file(path, ResultError, problem="not readable JSON", what="comparisons file",
                           max_bytes=1 << 20)
@@ -330,7 +330,7 @@ def score_lines(row: ComparisonRow) -> list[tuple[bool, str, list[str]]]:
 
 def render_comparisons(rows: Sequence[ComparisonRow]) -> str:
     """The markdown of one protocol's comparisons: a short explanation and one table row per (claim, score)."""
-    from occbench.report import escape_markdown_cell
+    from occbench.reporting.report import escape_markdown_cell
 
     if not rows:
         return ""

@@ -1,6 +1,6 @@
 """Importing torch-side packages (timm, torchmetrics) beside the CPU torch of these machines.
 
-For torch users only: :mod:`occbench.torchmetrics` and the baselines import it; no other core module does
+For torch users only: :mod:`occbench.integrations.torchmetrics` and the baselines import it; no other core module does
 (tests/test_layering.py checks). timm and torchmetrics import torchvision when it is installed, and a
 torchvision wheel built for another torch (PyPI's, beside the CPU build of torch) fails at import with
 ``operator torchvision::nms does not exist``: its fake-kernel registration needs the op schemas that its

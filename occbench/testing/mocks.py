@@ -35,7 +35,7 @@ import numpy as np
 from occbench.datasets import DATASETS, DatasetInfo
 from occbench.datasets.base import DatasetReader, Frame
 from occbench.errors import DataError
-from occbench.io_utils import atomic_write_text
+from occbench.io.outputs import atomic_write_text
 from occbench.protocol import SplitSpec, load_protocol
 
 MockKind = Literal["nyuv2", "occscannet"]
@@ -60,7 +60,7 @@ class MockBenchmark:
     def info(self) -> DatasetInfo:
         """The registry entry of this mock dataset."""
         env = "OCCBENCH_" + self.name.upper().replace("-", "_") + "_ROOT"
-        return DatasetInfo(self.name, "occbench.mocks:MockReader", self.protocol_paths[0], self.protocol_paths,
+        return DatasetInfo(self.name, "occbench.testing.mocks:MockReader", self.protocol_paths[0], self.protocol_paths,
                            env)
 
 

@@ -53,7 +53,7 @@ from occbench.results import (
     scores_dict,
     verify_result,
 )
-from occbench.submission import (
+from occbench.submissions.scan import (
     MANIFEST_FILE,
     Submission,
     check_coverage,
@@ -367,7 +367,7 @@ def evaluate(
         workers: threads reading predictions.
         shard: ``(index, count)``: score frames ``index::count`` of each frame list.
         progress: called as ``progress(done, total)`` after each frame.
-        breakdowns: add ``result["breakdowns"]`` from :class:`occbench.breakdowns.BreakdownAccumulator`.
+        breakdowns: add ``result["breakdowns"]`` from :class:`occbench.evaluation.breakdowns.BreakdownAccumulator`.
         warn: called with one line per warning (the CLI prints ``warning: <line>``).
 
     Raises:
@@ -412,9 +412,9 @@ def evaluate(
 
     if breakdowns:
         try:
-            from occbench.breakdowns import BreakdownAccumulator
+            from occbench.evaluation.breakdowns import BreakdownAccumulator
         except ImportError:
-            raise UsageError("breakdowns are unavailable (occbench.breakdowns is not installed)") from None
+            raise UsageError("breakdowns are unavailable (occbench.evaluation.breakdowns is not installed)") from None
         for run in runs:
             run.breakdown = BreakdownAccumulator(run.protocol, reader)
     try:
@@ -767,7 +767,7 @@ def merge_results(results: Sequence[dict[str, Any]], origins: Sequence[str] | No
     }
     with_breakdowns = [("breakdowns" in r) for r, _ in shards]
     if all(with_breakdowns):
-        from occbench.breakdowns import merge_breakdowns
+        from occbench.evaluation.breakdowns import merge_breakdowns
         from occbench.protocol import load_protocol
 
         merged["breakdowns"] = merge_breakdowns([r["breakdowns"] for r, _ in shards],
