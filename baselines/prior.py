@@ -64,9 +64,10 @@ class PriorBaseline:
             return self._run(options)
 
     def _run(self, options: RunOptions) -> dict[str, Any]:
-        from occbench.evaluation.score import add_confidence_intervals, evaluate
+        from occbench.stats import add_confidence_intervals
+        from occbench.evaluation.score import evaluate
         from occbench.results import write_result
-        from occbench.submissions.scan import SubmissionWriter
+        from occbench.submissions.writer import SubmissionWriter
         from occbench_baselines.common.runner import (PARTIAL_PREDICTIONS, find_empty_frames, open_data,
                                                       publish_predictions, select_fraction)
 

@@ -276,7 +276,7 @@ def main() -> None:
 
     from occbench.datasets import dataset_info, open_dataset, resolve_root
     from occbench.protocol import load_protocol
-    from occbench.submissions.scan import write_submission
+    from occbench.submissions.writer import write_submission
 
     info = dataset_info(opts.dataset)
     proto = load_protocol(info.default_protocol)

@@ -23,7 +23,7 @@ A result is a plain JSON object. Schema version 2 fields (version 1: the same wi
 ``predictions_digest``        ``sha256:<hex>`` over frame ids and prediction bytes, in frame order
 ``gt_digest``                 ``sha256:<hex>`` over the per-frame ground-truth digests in frame order; a
                               frame's digest is SHA-256 of (frame id, NUL, stored grid shape, NUL, stored
-                              uint8 target bytes) (:func:`occbench.datasets.cache.target_digest`): the
+                              uint8 target bytes) (:func:`occbench.digests.target_digest`): the
                               ground truth the result was scored against (v2)
 ``per_frame``                 ``{frame_ids, scene_ids, confusion}``; ``confusion`` is base64 of zlib of
                               int64 little-endian (n_frames, 12, 12), so statistics need no re-scoring
@@ -32,7 +32,7 @@ A result is a plain JSON object. Schema version 2 fields (version 1: the same wi
                               re-derives the unsharded ``predictions_digest`` and ``gt_digest``
 ``checkpoint_selected_on_eval_split``  from the protocol (NYUv2: the val loader is the test set)
 ``ci``, ``breakdowns``        optional (``--ci``, breakdown options)
-``axis_check``                optional: the axis-order check on square grids (``occbench.stats.AxisOrderCheck``)
+``axis_check``                optional: the axis-order check on square grids (``occbench.evaluation.diagnostics.AxisOrderCheck``)
 ``extra``                     optional free-form, not scored (e.g. the method's run settings)
 ============================  ====================================================================
 
@@ -67,7 +67,8 @@ import numpy as np
 from occbench.errors import ResultError
 from occbench.labels import CLASS_NAMES
 from occbench.metrics import scores_from_confusion
-from occbench.result_schema import MAX_FRAME_VOXELS, MAX_MATRIX_TOTAL, MAX_RESULT_FRAMES, result_schema_problems
+from occbench.result_schema import MAX_FRAME_VOXELS, MAX_RESULT_FRAMES, result_schema_problems
+from occbench.digests import decode_digests, gt_digest
 
 SCHEMA_VERSION = 2
 
@@ -177,29 +178,6 @@ def load_result(path: str | Path) -> dict[str, Any]:
     if problems:
         raise ResultError(problems)
     return data
-
-
-def gt_digest(frame_digests: Sequence[bytes]) -> str:
-    """``sha256:<hex>`` over the per-frame ground-truth digests in frame order (as ``predictions_digest``)."""
-    from occbench.submissions.scan import predictions_digest
-
-    return predictions_digest(frame_digests)
-
-
-def encode_digests(digests: Sequence[bytes]) -> str:
-    """32-byte digests -> base64 of their concatenation (``per_frame.frame_digests`` / ``gt_frame_digests``)."""
-    return base64.b64encode(b"".join(digests)).decode("ascii")
-
-
-def decode_digests(blob: str, n_frames: int) -> list[bytes]:
-    """Inverse of :func:`encode_digests`; ResultError when it does not hold ``n_frames`` 32-byte digests."""
-    try:
-        raw = base64.b64decode(blob, validate=True)
-    except (binascii.Error, TypeError, ValueError):
-        raise ResultError("per-frame digests are not valid base64") from None
-    if len(raw) != 32 * n_frames:
-        raise ResultError(f"per-frame digests hold {len(raw)} bytes, expected {32 * n_frames} ({n_frames} frames)")
-    return [raw[32 * i: 32 * (i + 1)] for i in range(n_frames)]
 
 
 def comparison_key(result: dict[str, Any]) -> tuple[Any, Any, Any, Any]:

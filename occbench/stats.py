@@ -39,9 +39,9 @@ import numpy as np
 
 from occbench.errors import ResultError, UsageError
 from occbench.labels import CLASS_NAMES
-from occbench.metrics import confusion_matrix, scores_from_confusion
-from occbench.protocol import Protocol, protocols_for_dataset
+from occbench.metrics import scores_from_confusion
 from occbench.result_schema import MAX_RESAMPLES
+from occbench.results import decode_frame_confusions
 
 #: cap on the number of float64 entries of one (chunk, scenes) count block (~64 MB), to bound memory
 _MAX_BLOCK_ENTRIES = 8_000_000
@@ -384,146 +384,17 @@ def compare_results(a: dict[str, Any], b: dict[str, Any], *, n_resamples: int = 
 # axis-order sanity check
 # --------------------------------------------------------------------------------------------------------
 
-#: "far better": swapped mIoU > FAR_RATIO x given AND > given + FAR_MARGIN (fractions)
-FAR_RATIO = 1.5
-FAR_MARGIN = 0.05
-
-
-class AxisOrderCheck:
-    """Scores predictions as given and with grid axes 0 and 1 swapped, to catch the Occ-ScanNet transposition.
-
-    A 60x60x36 grid transposed in its first two axes passes any shape check (protocols.md §4.4, formats.md
-    §6): ISO reads the stored target as [x, y, z], while the EmbodiedOcc family (protocol
-    ``occscannet-embodiedocc``) swaps GT axes 0 and 1. Predictions written under one convention and scored
-    under the other lose most of their mIoU. The evaluator feeds the first ``max_frames`` frames; if the
-    swapped order scores *far* better (``miou_swapped > 1.5 * miou_given`` and
-    ``miou_swapped > miou_given + 0.05``), :meth:`warning` says so. For a square-free grid (NYUv2's
-    60x36x60) the swap is impossible and the check stays empty.
-    """
-
-    def __init__(self, protocol: Protocol, max_frames: int = 64) -> None:
-        self.protocol = protocol
-        self.max_frames = max_frames
-        shape = tuple(protocol.grid_shape)
-        self.applicable = shape[0] == shape[1]
-        self.n_frames = 0
-        self.cm_given = np.zeros((protocol.n_classes, protocol.n_classes), dtype=np.int64)
-        self.cm_swapped = np.zeros_like(self.cm_given)
-
-    @property
-    def wants_more(self) -> bool:
-        """True while the check is applicable and has seen fewer than ``max_frames`` frames."""
-        return self.applicable and self.n_frames < self.max_frames
-
-    def add(self, pred_eval: np.ndarray, gt_eval: np.ndarray) -> None:
-        """Accumulate one frame (both in the protocol's evaluation grid, GT after ``prepare_gt``)."""
-        if not self.wants_more:
-            return
-        kwargs = {"n_classes": self.protocol.n_classes, "ignore_id": self.protocol.ignore_id}
-        self.cm_given += confusion_matrix(pred_eval, gt_eval, **kwargs)
-        self.cm_swapped += confusion_matrix(np.swapaxes(pred_eval, 0, 1), gt_eval, **kwargs)
-        self.n_frames += 1
-
-    def _scores(self) -> tuple[Any, Any]:
-        kwargs = {"empty_id": self.protocol.empty_id, "miou_classes": self.protocol.miou_classes,
-                  "epsilon": self.protocol.class_iou_epsilon}
-        return scores_from_confusion(self.cm_given, **kwargs), scores_from_confusion(self.cm_swapped, **kwargs)
-
-    def to_dict(self) -> dict[str, Any]:
-        """``{"miou_as_given", "miou_axes_swapped", "iou_as_given", "iou_axes_swapped", "n_frames"}``.
-
-        The four scores are None when no frame was checked (grid not square, or no frame added).
-        """
-        if self.n_frames == 0:
-            return {"miou_as_given": None, "miou_axes_swapped": None, "iou_as_given": None,
-                    "iou_axes_swapped": None, "n_frames": 0}
-        given, swapped = self._scores()
-        return {"miou_as_given": given.miou, "miou_axes_swapped": swapped.miou, "iou_as_given": given.iou,
-                "iou_axes_swapped": swapped.iou, "n_frames": self.n_frames}
-
-    def warning(self) -> str | None:
-        """A one-line warning when the swapped order scores far better (rule: class docstring), else None."""
-        if self.n_frames == 0:
-            return None
-        given, swapped = self._scores()
-        if not (swapped.miou > FAR_RATIO * given.miou and swapped.miou > given.miou + FAR_MARGIN):
-            return None
-        others = sorted(p.name for p in protocols_for_dataset(self.protocol.dataset)
-                        if p.gt_axes_transform != self.protocol.gt_axes_transform
-                        and tuple(p.grid_shape) == tuple(self.protocol.grid_shape))
-        if self.protocol.gt_axes_transform is None:
-            hint = "they look written in the EmbodiedOcc convention, which swaps GT axes 0 and 1"
-        else:
-            hint = (f"protocol {self.protocol.name} swaps GT axes 0 and 1 (EmbodiedOcc convention); they look "
-                    "written in ISO's stored order")
-        hint += ": transpose them with (1, 0, 2)"
-        if others:
-            hint += f" or score them under protocol {' / '.join(others)}"
-        return (f"axis order: over the first {self.n_frames} frames the predictions score far better with grid "
-                f"axes 0 and 1 swapped (mIoU {100 * swapped.miou:.2f} vs {100 * given.miou:.2f} as given, "
-                f"IoU {100 * swapped.iou:.2f} vs {100 * given.iou:.2f}); {hint}")
-
 
 # --------------------------------------------------------------------------------------------------------
 # tables
 # --------------------------------------------------------------------------------------------------------
 
-def _pct(x: float | None) -> str:
-    return "-" if x is None else f"{100 * x:.2f}"
 
-
-def _class_order(per_class: dict[str, Any]) -> list[tuple[str, Any]]:
-    """Items of a class-name dict in class-id order (a result file read back has its keys sorted)."""
-    known = [(name, per_class[name]) for name in CLASS_NAMES if name in per_class]
-    return known + sorted((k, v) for k, v in per_class.items() if k not in CLASS_NAMES)
-
-
-def format_ci(result: dict[str, Any]) -> str:
-    """Markdown table of a result's point estimates and ``result["ci"]`` intervals (x100, 2 decimals).
-
-    Returns an empty string when the result has no ``ci``.
-    """
-    from tabulate import tabulate
-
-    ci = result.get("ci")
-    if not ci:
-        return ""
-    level = 100 * float(ci.get("level", 0.95))
-    rows = [[key, _pct(result.get(key)), _pct(ci[key][0]), _pct(ci[key][1])] for key in SCALAR_SCORES if key in ci]
-    for name, (lo, hi) in _class_order(ci.get("per_class_iou") or {}):
-        rows.append([f"IoU {name}", _pct((result.get("per_class_iou") or {}).get(name)), _pct(lo), _pct(hi)])
-    head = (f"{level:g}% percentile bootstrap over {ci.get('n_scenes')} {ci.get('unit', 'scene')}s "
-            f"({ci.get('n_resamples')} resamples, seed {ci.get('seed')})")
-    table = tabulate(rows, headers=["score", "value", "lower", "upper"], tablefmt="pipe", disable_numparse=True)
-    return f"{head}\n\n{table}"
-
-
-def format_axis_check(result: dict[str, Any]) -> str:
-    """One line on ``result["axis_check"]`` (scores x100), with its warning if any; empty when absent."""
-    check = result.get("axis_check") or {}
-    if not check.get("n_frames"):
-        return ""
-    line = (f"axis-order check over {check['n_frames']} frames: mIoU {_pct(check['miou_as_given'])} as given, "
-            f"{_pct(check['miou_axes_swapped'])} with axes 0 and 1 swapped")
-    return f"{line}\nwarning: {check['warning']}" if check.get("warning") else line
-
-
-def format_comparison(comparison: dict[str, Any]) -> str:
-    """Markdown table of a :func:`compare_results` output (scores x100, 2 decimals; p-values 4 decimals)."""
-    from tabulate import tabulate
-
-    name_a, name_b = comparison.get("names", ["A", "B"])
-    level = 100 * float(comparison["level"])
-    rows = []
-    entries = [(k, comparison[k]) for k in SCALAR_SCORES]
-    entries += [(f"IoU {name}", e) for name, e in _class_order(comparison.get("per_class_iou", {}))]
-    for label, e in entries:
-        rows.append([label, _pct(e["a"]), _pct(e["b"]), f"{100 * e['delta']:+.2f}",
-                     f"[{100 * e['ci'][0]:+.2f}, {100 * e['ci'][1]:+.2f}]", f"{e['p_value']:.4f}"])
-    head = (f"A = {name_a}\nB = {name_b}\npaired {comparison['method']} over {comparison['n_scenes']} scenes "
-            f"({comparison['n_frames']} frames, {comparison['n_resamples']} resamples, "
-            f"seed {comparison['seed']}); "
-            f"delta = A - B, {level:g}% interval")
-    table = tabulate(rows, headers=["score", "A", "B", "delta", "interval", "p"], tablefmt="pipe",
-                     disable_numparse=True)
-    return f"{head}\n\n{table}"
+def add_confidence_intervals(result: dict[str, Any], *, n_resamples: int = 10000, seed: int = 0,
+                             level: float = 0.95) -> dict[str, Any]:
+    """Add ``result["ci"]``: :func:`bootstrap_ci` over the result's stored per-frame matrices, resampling its
+    scenes (``per_frame.scene_ids``)."""
+    per_frame = result["per_frame"]
+    cms = decode_frame_confusions(per_frame["confusion"], len(per_frame["frame_ids"]))
+    result["ci"] = bootstrap_ci(cms, per_frame["scene_ids"], n_resamples=n_resamples, seed=seed, level=level)
+    return result

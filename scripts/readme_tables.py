@@ -3,7 +3,7 @@
     python scripts/readme_tables.py [--submissions submissions] [--readme README.md] [--check]
 
 Replaces the text between ``<!-- reproduced-tables:begin -->`` and ``<!-- reproduced-tables:end -->`` with
-(1) one row per reproduced-here ``synth-occscannet`` entry (``occbench.leaderboard.markdown.reproduced_here``: one the
+(1) one row per reproduced-here ``synth-occscannet`` entry (``occbench.leaderboard.reproduced.reproduced_here``: one the
 reproduction script regenerates): training data, step budget, IoU, mIoU with its
 scene-bootstrap 95 % interval, and the 11 class IoUs, and (2) the paired comparisons of
 ``submissions/comparisons.json`` as ``occbench leaderboard render`` computes them. Everything comes from the
@@ -21,7 +21,9 @@ from pathlib import Path
 from occbench.leaderboard.comparisons import SCORE_LABELS
 from occbench.errors import OccbenchError
 from occbench.io.outputs import atomic_write_text
-from occbench.leaderboard.markdown import CLASS_HEADERS, collect_entries, reproduced_here
+from occbench.leaderboard.rows import CLASS_HEADERS
+from occbench.leaderboard.collect import collect_entries
+from occbench.leaderboard.reproduced import reproduced_here
 from occbench.results import load_result
 from occbench.leaderboard.entries import SEMANTIC_CLASSES
 
@@ -67,7 +69,7 @@ def baseline_table(submissions: Path) -> tuple[str, object]:
     return "\n".join(lines) + "\n", collected
 
 
-def comparison_table(collected) -> str:  # noqa: ANN001 - occbench.leaderboard.markdown.Collected
+def comparison_table(collected) -> str:  # noqa: ANN001 - occbench.leaderboard.collect.Collected
     """Markdown: one row per claim of comparisons.json (claim score and IoU deltas, intervals, p-values)."""
     rows = [c for c in collected.comparisons if c.dataset == DATASET]
     if not rows:

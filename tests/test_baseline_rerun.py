@@ -60,7 +60,7 @@ def test_rerun_replaces_predictions_whole_and_an_interrupted_one_leaves_the_old_
     """Old code wrote a rerun's frames over the old predictions/ under the old (finished-looking) manifest:
     a rerun stopped mid-prediction left old and new frames mixed beside the old results.json, and frames the
     new run does not predict stayed there for good."""
-    from occbench.submissions.scan import SubmissionWriter
+    from occbench.submissions.writer import SubmissionWriter
 
     first, _ = two_roots
     out = tmp_path / "run"

@@ -15,7 +15,8 @@ import json
 import numpy as np
 import pytest
 
-from occbench.evaluation.breakdowns import BreakdownAccumulator, band_names, format_breakdowns, miou_present
+from occbench.evaluation.breakdowns import BreakdownAccumulator, band_names, miou_present
+from occbench.reporting.text import format_breakdowns
 from occbench.datasets.base import Frame
 from occbench.errors import SubmissionError
 from occbench.metrics import confusion_matrix

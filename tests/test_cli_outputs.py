@@ -17,7 +17,7 @@ from click.testing import CliRunner, Result
 
 from occbench.cli import cli
 from occbench.testing.mocks import MockBenchmark, make_mock_benchmark, mock_dataset_registered, mock_predictions
-from occbench.submissions.scan import write_submission
+from occbench.submissions.writer import write_submission
 
 REPO = Path(__file__).resolve().parents[1]
 

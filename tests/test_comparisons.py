@@ -19,7 +19,9 @@ from occbench.leaderboard.comparisons import (
     render_comparisons,
 )
 from occbench.errors import ResultError
-from occbench.leaderboard.markdown import collect_entries, render_leaderboard
+from occbench.leaderboard.collect import Collected, collect_entries
+from occbench.leaderboard.rows import Row
+from occbench.leaderboard.markdown import render_leaderboard
 from occbench.results import write_result
 from occbench.stats import compare_results
 from historic import make_historic
@@ -28,6 +30,11 @@ REPO = Path(__file__).resolve().parents[1]
 
 #: 12 frames in 4 scenes (a scene-level comparison needs at least 2 scenes)
 FRAMES = [f"scene{s:04d}_00/{i:05d}" for s in range(4) for i in range(3)]
+
+
+def _rows_and_folder(collected: Collected) -> tuple[list[Row], Path | None]:
+    """What the comparisons are computed from: the collected rows and the folder of comparisons.json."""
+    return collected.rows, collected.submissions_dir
 
 
 def _meta(method: str, fraction: float = 1.0) -> dict[str, Any]:
@@ -74,7 +81,7 @@ def _write_pairs(subs: Path, data: Any) -> Path:
 
 def test_no_file_means_no_comparisons(subs: Path) -> None:
     assert load_comparisons(subs / COMPARISONS_FILE) is None
-    assert collect_comparisons(collect_entries(subs)) == ([], [])
+    assert collect_comparisons(*_rows_and_folder(collect_entries(subs))) == ([], [])
 
 
 def test_a_comparisons_file_linked_out_of_the_submissions_is_refused(subs: Path, tmp_path: Path) -> None:
@@ -85,7 +92,7 @@ def test_a_comparisons_file_linked_out_of_the_submissions_is_refused(subs: Path,
     with pytest.raises(ResultError, match=r"comparisons.json: is a symlink to .*elsewhere.json, outside the "
                                           r"submissions folder"):
         load_comparisons(subs / COMPARISONS_FILE)
-    rows, problems = collect_comparisons(collect_entries(subs))
+    rows, problems = collect_comparisons(*_rows_and_folder(collect_entries(subs)))
     assert rows == [] and len(problems) == 1 and "outside the submissions folder" in problems[0]
 
 
@@ -148,7 +155,7 @@ def test_an_unbounded_resample_count_is_refused_before_any_work(subs: Path, tmp_
 def test_rows_are_compare_results_of_the_two_result_files(subs: Path) -> None:
     _write_pairs(subs, _pairs({"a": "strong", "b": "weak", "claim": "Strong beats Weak"},
                               {"a": "weak", "b": "weak-10pct", "claim": "more data", "score": "iou"}))
-    (first, second) = comparison_rows(collect_entries(subs))
+    (first, second) = comparison_rows(*_rows_and_folder(collect_entries(subs)))
     from occbench.results import load_result
 
     expected = compare_results(load_result(subs / "strong/results.json"), load_result(subs / "weak/results.json"),
@@ -168,7 +175,7 @@ def test_rows_are_compare_results_of_the_two_result_files(subs: Path) -> None:
 
 def test_verdict_follows_the_interval_of_the_claim_score(subs: Path) -> None:
     _write_pairs(subs, _pairs({"a": "weak", "b": "strong", "claim": "Weak beats Strong"}))
-    (row,) = comparison_rows(collect_entries(subs))
+    (row,) = comparison_rows(*_rows_and_folder(collect_entries(subs)))
     assert row.claim_score.ci_high < 0 and row.verdict == "A < B"
     md = render_comparisons([row])
     assert "contradicted (A &lt; B)" in md and "Weak beats Strong" in md and "500 resamples" in md
@@ -176,7 +183,7 @@ def test_verdict_follows_the_interval_of_the_claim_score(subs: Path) -> None:
 
 def test_unknown_or_refused_entries_are_problems(subs: Path) -> None:
     _write_pairs(subs, _pairs({"a": "strong", "b": "nowhere", "claim": "x"}))
-    rows, problems = collect_comparisons(collect_entries(subs))
+    rows, problems = collect_comparisons(*_rows_and_folder(collect_entries(subs)))
     assert rows == [] and len(problems) == 1 and "'nowhere' is not a reproduced leaderboard entry" in problems[0]
     # the collected entries carry the problem, so render and --check refuse
     collected = collect_entries(subs)

@@ -11,7 +11,10 @@ import numpy as np
 import pytest
 
 from occbench.errors import DataError, ResultError, SubmissionError, UsageError
-from occbench.evaluation.score import evaluate, infer_dataset, merge_results, validate
+from occbench.evaluation.score import evaluate
+from occbench.evaluation.validate import validate
+from occbench.evaluation.merge import merge_results
+from occbench.evaluation.choose import infer_dataset
 from occbench.metrics import confusion_matrix, scores_from_confusion
 from occbench.testing.mocks import (
     MockBenchmark,
@@ -22,7 +25,8 @@ from occbench.testing.mocks import (
 )
 from occbench.protocol import load_protocol
 from occbench.results import decode_frame_confusions, dumps_result, verify_result
-from occbench.submissions.scan import open_submission, write_submission
+from occbench.submissions.scan import open_submission
+from occbench.submissions.writer import write_submission
 
 RESULT_FIELDS = {
     "schema_version", "occbench_version", "dataset", "split", "protocol", "complete", "n_frames",

@@ -17,7 +17,7 @@ from click.testing import CliRunner, Result
 from occbench.cli import cli
 from occbench.testing.mocks import MockBenchmark, make_mock_benchmark, mock_dataset_registered, mock_predictions
 from occbench.results import load_result, verify_result
-from occbench.submissions.scan import write_submission
+from occbench.submissions.writer import write_submission
 
 NYU = (60, 36, 60)
 

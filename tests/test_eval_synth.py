@@ -16,7 +16,7 @@ from occbench.cli import cli
 def test_ground_truth_copy_scores_perfectly_on_synthetic_data(name: str, tmp_path: Path) -> None:
     from occbench.datasets import open_dataset
     from occbench.protocol import load_protocol
-    from occbench.submissions.scan import SubmissionWriter
+    from occbench.submissions.writer import SubmissionWriter
     from occbench.synth import default_root
 
     root = default_root(name)  # generated on first use (about a minute), cached afterwards

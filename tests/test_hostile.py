@@ -39,7 +39,8 @@ from occbench.errors import SubmissionError, UnsafePickleError
 from occbench.testing.mocks import MockBenchmark, make_mock_benchmark, mock_dataset_registered, mock_predictions
 from occbench.results import load_result
 from occbench.io.safe_pickle import PickleBudget, safe_loads
-from occbench.submissions.scan import SubmissionWriter, open_submission, write_submission
+from occbench.submissions.writer import SubmissionWriter, write_submission
+from occbench.submissions.scan import open_submission
 
 NYU = (60, 36, 60)
 FRAME = "NYU0001_0000"
@@ -161,7 +162,7 @@ def test_malformed_protocol_file_is_one_line_per_problem(nyu: tuple[MockBenchmar
 
 def test_command_line_protocol_file_is_marked_unregistered_and_kept_off_the_leaderboard(
         nyu: tuple[MockBenchmark, Path], tmp_path: Path) -> None:
-    from occbench.leaderboard.markdown import check_result
+    from occbench.leaderboard.rows import check_result
     from occbench.leaderboard.entries import parse_meta
 
     bench, pred = nyu

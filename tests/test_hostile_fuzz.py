@@ -29,7 +29,7 @@ from hypothesis import strategies as st
 
 from occbench.cli import cli
 from occbench.testing.mocks import MockBenchmark, make_mock_benchmark, mock_dataset_registered
-from occbench.submissions.scan import close_hdf5_handles
+from occbench.submissions.hdf5 import close_hdf5_handles
 
 NYU = (60, 36, 60)
 FRAME = "NYU0001_0000"

@@ -12,16 +12,10 @@ from click.testing import CliRunner
 
 from occbench.cli import cli
 from occbench.errors import SubmissionError
-from occbench.leaderboard.markdown import (
-    HEADER,
-    build_leaderboard,
-    check_leaderboard,
-    collect_entries,
-    consistency_gap,
-    render_leaderboard,
-    RERUN_HINT,
-    verify_reproduced,
-)
+from occbench.leaderboard.markdown import HEADER, build_leaderboard, check_leaderboard, render_leaderboard
+from occbench.leaderboard.collect import collect_entries
+from occbench.leaderboard.reproduced import RERUN_HINT, verify_reproduced
+from occbench.leaderboard.rows import consistency_gap
 from occbench.results import write_result
 from occbench.leaderboard.entries import load_meta, parse_meta, parse_reported
 from historic import make_historic
@@ -492,7 +486,7 @@ def test_only_entries_the_project_regenerates_are_labelled_reproduced_here(tmp_p
     """F11: a forged results.json passed `render --check` as "reproduced here". A result file proves only that
     its scores follow from its own matrices: it is a "submitted result file" unless its slug is one that
     scripts/reproduce_submissions.sh regenerates (occbench/reproduced_entries.txt)."""
-    from occbench.leaderboard.markdown import reproducible_slugs
+    from occbench.leaderboard.reproduced import reproducible_slugs
 
     subs, out = tmp_path / "submissions", tmp_path / "LB.md"
     shutil.copytree(SUBMISSIONS / "synth-prior", subs / "synth-prior")
@@ -531,7 +525,7 @@ def _honest_run(tmp_path: Path, bench: Any, slug: str = "honest") -> tuple[Path,
     """An entry ``slug`` of submissions/ and its predictions in runs/ (under ``mock_dataset_registered``)."""
     from occbench.evaluation.score import evaluate
     from occbench.testing.mocks import mock_predictions
-    from occbench.submissions.scan import write_submission
+    from occbench.submissions.writer import write_submission
 
     subs, runs = tmp_path / "submissions", tmp_path / "runs"
     write_submission(runs / slug / "predictions", mock_predictions(bench), {"dataset": bench.name})
@@ -612,7 +606,7 @@ def test_verify_rescores_predictions_and_catches_a_forged_result(tmp_path: Path,
     re-scored and must give the entry's digests and per-frame matrices."""
     from occbench.evaluation.score import evaluate
     from occbench.testing.mocks import make_mock_benchmark, mock_dataset_registered, mock_predictions
-    from occbench.submissions.scan import write_submission
+    from occbench.submissions.writer import write_submission
 
     monkeypatch.setenv("OCCBENCH_CACHE", str(tmp_path / "cache"))
     bench = make_mock_benchmark(tmp_path / "gt", "occscannet", n_frames=4, seed=3)
@@ -785,7 +779,7 @@ def test_a_listed_slug_is_reproduced_here_only_with_the_listed_run(tmp_path: Pat
 ])
 def test_malformed_lines_of_the_entries_table_are_refused(line: str, message: str) -> None:
     from occbench.errors import SubmissionError
-    from occbench.leaderboard.markdown import parse_reproduced_entries
+    from occbench.leaderboard.reproduced import parse_reproduced_entries
 
     with pytest.raises(SubmissionError) as err:
         parse_reproduced_entries(f"b|prior|1.0|0|m|none|null|[]|true\n{line}\n", "entries.txt")
@@ -795,7 +789,7 @@ def test_malformed_lines_of_the_entries_table_are_refused(line: str, message: st
 
 def test_entries_are_trimmed_and_printed_for_the_script() -> None:
     """The script reads the parse of the leaderboard (`leaderboard reproduced-entries`): fields trimmed."""
-    from occbench.leaderboard.markdown import parse_reproduced_entries, reproduced_entries
+    from occbench.leaderboard.reproduced import parse_reproduced_entries, reproduced_entries
 
     [entry] = parse_reproduced_entries("# c\n\n  a | prior | 1.0 | 0 | m | none | null | [] | true \n", "e").values()
     assert entry.fields == ("a", "prior", "1.0", "0", "m", "none", "null", "[]", "true")

@@ -20,7 +20,8 @@ from click.testing import CliRunner
 
 from occbench.cli import cli
 from occbench.errors import UsageError
-from occbench.leaderboard.markdown import collect_entries, render_leaderboard
+from occbench.leaderboard.collect import collect_entries
+from occbench.leaderboard.markdown import render_leaderboard
 from occbench.leaderboard.site import (
     GENERATOR,
     build_site,
@@ -94,7 +95,7 @@ def _markdown_tables(text: str) -> list[list[list[str]]]:
             for body in lines[i + 1:]:
                 if not body.startswith("|"):
                     break
-                # split on unescaped pipes, then undo the markdown cell escaping (occbench.reporting.report.escape_markdown_cell)
+                # split on unescaped pipes, then undo the markdown cell escaping (occbench.reporting.text.escape_markdown_cell)
                 cells = re.split(r"(?<!\\) \| ", body[2:-2])
                 rows.append([unescape(c.strip().replace("\\|", "|").replace("\\\\", "\\")) for c in cells])
             tables.append(rows)

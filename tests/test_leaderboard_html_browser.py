@@ -19,7 +19,8 @@ from typing import Any, NoReturn
 import numpy as np
 import pytest
 
-from occbench.leaderboard.markdown import collect_entries, grouped_rows
+from occbench.leaderboard.collect import collect_entries
+from occbench.leaderboard.rows import grouped_rows
 from occbench.leaderboard.site import build_site, write_site
 
 REPO = Path(__file__).resolve().parents[1]

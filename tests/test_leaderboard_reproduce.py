@@ -12,7 +12,8 @@ from pathlib import Path
 
 import pytest
 
-from occbench.leaderboard.markdown import collect_entries, reproducible_slugs
+from occbench.leaderboard.collect import collect_entries
+from occbench.leaderboard.reproduced import reproducible_slugs
 
 REPO = Path(__file__).resolve().parents[1]
 SCRIPT = REPO / "scripts" / "reproduce_submissions.sh"

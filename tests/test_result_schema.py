@@ -21,11 +21,11 @@ from click.testing import CliRunner, Result
 
 from occbench.cli import cli
 from occbench.errors import ResultError
-from occbench.evaluation.score import merge_results
+from occbench.evaluation.merge import merge_results
 from occbench.testing.mocks import make_mock_benchmark, mock_dataset_registered, mock_predictions
 from occbench.result_schema import MAX_FRAME_VOXELS, MAX_MATRIX_TOTAL, MAX_SHARD_COUNT, result_schema_problems
 from occbench.results import load_result, verify_result
-from occbench.submissions.scan import write_submission
+from occbench.submissions.writer import write_submission
 
 REPO = Path(__file__).resolve().parents[1]
 

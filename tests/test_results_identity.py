@@ -19,12 +19,15 @@ from click.testing import CliRunner, Result
 
 from occbench.cli import cli
 from occbench.errors import ResultError
-from occbench.evaluation.score import evaluate, ground_truth_problems, merge_results
+from occbench.evaluation.score import evaluate
+from occbench.evaluation.merge import merge_results
+from occbench.evaluation.verify import result_ground_truth_problems
 from occbench.testing.mocks import MockBenchmark, make_mock_benchmark, mock_dataset_registered, mock_predictions
 from occbench.protocol import fingerprint_v1, frame_list_hash, load_protocol
-from occbench.reporting.report import comparison_table, escape_markdown_cell, load_report_entries
+from occbench.reporting.report import comparison_table, load_report_entries
+from occbench.reporting.text import escape_markdown_cell
 from occbench.results import dumps_result, load_result, verify_result, write_result
-from occbench.submissions.scan import write_submission
+from occbench.submissions.writer import write_submission
 from historic import make_historic
 
 
@@ -149,7 +152,7 @@ def test_merge_checks_the_shards_against_the_ground_truth(nyu: tuple[MockBenchma
     tampered["gt_digest"] = "sha256:" + "0" * 64
     with pytest.raises(ResultError, match="gt_digest does not follow"):
         merge_results([load_result(shards[0]), tampered])
-    assert ground_truth_problems(load_result(shards[1]), "s1", bench.root) == []
+    assert result_ground_truth_problems(load_result(shards[1]), "s1", bench.root) == []
 
 
 def _v2(result: dict[str, Any], gt: str) -> dict[str, Any]:
@@ -162,7 +165,8 @@ def _v2(result: dict[str, Any], gt: str) -> dict[str, Any]:
 
 
 def test_leaderboard_check_catches_a_changed_ground_truth(tmp_path: Path) -> None:
-    from occbench.leaderboard.markdown import check_leaderboard, collect_entries
+    from occbench.leaderboard.markdown import check_leaderboard
+    from occbench.leaderboard.collect import collect_entries
 
     frames = ["scene0000_00/00000", "scene0001_00/00000", "scene0002_00/00000"]
     subs = tmp_path / "subs"
@@ -183,7 +187,7 @@ def test_leaderboard_check_catches_a_changed_ground_truth(tmp_path: Path) -> Non
 
 
 def test_leaderboard_recomputes_the_digest_when_the_data_is_here(nyu: tuple[MockBenchmark, Path]) -> None:
-    from occbench.leaderboard.markdown import ground_truth_problems as board_problems
+    from occbench.leaderboard.collect import entries_ground_truth_problems as board_problems
 
     bench, pred_dir = nyu
     [result] = evaluate(pred_dir, dataset=bench.name, split="test", data_root=bench.root)

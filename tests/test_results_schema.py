@@ -11,16 +11,10 @@ import pytest
 from occbench.errors import ResultError
 from occbench.protocol import frame_list_hash, load_protocol
 from occbench.results import (
-    SCHEMA_VERSION,
-    gt_digest,
-    decode_frame_confusions,
-    dumps_result,
-    encode_frame_confusions,
-    load_result,
-    scores_dict,
-    verify_result,
-    write_result,
+    SCHEMA_VERSION, decode_frame_confusions, dumps_result, encode_frame_confusions, load_result, scores_dict,
+    verify_result, write_result,
 )
+from occbench.digests import gt_digest
 
 
 def _random_cm(seed: int) -> np.ndarray:

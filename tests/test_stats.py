@@ -13,17 +13,11 @@ from occbench.labels import CLASS_NAMES
 from occbench.metrics import confusion_matrix, scores_from_confusion
 from occbench.protocol import fingerprint_v1, frame_list_hash, load_protocol
 from occbench.results import encode_frame_confusions, scores_dict, write_result
+from occbench.evaluation.diagnostics import AxisOrderCheck
 from occbench.stats import (
-    AxisOrderCheck,
-    _bootstrap_counts,
-    batch_scores,
-    bootstrap_ci,
-    compare_results,
-    format_ci,
-    format_comparison,
-    frame_bootstrap_ci,
-    scene_confusions,
+    _bootstrap_counts, batch_scores, bootstrap_ci, compare_results, frame_bootstrap_ci, scene_confusions,
 )
+from occbench.reporting.text import format_ci, format_comparison
 
 
 def random_cms(rng: np.random.Generator, n: int, *, quality: float = 0.7, voxels: int = 4000) -> np.ndarray:
@@ -383,7 +377,7 @@ def test_cli_compare_and_breakdown(tmp_path) -> None:
 
 
 def test_format_axis_check_line() -> None:
-    from occbench.stats import format_axis_check
+    from occbench.reporting.text import format_axis_check
 
     assert format_axis_check({}) == ""
     assert format_axis_check({"axis_check": {"n_frames": 0}}) == ""

@@ -12,15 +12,12 @@ import numpy as np
 import pytest
 
 from occbench.errors import SubmissionError
-from occbench.submissions.scan import (
-    MANIFEST_FILE,
-    SubmissionWriter,
-    check_coverage,
-    check_prediction,
-    frame_digest,
-    open_submission,
-    write_submission,
-)
+from occbench.submissions.sources import MANIFEST_FILE
+from occbench.submissions.writer import SubmissionWriter, write_submission
+from occbench.digests import frame_digest
+from occbench.submissions.scan import open_submission
+from occbench.submissions.submission import check_coverage
+from occbench.submissions.checks import check_prediction
 
 NYU = (60, 36, 60)
 SCANNET = (60, 60, 36)

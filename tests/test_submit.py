@@ -17,7 +17,8 @@ from click.testing import CliRunner
 
 from occbench.cli import cli
 from occbench.errors import SubmissionError
-from occbench.leaderboard.markdown import check_leaderboard, collect_entries
+from occbench.leaderboard.markdown import check_leaderboard
+from occbench.leaderboard.collect import collect_entries
 from occbench.results import dumps_result, write_result
 from occbench.leaderboard.submit import (
     changed_rows,
@@ -424,7 +425,7 @@ def test_submit_pred_refuses_a_protocol_only_the_manifest_names(board: tuple[Pat
     """F12: `submit --pred` scores as `eval` does, so a submission.json naming a protocol does not choose it:
     a one-line error, and no entry is written."""
     from occbench.testing.mocks import make_mock_benchmark, mock_dataset_registered, mock_predictions
-    from occbench.submissions.scan import write_submission
+    from occbench.submissions.writer import write_submission
 
     bench = make_mock_benchmark(tmp_path / "gt", "occscannet", n_frames=3)
     with mock_dataset_registered(bench):
@@ -445,7 +446,7 @@ def test_submit_scores_predictions_like_eval(board: tuple[Path, Path], tmp_path:
     """--pred on the embedded default data: the entry's result is byte for byte what `occbench eval` writes."""
     from occbench.datasets import open_dataset
     from occbench.protocol import load_protocol
-    from occbench.submissions.scan import SubmissionWriter
+    from occbench.submissions.writer import SubmissionWriter
     from occbench.synth import default_root
 
     name = "synth-occscannet"
@@ -535,7 +536,7 @@ def test_submit_checks_the_leaderboard_against_the_predictions_before_scoring(
     frame file given as the leaderboard gave a UnicodeDecodeError traceback."""
     import occbench.evaluation.score
     from occbench.testing.mocks import make_mock_benchmark, mock_dataset_registered, mock_predictions
-    from occbench.submissions.scan import write_submission
+    from occbench.submissions.writer import write_submission
 
     def boom(*args: object, **kwargs: object) -> None:
         raise AssertionError("scored although --leaderboard was refused")

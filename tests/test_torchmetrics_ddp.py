@@ -23,7 +23,7 @@ from occbench.cli import cli  # noqa: E402
 from occbench.testing.mocks import make_mock_benchmark, mock_dataset_registered, mock_predictions  # noqa: E402
 from occbench.protocol import load_protocol  # noqa: E402
 from occbench.results import load_result  # noqa: E402
-from occbench.submissions.scan import write_submission  # noqa: E402
+from occbench.submissions.writer import write_submission  # noqa: E402
 
 WORKER = textwrap.dedent(
     """

@@ -10,7 +10,7 @@ a name, a dict of :class:`Preset` factories, and ``build_model(preset, grid_shap
    ``--train-fraction`` of its scenes (``--fraction-unit frame``: of its frames, scene-stratified;
    :func:`select_fraction`); the eval split is ``val`` (NYUv2: ``test``);
 3. train (resuming from ``<out>/checkpoints/last.ckpt``) or load ``--weights`` strictly;
-4. predict the eval split into ``<out>/predictions`` (``occbench.submissions.scan.SubmissionWriter``);
+4. predict the eval split into ``<out>/predictions`` (``occbench.submissions.writer.SubmissionWriter``);
 5. score it with ``occbench.evaluation.score`` and write ``<out>/results.json`` (the result schema), with the run
    settings under ``extra``.
 
@@ -169,7 +169,7 @@ def training_data_digest(reader: Any, all_train: list[str], chosen: list[str], c
     :func:`find_empty_frames` just before), so this reads no target again.
     """
     from occbench.datasets.cache import target_digests
-    from occbench.results import gt_digest
+    from occbench.digests import gt_digest
 
     by_frame = dict(zip(all_train, target_digests(reader, all_train, cache_dir=cache_dir), strict=True))
     return gt_digest([by_frame[f] for f in chosen])
@@ -366,9 +366,10 @@ def run_torch_baseline(spec: TorchBaseline, options: RunOptions, *, show_progres
 def _run_torch_baseline(spec: TorchBaseline, options: RunOptions, *, show_progress: bool) -> dict[str, Any]:
     import torch
 
-    from occbench.evaluation.score import add_confidence_intervals, evaluate
+    from occbench.stats import add_confidence_intervals
+    from occbench.evaluation.score import evaluate
     from occbench.results import write_result
-    from occbench.submissions.scan import SubmissionWriter
+    from occbench.submissions.writer import SubmissionWriter
     from occbench_baselines.common import trainer as T
     from occbench_baselines.common.data import SSCDataset, hash_seed
 

@@ -28,9 +28,10 @@ import click
 from occbench.errors import DataError, UsageError, printable
 from occbench.labels import CLASS_NAMES
 from occbench.result_schema import MAX_RESAMPLES, MAX_SEED, MAX_SHARD_COUNT
+from occbench.reporting.text import pct
 
 if TYPE_CHECKING:
-    from occbench.submissions.scan import Submission
+    from occbench.submissions.submission import Submission
 
 FORMATS = ("table", "json", "markdown", "csv")
 
@@ -104,16 +105,12 @@ def out_paths(out: Path, protocol_names: list[str]) -> list[Path]:
     return [out.with_name(f"{out.stem}.{name}{out.suffix or '.json'}") for name in protocol_names]
 
 
-def _pct(x: float) -> str:
-    return f"{100 * float(x):.2f}"
-
-
 def score_rows(result: dict[str, Any], label: str) -> tuple[list[str], list[list[str]]]:
     """Headers and the one row of the ISO-paper table: IoU, Prec, Rec, the 11 classes, mIoU (x100)."""
     classes = [c for c in CLASS_NAMES[1:] if c in result["per_class_iou"]]
     headers = ["method", "IoU", "Prec", "Rec", *classes, "mIoU"]
-    row = [printable(label), _pct(result["iou"]), _pct(result["precision"]), _pct(result["recall"]),
-           *(_pct(result["per_class_iou"][c]) for c in classes), _pct(result["miou"])]
+    row = [printable(label), pct(result["iou"]), pct(result["precision"]), pct(result["recall"]),
+           *(pct(result["per_class_iou"][c]) for c in classes), pct(result["miou"])]
     return headers, [row]
 
 
@@ -166,7 +163,7 @@ def render(results: list[dict[str, Any]], fmt: str, label: str) -> str:
         blocks.append(f"{describe(result)}\n\n{table}" if fmt == "markdown" else f"{describe(result)}\n{table}")
         if result.get("ci"):
             try:
-                from occbench.stats import format_ci
+                from occbench.reporting.text import format_ci
 
                 blocks.append(format_ci(result))
             except ImportError:
@@ -252,7 +249,9 @@ def register(cli: click.Group, data: click.Group) -> None:
                      partial: bool, out: Path | None, fmt: str, workers: int, shard: str | None, ci: bool,
                      n_resamples: int, seed: int, breakdowns: bool) -> None:
         """Score a submission against the ground truth of a split; prints the per-class table."""
-        from occbench.evaluation.score import add_confidence_intervals, evaluate, guess_dataset, resolve_protocols
+        from occbench.stats import add_confidence_intervals
+        from occbench.evaluation.score import evaluate
+        from occbench.evaluation.choose import guess_dataset, resolve_protocols
         from occbench.results import write_result
         from occbench.submissions.scan import open_submission
 
@@ -282,7 +281,7 @@ def register(cli: click.Group, data: click.Group) -> None:
             click.echo(f"warning: {printable(line)}", err=True)
         click.echo(render(results, fmt, label))
         if breakdowns and fmt in ("table", "markdown"):
-            from occbench.evaluation.breakdowns import format_breakdowns
+            from occbench.reporting.text import format_breakdowns
 
             for result in results:
                 text = format_breakdowns(result)
@@ -305,7 +304,8 @@ def register(cli: click.Group, data: click.Group) -> None:
     def validate_command(pred: Path, dataset: str | None, split: str | None, data_root: str | None,
                          protocol: str | None, workers: int) -> None:
         """Check a submission without scoring it (exit 0 when valid, 2 with every problem listed)."""
-        from occbench.evaluation.score import guess_dataset, validate
+        from occbench.evaluation.choose import guess_dataset
+        from occbench.evaluation.validate import validate
         from occbench.submissions.scan import open_submission
 
         sub = open_submission(pred)
@@ -336,7 +336,8 @@ def register(cli: click.Group, data: click.Group) -> None:
         """
         from occbench.datasets import ground_truth_cache_dir, ground_truth_dirs, resolve_root
         from occbench.errors import OccbenchError, ResultError
-        from occbench.evaluation.score import ground_truth_problems, merge_results
+        from occbench.evaluation.verify import result_ground_truth_problems
+        from occbench.evaluation.merge import merge_results
         from occbench.io.outputs import check_output_path
         from occbench.results import load_result, write_result
 
@@ -352,7 +353,7 @@ def register(cli: click.Group, data: click.Group) -> None:
             root = None
         if root is not None and (data_root is not None or root.is_dir()):  # a given root must be there
             problems = [line for res, path in zip(loaded, shards, strict=True)
-                        for line in ground_truth_problems(res, str(path), root)]
+                        for line in result_ground_truth_problems(res, str(path), root)]
             if problems:
                 raise ResultError(problems)
         else:

@@ -58,7 +58,8 @@ def register(cli: click.Group, data: click.Group) -> None:
           occbench leaderboard render --check     # in CI
         """
         from occbench.io.outputs import check_output_path
-        from occbench.leaderboard.markdown import check_leaderboard, collect_entries, input_dirs, render_leaderboard
+        from occbench.leaderboard.markdown import check_leaderboard, render_leaderboard
+        from occbench.leaderboard.collect import collect_entries, input_dirs
 
         roots = _parse_data_roots(data_roots)
         # what collect_entries reads: the entries and the ground truth their digests are checked against
@@ -120,7 +121,7 @@ def register(cli: click.Group, data: click.Group) -> None:
           occbench run-baseline iso --threads 1 --out runs/iso1 && occbench leaderboard verify --run synth-iso=runs/iso1
         """
         from occbench.cli.eval_cmd import _Progress
-        from occbench.leaderboard.markdown import verify_reproduced
+        from occbench.leaderboard.reproduced import verify_reproduced
 
         bars: list[_Progress] = []
 
@@ -161,7 +162,7 @@ def register(cli: click.Group, data: click.Group) -> None:
         For scripts/reproduce_submissions.sh: it runs what the leaderboard labels, read by the same parser
         (a malformed line is one error line, exit 2, before anything runs).
         """
-        from occbench.leaderboard.markdown import reproduced_entries
+        from occbench.leaderboard.reproduced import reproduced_entries
 
         for entry in reproduced_entries().values():
             click.echo("|".join(entry.fields))
@@ -231,7 +232,7 @@ def register(cli: click.Group, data: click.Group) -> None:
         from occbench.reporting import render as rnd
         from occbench.cli.eval_cmd import submission_inputs
         from occbench.datasets import ground_truth_dirs
-        from occbench.evaluation.score import DatasetChoice, guess_dataset
+        from occbench.evaluation.choose import DatasetChoice, guess_dataset
         from occbench.io.outputs import atomic_write_bytes, check_output_path
         from occbench.submissions.scan import open_submission
 

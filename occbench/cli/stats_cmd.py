@@ -48,7 +48,8 @@ def register(cli: click.Group, data: click.Group) -> None:
         import json
 
         from occbench.io.outputs import atomic_write_text, check_output_path
-        from occbench.stats import compare_results, format_comparison
+        from occbench.stats import compare_results
+        from occbench.reporting.text import format_comparison
 
         if out is not None:
             check_output_path(out, inputs=[result_a, result_b])
@@ -70,8 +71,10 @@ def register(cli: click.Group, data: click.Group) -> None:
                   show_default=True)
     def breakdown_cmd(result: str, compute_ci: bool, n_resamples: int, seed: int, level: float) -> None:
         """Print the axis-order check, confidence-interval and breakdown tables of RESULT (x100, 2 decimals)."""
-        from occbench.evaluation.breakdowns import format_breakdowns
-        from occbench.stats import bootstrap_ci, format_axis_check, format_ci, result_frames
+        from occbench.reporting.text import format_breakdowns
+        from occbench.stats import bootstrap_ci, result_frames
+        from occbench.reporting.text import format_ci
+        from occbench.reporting.text import format_axis_check
 
         res = _load_checked(result)
         if compute_ci and not res.get("ci"):

@@ -16,7 +16,7 @@ import click
 from occbench.errors import SubmissionError, UsageError
 
 if TYPE_CHECKING:
-    from occbench.submissions.scan import Submission
+    from occbench.submissions.submission import Submission
 
 #: at most this many bytes of a --scores file are read (a few numbers; anything larger is not one)
 MAX_SCORES_BYTES = 64 * 1024
@@ -202,7 +202,7 @@ def register(cli: click.Group, data: click.Group) -> None:
         if pred is not None:
             from occbench.cli.eval_cmd import protocol_files, submission_inputs
             from occbench.datasets import ground_truth_dirs
-            from occbench.evaluation.score import infer_dataset
+            from occbench.evaluation.choose import infer_dataset
             from occbench.submissions.scan import open_submission
 
             sub = open_submission(pred)

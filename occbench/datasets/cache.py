@@ -46,6 +46,7 @@ from occbench.datasets import default_cache_root, ground_truth_cache_dir
 from occbench.datasets.base import DatasetReader
 from occbench.errors import DataError
 from occbench.io.outputs import atomic_write_text, default_file_mode
+from occbench.digests import target_digest
 
 try:  # numba is a hard dependency; without it the checksum falls back to zlib's CRC-32
     from numba import njit
@@ -126,19 +127,6 @@ def _checksum(target: np.ndarray) -> int:
 
 
 CHECKSUM_NAME = "fletcher64x4-u32" if HAVE_NUMBA else "crc32"
-
-
-def target_digest(frame_id: str, target: np.ndarray) -> bytes:
-    """SHA-256 of one stored target: frame id, NUL, the shape as ``60x60x36``, NUL, the uint8 C-order bytes.
-
-    The identity of the ground truth a frame is scored against (``gt_digest`` of a result combines these in
-    frame order, :func:`occbench.results.gt_digest`).
-    """
-    arr = np.ascontiguousarray(target, dtype=np.uint8)
-    h = hashlib.sha256(frame_id.encode("utf-8"))
-    h.update(b"\0" + "x".join(str(n) for n in arr.shape).encode() + b"\0")
-    h.update(memoryview(arr).cast("B"))
-    return h.digest()
 
 
 #: the largest index read (45,755 Occ-ScanNet train frames take about 6 MB)
@@ -489,5 +477,7 @@ def clear_cache(cache_dir: str | Path | None = None) -> int:
     return removed
 
 
-__all__ = ["cache_key", "clear_cache", "default_cache_root", "empty_frames", "iter_targets", "target_digests",
-           "iter_targets_with_digests", "target_digest", "verify_cache_sources"]
+__all__ = [
+    "cache_key", "clear_cache", "default_cache_root", "empty_frames", "iter_targets", "iter_targets_with_digests",
+    "target_digests", "verify_cache_sources",
+]

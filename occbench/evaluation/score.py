@@ -27,8 +27,6 @@ come from the person running the evaluation.
 from __future__ import annotations
 
 import concurrent.futures as cf
-import itertools
-import os
 from collections import deque
 from collections.abc import Callable, Iterable, Iterator, Sequence
 from dataclasses import dataclass, field
@@ -38,32 +36,21 @@ from typing import Any, TypeVar
 import numpy as np
 
 from occbench import __version__
-from occbench.datasets import DatasetReader, dataset_info, list_datasets, open_dataset, resolve_root
-from occbench.errors import DataError, OccbenchError, ResultError, SubmissionError, UsageError, printable
+from occbench.datasets import DatasetReader
+from occbench.errors import DataError, SubmissionError, UsageError
 from occbench.metrics import confusion_matrix, confusion_matrix_with_unknown
-from occbench.protocol import Protocol, frame_list_hash, load_protocol
-from occbench.result_schema import MAX_SHARD_COUNT, result_schema_problems
+from occbench.protocol import Protocol, frame_list_hash
+from occbench.result_schema import MAX_SHARD_COUNT
 from occbench.results import (
-    SCHEMA_VERSION,
-    decode_digests,
-    decode_frame_confusions,
-    encode_digests,
-    encode_frame_confusions,
-    gt_digest,
-    scores_dict,
-    verify_result,
+    SCHEMA_VERSION, encode_frame_confusions, scores_dict,
 )
-from occbench.submissions.scan import (
-    MANIFEST_FILE,
-    Submission,
-    check_coverage,
-    close_hdf5_handles,
-    check_prediction,
-    frame_digest,
-    normalise_prediction,
-    open_submission,
-    predictions_digest,
-)
+from occbench.digests import encode_digests, gt_digest
+from occbench.submissions.submission import Submission, check_coverage
+from occbench.digests import frame_digest, predictions_digest
+from occbench.submissions.scan import open_submission
+from occbench.submissions.hdf5 import close_hdf5_handles
+from occbench.submissions.checks import check_prediction, normalise_prediction
+from occbench.evaluation.choose import DatasetChoice, open_reader, guess_dataset, resolve_protocols
 
 ProgressFn = Callable[[int, int], None]
 T = TypeVar("T")
@@ -74,185 +61,6 @@ AXIS_CHECK_FRAMES = 64
 
 
 # ------------------------------------------------------------------------------------ dataset inference
-
-
-@dataclass(frozen=True)
-class DatasetChoice:
-    """The dataset a submission is scored against and, when it was guessed, why (:func:`guess_dataset`)."""
-
-    name: str
-    #: None when the dataset was given (``--dataset``); else the reason of the guess
-    guessed_because: str | None = None
-
-    def note(self) -> str | None:
-        """The line the CLI prints first when the dataset was guessed, else None."""
-        if self.guessed_because is None:
-            return None
-        return f"dataset {self.name} (guessed: {self.guessed_because}; pass --dataset to choose another)"
-
-
-def infer_dataset(sub: Submission, dataset: str | None = None) -> str:
-    """The dataset a submission is for (:func:`guess_dataset`), by name."""
-    return guess_dataset(sub, dataset).name
-
-
-def _root_variable_set(name: str) -> bool:
-    return bool(os.environ.get(dataset_info(name).root_env))
-
-
-def _default_data_exists(name: str) -> bool:
-    """True for a synthetic dataset whose generated default data is already there (never generates)."""
-    info = dataset_info(name)
-    if not info.synthetic:
-        return False
-    try:
-        from occbench.synth import default_root
-
-        default_root(name, generate=False)
-    except OccbenchError:
-        return False
-    return True
-
-
-def guess_dataset(sub: Submission, dataset: str | None = None) -> DatasetChoice:
-    """The dataset a submission is scored against: ``dataset`` if given, else a guess from its frames.
-
-    Frame ids ``NYU0003_0000`` fit datasets with the NYUv2 grid (60, 36, 60); ``scene0000_00/00000`` fit the
-    Occ-ScanNet grid (60, 60, 36). When several registered datasets fit, the guess goes by what is there,
-    in this order: (1) the datasets whose root variable (``OCCBENCH_OCCSCANNET_ROOT`` ...) is set; (2) the
-    synthetic datasets whose generated default data exists. The first of these tiers that is not empty
-    must hold exactly one dataset: a real dataset whose variable is set therefore always wins over the
-    synthetic default, and two set variables are ambiguous. Guessing never generates data.
-
-    The manifest's ``dataset`` never chooses (the person running the evaluation does): it is checked
-    against the dataset given or guessed (:func:`check_declared_dataset`).
-
-    Raises:
-        UsageError: unknown dataset, a manifest declaring another dataset, or no / several fitting datasets.
-    """
-    if dataset is not None:
-        dataset_info(dataset)  # unknown -> UsageError with suggestions
-        check_declared_dataset(sub, dataset, "--dataset")
-        return DatasetChoice(dataset)
-    choice = _guess_from_frames(sub)
-    check_declared_dataset(sub, choice.name, "guessed from the frame ids")
-    return choice
-
-
-def declared_where(sub: Submission) -> str:
-    """The manifest named in messages: ``<dir>/submission.json`` or ``<file.h5>:@submission.json``."""
-    return sub.manifest_where or str(Path(sub.root) / MANIFEST_FILE)
-
-
-def check_declared_dataset(sub: Submission, dataset: str, source: str) -> None:
-    """Refuse a manifest whose ``dataset`` is not ``dataset`` (which came from ``source``: ``--dataset`` or
-    the guess), with the hint to pass ``--dataset`` when the declared one is wanted."""
-    declared = (sub.manifest or {}).get("dataset")
-    if isinstance(declared, str) and declared != dataset:
-        shown = printable(declared)[:80]
-        raise UsageError(f"{declared_where(sub)}: declares dataset {shown!r} but this evaluation uses {dataset!r} "
-                         f"({source}); pass --dataset {shown} to score against the dataset it declares")
-
-
-def _guess_from_frames(sub: Submission) -> DatasetChoice:
-    """The dataset the frame ids fit (:func:`guess_dataset`)."""
-    ids = list(sub.sources)
-    if not ids:
-        raise SubmissionError(f"{sub.root}: no prediction files found")
-    with_scene = sum("/" in f for f in ids)
-    if 0 < with_scene < len(ids):
-        raise UsageError(f"{sub.root}: some frame ids have a scene folder and some do not; cannot tell the "
-                         "dataset (pass --dataset)")
-    grid = (60, 60, 36) if with_scene else (60, 36, 60)
-    style = "scene/frame" if with_scene else "NYUv2-style"
-    ids_like = "scene/frame ids (scene0000_00/00000)" if with_scene else "NYUv2-style ids (NYU0003_0000)"
-    candidates = []
-    for name in list_datasets():
-        info = dataset_info(name)
-        try:
-            proto = load_protocol(info.default_protocol)
-        except OccbenchError:
-            continue
-        if tuple(proto.grid_shape) == grid:
-            candidates.append(name)
-    fits = ", ".join(candidates) if candidates else "none"
-    if len(candidates) == 1:
-        return DatasetChoice(candidates[0], f"the only registered dataset for {ids_like}")
-    if candidates:
-        with_variable = [c for c in candidates if _root_variable_set(c)]
-        if len(with_variable) == 1:
-            name = with_variable[0]
-            return DatasetChoice(name, f"{ids_like} fit {fits}; only {dataset_info(name).root_env} is set")
-        if not with_variable:
-            generated = [c for c in candidates if _default_data_exists(c)]
-            if len(generated) == 1:
-                return DatasetChoice(generated[0], f"{ids_like} fit {fits}; no root variable is set and "
-                                                   f"only {generated[0]} has data here (its generated default)")
-        else:
-            fits += f" (root variables set: {', '.join(dataset_info(c).root_env for c in with_variable)})"
-    declared = (sub.manifest or {}).get("dataset")
-    hint = f" (submission.json declares {printable(declared)[:80]!r})" if isinstance(declared, str) else ""
-    raise UsageError(f"{sub.root}: cannot tell the dataset from {style} frame ids (datasets that fit: "
-                     f"{fits}); pass --dataset{hint}")
-
-
-def resolve_protocols(dataset: str, protocols: str | Sequence[str] | None,
-                      submission: Submission | None = None) -> list[Protocol]:
-    """The protocols to score with: the dataset's default, ``"all"``, a comma list, or names/paths.
-
-    ``protocols`` comes from the person running the command and may name protocol files. The submission's
-    manifest never chooses: the protocols it declares (``protocol``: registered names only) must be among
-    those used (:func:`check_declared_protocols`).
-
-    Raises:
-        UsageError: unknown protocol, one for another dataset, or a manifest declaring a protocol not used.
-    """
-    info = dataset_info(dataset)
-    if protocols is None:
-        names: list[str] = [info.default_protocol]
-    elif isinstance(protocols, str):
-        names = list(info.protocols) if protocols == "all" else [p.strip() for p in protocols.split(",") if p.strip()]
-    else:
-        names = list(protocols)
-    out: list[Protocol] = []
-    for name in names:
-        proto = load_protocol(name, allow_path=True)
-        if proto.dataset != dataset:
-            raise UsageError(f"protocol {proto.name!r} scores dataset {proto.dataset!r}, not {dataset!r}")
-        if proto.name not in {p.name for p in out}:
-            out.append(proto)
-    grids = {tuple(p.grid_shape) for p in out}
-    if len(grids) > 1:
-        raise UsageError(f"protocols {', '.join(p.name for p in out)} expect different grids; score them apart")
-    if submission is not None:
-        check_declared_protocols(submission, dataset, out,
-                                 "--protocol" if protocols is not None else f"the default of dataset {dataset}")
-    return out
-
-
-def check_declared_protocols(sub: Submission, dataset: str, used: Sequence[Protocol], source: str) -> None:
-    """Refuse a manifest declaring a protocol (``protocol``: a name, an id, a comma list, a list or ``all``)
-    that this evaluation does not use (``used`` came from ``source``: ``--protocol`` or the dataset's
-    default). Scoring under more protocols than declared (``--protocol all``) is fine; a declared protocol
-    left out means submitter and operator disagree about the rules, which is refused rather than resolved
-    either way (the operator passes the declared one, or the submitter fixes the manifest)."""
-    value = (sub.manifest or {}).get("protocol")
-    if value is None:
-        return
-    parts = value if isinstance(value, list) else [p.strip() for p in str(value).split(",") if p.strip()]
-    declared: list[str] = []
-    for part in parts:
-        if part == "all":
-            declared.extend(load_protocol(n, allow_path=True).name for n in dataset_info(dataset).protocols)
-        else:
-            declared.append(load_protocol(str(part)).name)  # registered only (checked when the manifest was read)
-    used_names = [p.name for p in used]
-    if all(name in used_names for name in declared):
-        return
-    shown = printable(",".join(str(p) for p in parts))[:120]
-    uses = ", ".join(repr(n) for n in used_names)
-    raise UsageError(f"{declared_where(sub)}: declares protocol {shown!r} but this evaluation uses {uses} "
-                     f"({source}); pass --protocol {shown} to score under the protocol it declares")
 
 
 # ------------------------------------------------------------------------------------------ bounded pool
@@ -303,7 +111,7 @@ class _Loaded:
     problems: list[str]
 
 
-def _load_prediction(sub: Submission, frame_id: str, grid: tuple[int, int, int]) -> tuple[np.ndarray | None,
+def load_prediction(sub: Submission, frame_id: str, grid: tuple[int, int, int]) -> tuple[np.ndarray | None,
                                                                                           bytes, list[str]]:
     source = sub.sources[frame_id]
     try:
@@ -322,18 +130,6 @@ def _target_iterator(reader: DatasetReader, frame_ids: list[str]) -> Iterator[tu
     from occbench.datasets.cache import iter_targets_with_digests
 
     return iter_targets_with_digests(reader, frame_ids)
-
-
-def _open_reader(dataset: str, data_root: str | Path | None) -> tuple[DatasetReader, Path]:
-    root = resolve_root(dataset, data_root)
-    if root is None:
-        env = dataset_info(dataset).root_env
-        raise DataError(f"no ground-truth root for dataset {dataset!r}: pass --data-root or set {env}")
-    if not root.exists():
-        raise DataError(f"{root}: ground-truth root not found")
-    if not root.is_dir():
-        raise DataError(f"{root}: ground-truth root is not a directory")
-    return open_dataset(dataset, root), root
 
 
 def evaluate(
@@ -387,10 +183,10 @@ def evaluate(
             raise UsageError(f"shard {index}/{count}: at most {MAX_SHARD_COUNT} shards")
     for proto in protos:
         proto.resolve_split(split)  # unknown split -> UsageError before touching data
-    _check_manifest_split(sub, protos[0], split)
-    reader, root = _open_reader(dataset, data_root)
-    runs = _plan_runs(protos, split, reader, root, partial, shard,
-                      lambda frames, name: _refuse_wrong_guess(sub, choice, frames, name))
+    check_manifest_split(sub, protos[0], split)
+    reader, root = open_reader(dataset, data_root)
+    runs = plan_runs(protos, split, reader, root, partial, shard,
+                      lambda frames, name: refuse_wrong_guess(sub, choice, frames, name))
     grid: tuple[int, int, int] = tuple(protos[0].grid_shape)  # type: ignore[assignment]
 
     order: dict[str, None] = {}
@@ -418,7 +214,7 @@ def evaluate(
         for run in runs:
             run.breakdown = BreakdownAccumulator(run.protocol, reader)
     try:
-        from occbench.stats import AxisOrderCheck
+        from occbench.evaluation.diagnostics import AxisOrderCheck
     except ImportError:
         AxisOrderCheck = None  # noqa: N806 - optional hook class
     for run in runs:
@@ -434,7 +230,7 @@ def evaluate(
     targets = _target_iterator(reader, present)
 
     def load(fid: str) -> _Loaded:
-        p, d, probs = _load_prediction(sub, fid, grid)
+        p, d, probs = load_prediction(sub, fid, grid)
         return _Loaded(fid, p, d, probs)
 
     total = len(present)
@@ -447,7 +243,7 @@ def evaluate(
     return [_build_result(run, dataset, shard) for run in runs]
 
 
-def _refuse_wrong_guess(sub: Submission, choice: DatasetChoice, split_frames: set[str], split: str) -> None:
+def refuse_wrong_guess(sub: Submission, choice: DatasetChoice, split_frames: set[str], split: str) -> None:
     """A guessed dataset that holds none of the submission's frames: one line saying so, not one per frame."""
     if choice.guessed_because is None or not sub.sources or any(f in split_frames for f in sub.sources):
         return
@@ -474,7 +270,7 @@ def _score_all(loaded: Iterator[_Loaded], targets: Iterator[tuple[str, np.ndarra
         raise DataError(f"{root}: ground-truth cache returned an unrequested frame {tid}")
 
 
-def _check_manifest_split(sub: Submission, proto: Protocol, split: str) -> None:
+def check_manifest_split(sub: Submission, proto: Protocol, split: str) -> None:
     manifest_split = (sub.manifest or {}).get("split")
     if isinstance(manifest_split, str):
         try:
@@ -486,7 +282,7 @@ def _check_manifest_split(sub: Submission, proto: Protocol, split: str) -> None:
                              "requested")
 
 
-def _plan_runs(protos: list[Protocol], split: str, reader: DatasetReader, root: Path, partial: bool,
+def plan_runs(protos: list[Protocol], split: str, reader: DatasetReader, root: Path, partial: bool,
                shard: tuple[int, int] | None,
                check_guess: Callable[[set[str], str], None] | None = None) -> list[_ProtocolRun]:
     """One run per protocol: its frame list from the root (and this shard's part of it).
@@ -611,284 +407,7 @@ def _scene_of(frame_id: str) -> str:
     return frame_id.split("/", 1)[0] if "/" in frame_id else frame_id
 
 
-def add_confidence_intervals(result: dict[str, Any], *, n_resamples: int = 10000, seed: int = 0,
-                             level: float = 0.95) -> dict[str, Any]:
-    """Add ``result["ci"]`` from :func:`occbench.stats.bootstrap_ci` over the stored per-frame matrices.
-
-    Raises:
-        UsageError: the statistics module is unavailable.
-    """
-    try:
-        from occbench.stats import bootstrap_ci
-    except ImportError:
-        raise UsageError("confidence intervals are unavailable (occbench.stats is not installed)") from None
-    per_frame = result["per_frame"]
-    cms = decode_frame_confusions(per_frame["confusion"], len(per_frame["frame_ids"]))
-    result["ci"] = bootstrap_ci(cms, per_frame["scene_ids"], n_resamples=n_resamples, seed=seed, level=level)
-    return result
-
-
 # ------------------------------------------------------------------------------------------------- merge
 
 
-#: top-level fields a shard must carry for merge_results (eval writes them all)
-_MERGED_FIELDS = ("dataset", "split", "n_frames_expected", "checkpoint_selected_on_eval_split", "voxels_masked",
-                  "per_class_iou", "per_frame")
-#: missing shard indices named in merge's message
-_MISSING_SHOWN = 10
-
-
-def merge_results(results: Sequence[dict[str, Any]], origins: Sequence[str] | None = None) -> dict[str, Any]:
-    """Merge the shard results of one evaluation into the result an unsharded run gives.
-
-    Checks: all are shards of the same count, of the same dataset, split, protocol and fingerprint; every
-    shard index appears exactly once; frames are disjoint and each shard holds frames ``index::count`` of
-    the frame list; each shard's ``gt_digest`` follows from its per-frame ground-truth digests. Matrices
-    are summed and every number re-derived, the digests combined in frame order. (Shards cover disjoint
-    frames, so whether they were scored against the same ground truth can only be told against the data:
-    :func:`ground_truth_problems`, which ``occbench merge`` runs when the data are there.)
-
-    Raises:
-        ResultError: one line per inconsistency.
-    """
-    origins = list(origins) if origins is not None else [f"<result {i}>" for i in range(len(results))]
-    if not results:
-        raise ResultError("nothing to merge")
-    problems: list[str] = []
-    for res, origin in zip(results, origins, strict=True):
-        malformed = result_schema_problems(res, origin)
-        if malformed:  # the checks below read these fields
-            problems.extend(malformed)
-            continue
-        if not res.get("shard"):
-            problems.append(f"{origin}: not a shard result (no shard field)")
-        absent = [key for key in _MERGED_FIELDS if res.get(key) is None]
-        if absent:
-            problems.append(f"{origin}: {', '.join(absent)} missing; re-run the shard with this occbench")
-        per_frame = res.get("per_frame") or {}
-        if per_frame and "scene_ids" not in per_frame:
-            problems.append(f"{origin}: per_frame.scene_ids missing; re-run the shard with this occbench")
-        if per_frame and "frame_digests" not in per_frame:
-            problems.append(f"{origin}: per_frame.frame_digests missing; re-run the shard with this occbench")
-        elif per_frame and "gt_frame_digests" not in per_frame:
-            problems.append(f"{origin}: no ground-truth digests (a schema-{res.get('schema_version')} shard); "
-                            "re-run the shard with this occbench")
-        problems.extend(verify_result(res, origin))
-        if isinstance(res.get("protocol"), dict) and res["protocol"].get("registered") is False:
-            # its scoring rules came from a protocol file merge has not been given: never re-derive the
-            # scores under other (MonoScene's) constants
-            problems.append(f"{origin}: scored under an unregistered protocol file "
-                            f"({res['protocol'].get('name')!r}); merge takes shards of registered protocols only")
-    if problems:
-        raise ResultError(problems)
-    first, first_origin = results[0], origins[0]
-    # count and index are integers with 0 <= index < count <= MAX_SHARD_COUNT (result_schema_problems)
-    count = first["shard"]["count"]
-    by_index: dict[int, tuple[dict[str, Any], str]] = {}
-    for res, origin in zip(results, origins, strict=True):
-        for key in ("dataset", "split", "n_frames_expected", "checkpoint_selected_on_eval_split", "protocol"):
-            if res.get(key) != first.get(key):
-                problems.append(f"{origin}: {key} {res.get(key)!r} differs from {first_origin} ({first.get(key)!r})")
-        if res["shard"]["count"] != count:
-            problems.append(f"{origin}: shard count {res['shard']['count']} differs from {first_origin} ({count})")
-            continue
-        index = res["shard"]["index"]
-        if index in by_index:
-            problems.append(f"{origin}: shard {index}/{count} given twice (also {by_index[index][1]})")
-        by_index[index] = (res, origin)
-    if len(by_index) < count:
-        # named from a lazy walk of range(count): a large declared count allocates nothing
-        shown = list(itertools.islice((i for i in range(count) if i not in by_index), _MISSING_SHOWN))
-        more = count - len(by_index) - len(shown)
-        problems.append(f"shards {', '.join(f'{i}/{count}' for i in shown)}"
-                        f"{f' and {more} more' if more else ''} missing")
-    if problems:
-        raise ResultError(problems)
-    shards = [by_index[i] for i in range(count)]
-    seen: dict[str, str] = {}
-    for res, origin in shards:
-        for fid in res["per_frame"]["frame_ids"]:
-            if fid in seen:
-                problems.append(f"{origin}: frame {fid} also in {seen[fid]}")
-            seen[fid] = origin
-    n_total = sum(len(r["per_frame"]["frame_ids"]) for r, _ in shards)
-    for index, (res, origin) in enumerate(shards):
-        want = len(range(index, n_total, count))
-        if len(res["per_frame"]["frame_ids"]) != want:
-            problems.append(f"{origin}: shard {index}/{count} holds {len(res['per_frame']['frame_ids'])} frames, "
-                            f"expected {want} of {n_total}")
-    if problems:
-        raise ResultError(problems)
-    frame_ids: list[str] = [""] * n_total
-    scene_ids: list[str] = [""] * n_total
-    n_classes = len(first["confusion_matrix"])
-    cms = np.zeros((n_total, n_classes, n_classes), dtype=np.int64)
-    digests: list[bytes] = [b""] * n_total
-    gt_digests: list[bytes] = [b""] * n_total
-    for index, (res, origin) in enumerate(shards):
-        pf = res["per_frame"]
-        n = len(pf["frame_ids"])
-        shard_cms = decode_frame_confusions(pf["confusion"], n, n_classes)
-        try:
-            raw = decode_digests(pf["frame_digests"], n)
-        except ResultError as exc:
-            raise ResultError(f"{origin}: per_frame.frame_digests: {exc.problems[0]}") from None
-        raw_gt = decode_digests(pf["gt_frame_digests"], n)  # checked by verify_result above
-        for j in range(n):
-            k = index + j * count
-            frame_ids[k] = pf["frame_ids"][j]
-            scene_ids[k] = pf["scene_ids"][j]
-            cms[k] = shard_cms[j]
-            digests[k] = raw[j]
-            gt_digests[k] = raw_gt[j]
-    if frame_list_hash(frame_ids) != first["protocol"]["frames_hash"]:
-        raise ResultError(f"{first_origin}: the merged frames do not form the frame list the shards were cut "
-                          "from (frames_hash differs)")
-    proto = load_protocol_for_result(first)
-    cm = cms.sum(axis=0)
-    merged: dict[str, Any] = {
-        "schema_version": SCHEMA_VERSION,
-        "occbench_version": __version__,
-        "dataset": first["dataset"],
-        "split": first["split"],
-        "protocol": first["protocol"],
-        "complete": n_total >= int(first["n_frames_expected"]),
-        "n_frames": n_total,
-        "n_frames_expected": first["n_frames_expected"],
-        "shard": None,
-        **scores_dict(cm, proto["classes"], empty_id=proto["empty_id"],
-                      miou_classes=proto["miou_classes"], epsilon=proto["epsilon"]),
-        "voxels_scored": int(cm.sum()),
-        "voxels_masked": sum(r["voxels_masked"] for r, _ in shards),
-        "predictions_digest": predictions_digest(digests),
-        "gt_digest": gt_digest(gt_digests),
-        "per_frame": {"frame_ids": frame_ids, "scene_ids": scene_ids, "confusion": encode_frame_confusions(cms)},
-        "checkpoint_selected_on_eval_split": first["checkpoint_selected_on_eval_split"],
-    }
-    with_breakdowns = [("breakdowns" in r) for r, _ in shards]
-    if all(with_breakdowns):
-        from occbench.evaluation.breakdowns import merge_breakdowns
-        from occbench.protocol import load_protocol
-
-        merged["breakdowns"] = merge_breakdowns([r["breakdowns"] for r, _ in shards],
-                                                load_protocol(first["protocol"]["name"]),
-                                                [o for _, o in shards])
-    elif any(with_breakdowns):
-        raise ResultError("some shards carry breakdowns and some do not; run every shard with --breakdowns "
-                          "or none")
-    return merged
-
-
-def ground_truth_problems(result: dict[str, Any], origin: str, data_root: str | Path) -> list[str]:
-    """Whether a result was scored against the ground truth at ``data_root`` as it is now (empty list: yes).
-
-    Recomputes the per-frame target digests of the result's frames (through the ground-truth cache, so a
-    warm check costs a read of the packed targets) and compares them with the result's ``gt_digest`` (for a
-    shard, frame by frame, naming the frames that differ). A result without a digest (schema 1) is one
-    problem line.
-    """
-    from occbench.datasets.cache import target_digests
-
-    recorded = result.get("gt_digest")
-    if not isinstance(recorded, str):
-        return [f"{origin}: carries no ground-truth digest (schema {result.get('schema_version')}); "
-                "re-evaluate it with this occbench"]
-    frame_ids = list((result.get("per_frame") or {}).get("frame_ids") or [])
-    root = Path(data_root)
-    reader, _ = _open_reader(str(result.get("dataset")), root)
-    try:
-        current = target_digests(reader, frame_ids)
-    except DataError as exc:
-        return [f"{origin}: its frames cannot be read from the ground truth at {root} ({exc.problems[0]})"]
-    if gt_digest(current) == recorded:
-        return []
-    differing: list[str] = []
-    blob = (result.get("per_frame") or {}).get("gt_frame_digests")
-    if isinstance(blob, str):
-        try:
-            per_frame = decode_digests(blob, len(frame_ids))
-            differing = [f for f, a, b in zip(frame_ids, per_frame, current, strict=True) if a != b]
-        except ResultError:
-            differing = []
-    where = (f" (frames {', '.join(differing[:5])}{', ...' if len(differing) > 5 else ''})" if differing else "")
-    return [f"{origin}: scored against other ground truth than the data at {root} now holds: gt_digest differs"
-            f"{where}; re-evaluate it"]
-
-
-def load_protocol_for_result(result: dict[str, Any]) -> dict[str, Any]:
-    """Scoring constants of a result's protocol: the shipped protocol with the same id and semantics hash,
-    else MonoScene's (class-id order of the canonical names, empty 0, mIoU over 1..11, eps 1e-5).
-
-    A result read back from JSON has its ``per_class_iou`` keys sorted, so the class order cannot come from it.
-    """
-    from occbench.labels import CLASS_NAMES
-    from occbench.protocol import list_protocols
-
-    for proto in map(load_protocol, list_protocols()):
-        if proto.id == result["protocol"]["id"] and proto.semantics_hash() == result["protocol"]["semantics_hash"]:
-            return {"classes": proto.classes, "empty_id": proto.empty_id, "miou_classes": proto.miou_classes,
-                    "epsilon": proto.class_iou_epsilon}
-    names = set(result["per_class_iou"])
-    if names != set(CLASS_NAMES):
-        raise ResultError(f"protocol {result['protocol']['id']!r} is not shipped and its classes are not the "
-                          "canonical 12; cannot re-derive its scores")
-    return {"classes": CLASS_NAMES, "empty_id": 0, "miou_classes": tuple(range(1, 12)), "epsilon": 1e-5}
-
-
 # -------------------------------------------------------------------------------------------- validation
-
-
-def validate(
-    pred: str | Path | Submission,
-    *,
-    split: str | None = None,
-    dataset: str | DatasetChoice | None = None,
-    data_root: str | Path | None = None,
-    protocols: str | Sequence[str] | None = None,
-    workers: int = 1,
-    progress: ProgressFn | None = None,
-) -> dict[str, Any]:
-    """Check a submission without scoring it; returns a summary ``{dataset, grid_shape, n_frames, coverage}``.
-
-    Without ``split`` only the layout and every array are checked (against the dataset's grid); with it,
-    the frames are also checked against the split's frame list in the ground-truth root.
-
-    Raises:
-        SubmissionError: every problem, one line each (and the errors of :func:`evaluate` for the data).
-    """
-    sub = pred if isinstance(pred, Submission) else open_submission(pred)
-    choice = dataset if isinstance(dataset, DatasetChoice) else guess_dataset(sub, dataset)
-    dataset = choice.name
-    protos = resolve_protocols(dataset, protocols, sub)
-    grid: tuple[int, int, int] = tuple(protos[0].grid_shape)  # type: ignore[assignment]
-    problems = list(sub.problems)
-    frames = sub.frame_ids()
-    coverage = "not checked (no split given)"
-    if split is not None:
-        for proto in protos:
-            proto.resolve_split(split)
-        _check_manifest_split(sub, protos[0], split)
-        reader, root = _open_reader(dataset, data_root)
-        runs = _plan_runs(protos, split, reader, root, partial=True, shard=None,
-                          check_guess=lambda frames, name: _refuse_wrong_guess(sub, choice, frames, name))
-        expected: dict[str, None] = {}
-        for run in runs:
-            for fid in run.full_ids:
-                expected.setdefault(fid, None)
-        problems.extend(check_coverage(sub, list(expected)))
-        frames = [f for f in expected if f in sub.sources]
-        coverage = f"{len(frames)} of {len(expected)} frames of split {runs[0].split}"
-
-    def check(fid: str) -> list[str]:
-        return _load_prediction(sub, fid, grid)[2]
-
-    try:
-        for done, probs in enumerate(ordered_map(check, frames, workers), start=1):
-            problems.extend(probs)
-            if progress is not None:
-                progress(done, len(frames))
-    finally:
-        close_hdf5_handles()
-    if problems:
-        raise SubmissionError(problems)
-    return {"dataset": dataset, "grid_shape": list(grid), "n_frames": len(frames), "coverage": coverage}

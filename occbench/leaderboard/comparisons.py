@@ -36,14 +36,16 @@ import os
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 from occbench.errors import OccbenchError, ResultError
 from occbench.io.outputs import resolves_below
+from occbench.io.safe_json import load_json_file
+from occbench.leaderboard.rows import Row
+from occbench.reporting.text import pct
 from occbench.result_schema import MAX_SEED, describe_value, is_integer, is_number
-
-if TYPE_CHECKING:  # only for annotations: occbench.leaderboard.markdown imports this module
-    from occbench.leaderboard.markdown import Collected
+from occbench.results import load_result
+from occbench.stats import compare_results
 
 #: the file name inside the submissions folder
 COMPARISONS_FILE = "comparisons.json"
@@ -161,8 +163,6 @@ def load_comparisons(path: str | Path) -> ComparisonsFile | None:
                           f"{path.parent}")
     if not path.is_file():
         return None  # a dangling link inside the folder: no comparisons, as with no file
-    from occbench.io.safe_json import load_json_file
-
     data = load_json_file(path, ResultError, problem="not readable JSON", what="comparisons file",
                           max_bytes=1 << 20)
     if not isinstance(data, dict):
@@ -223,29 +223,25 @@ def entry_label(method: str, fraction: float) -> str:
     return method if fraction >= 1.0 else f"{method}, {100.0 * fraction:g} % of the training data"
 
 
-def collect_comparisons(collected: Collected, submissions_dir: str | Path | None = None
+def collect_comparisons(rows: Sequence[Row], submissions_dir: str | Path | None
                         ) -> tuple[list[ComparisonRow], list[str]]:
-    """Compute every comparison of ``<submissions>/comparisons.json`` from the collected entries' results.
+    """Compute every comparison of ``<submissions_dir>/comparisons.json`` from the results of the collected
+    leaderboard ``rows`` (:attr:`occbench.leaderboard.collect.Collected.rows`).
 
-    ``submissions_dir`` defaults to ``collected.submissions_dir``. A pair naming an entry that is not a
-    reproduced row of ``collected`` (missing, reported, or refused by the leaderboard's checks) is a
-    problem, as is any failure of the paired test (different protocols or frames). Returns
-    ``(rows, problems)``; no file = no rows and no problems.
+    A pair naming an entry that is not a reproduced row of ``rows`` (missing, reported, or refused by the
+    leaderboard's checks) is a problem, as is any failure of the paired test (different protocols or frames).
+    Returns ``(rows, problems)``; no folder or no file = no rows and no problems.
     """
-    from occbench.results import load_result
-    from occbench.stats import compare_results
-
-    folder = submissions_dir if submissions_dir is not None else getattr(collected, "submissions_dir", None)
-    if folder is None:
+    if submissions_dir is None:
         return [], []
     try:
-        config = load_comparisons(Path(folder) / COMPARISONS_FILE)
+        config = load_comparisons(Path(submissions_dir) / COMPARISONS_FILE)
     except OccbenchError as exc:
         return [], list(exc.problems)
     if config is None:
         return [], []
-    by_slug = {r.meta.slug: r for r in collected.rows if r.meta.source == "reproduced"}
-    rows: list[ComparisonRow] = []
+    by_slug = {r.meta.slug: r for r in rows if r.meta.source == "reproduced"}
+    out_rows: list[ComparisonRow] = []
     problems: list[str] = []
     loaded: dict[str, dict[str, Any]] = {}
     for i, spec in enumerate(config.comparisons):
@@ -269,25 +265,21 @@ def collect_comparisons(collected: Collected, submissions_dir: str | Path | None
         scores = {k: ScoreDelta(a=float(out[k]["a"]), b=float(out[k]["b"]), delta=float(out[k]["delta"]),
                                 ci_low=float(out[k]["ci"][0]), ci_high=float(out[k]["ci"][1]),
                                 p_value=float(out[k]["p_value"])) for k in wanted}
-        rows.append(ComparisonRow(
+        out_rows.append(ComparisonRow(
             spec=spec, a_label=entry_label(ra.meta.method, ra.meta.training_data_fraction),
             b_label=entry_label(rb.meta.method, rb.meta.training_data_fraction), dataset=ra.meta.dataset,
             protocol=str(ra.meta.protocol), scores=scores, n_scenes=int(out["n_scenes"]),
             n_frames=int(out["n_frames"]), n_resamples=config.n_resamples, seed=config.seed,
             method=config.method, level=config.level))
-    return rows, problems
+    return out_rows, problems
 
 
-def comparison_rows(collected: Collected, submissions_dir: str | Path | None = None) -> list[ComparisonRow]:
+def comparison_rows(rows: Sequence[Row], submissions_dir: str | Path | None) -> list[ComparisonRow]:
     """:func:`collect_comparisons`, refusing (ResultError, one line per problem) when anything is wrong."""
-    rows, problems = collect_comparisons(collected, submissions_dir)
+    out_rows, problems = collect_comparisons(rows, submissions_dir)
     if problems:
         raise ResultError(problems)
-    return rows
-
-
-def _pct(x: float) -> str:
-    return f"{100.0 * x:.2f}"
+    return out_rows
 
 
 def _signed(x: float) -> str:
@@ -323,14 +315,14 @@ def score_lines(row: ComparisonRow) -> list[tuple[bool, str, list[str]]]:
         own = name == row.spec.score
         verdict = ("supported" if row.verdict == "A > B" else
                    "contradicted (A < B)" if row.verdict == "A < B" else "not separated") if own else ""
-        out.append((own, name, [_pct(s.a), _pct(s.b), _signed(s.delta), f"[{_signed(s.ci_low)}, {_signed(s.ci_high)}]",
+        out.append((own, name, [pct(s.a), pct(s.b), _signed(s.delta), f"[{_signed(s.ci_low)}, {_signed(s.ci_high)}]",
                                 f"{s.p_value:.4f}", verdict]))
     return out
 
 
 def render_comparisons(rows: Sequence[ComparisonRow]) -> str:
     """The markdown of one protocol's comparisons: a short explanation and one table row per (claim, score)."""
-    from occbench.reporting.report import escape_markdown_cell
+    from occbench.reporting.text import escape_markdown_cell
 
     if not rows:
         return ""

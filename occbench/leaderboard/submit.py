@@ -8,7 +8,7 @@ Two kinds of entry (fields: :mod:`occbench.leaderboard.entries`):
   there is one. Refused: an incomplete or sharded result, a protocol that is not one of the shipped
   protocols (a result marked ``protocol.registered: false``, an unknown name, or an id / version / semantics
   hash other than the shipped file's), numbers that do not follow from the confusion matrix
-  (:func:`occbench.leaderboard.markdown.check_result`, the same checks as ``leaderboard render --check``);
+  (:func:`occbench.leaderboard.rows.check_result`, the same checks as ``leaderboard render --check``);
 * **reported** — the numbers a paper printed, kept as the decimal strings printed (``reported.json``);
   paper and table reference are required, the protocol is a shipped name or none ("not stated").
 
@@ -35,7 +35,7 @@ from pathlib import Path
 from typing import Any
 
 from occbench.errors import OccbenchError, ResultError, SubmissionError, UsageError
-from occbench.leaderboard.markdown import CLASS_HEADERS, check_result
+from occbench.leaderboard.rows import CLASS_HEADERS, check_result
 from occbench.io.safe_json import loads_json
 from occbench.leaderboard.entries import (
     META_FILE,
@@ -217,7 +217,7 @@ def protocol_registration_problems(result: Mapping[str, Any], origin: str) -> li
 
     Unregistered: ``protocol.registered`` is false (``occbench eval --protocol path.json``), the name is not a
     shipped protocol, or its id / version differ from the shipped file's (the semantics hash is compared by
-    :func:`occbench.leaderboard.markdown.check_result`).
+    :func:`occbench.leaderboard.rows.check_result`).
     """
     from occbench.protocol import list_protocols, load_protocol
 
@@ -401,7 +401,7 @@ def prepare_reported(scores: dict[str, Any], given: Mapping[str, Any], *, slug: 
     except SubmissionError as exc:
         problems.extend(exc.problems)
     else:
-        from occbench.leaderboard.markdown import consistency_gap
+        from occbench.leaderboard.rows import consistency_gap
 
         gap = consistency_gap(parsed)
         if gap is not None and abs(gap[0]) > gap[1] + 1e-9:
@@ -474,13 +474,13 @@ def output_problems(submissions_dir: str | Path, leaderboard: str | Path, html_d
     ``inputs`` / ``input_dirs``: what the command read besides the entries (the ``--result`` or ``--scores``
     file, the ``--pred`` submission, its ground-truth root). Neither output may be, or lie inside, any of
     them, the submissions folder or the ground truth the entries are checked against
-    (:func:`occbench.leaderboard.markdown.input_dirs`), through symlinks and hard links too
+    (:func:`occbench.leaderboard.collect.input_dirs`), through symlinks and hard links too
     (:func:`occbench.io.outputs.output_path_problems`); an existing ``leaderboard`` must be a leaderboard
     (UTF-8 text: it is read back to list the changed rows, and restored on failure).
     """
     from occbench.io.outputs import output_path_problems
-    from occbench.leaderboard.markdown import input_dirs as leaderboard_inputs
-    from occbench.leaderboard.markdown import read_leaderboard
+    from occbench.leaderboard.collect import input_dirs as leaderboard_inputs
+    from occbench.leaderboard.collect import read_leaderboard
 
     dirs = [*leaderboard_inputs(submissions_dir), *input_dirs]
     problems = output_path_problems(leaderboard, inputs=inputs, input_dirs=dirs, label="--leaderboard")
@@ -527,7 +527,7 @@ def _check_reserved_slug(entry: EntryFiles) -> None:
     Raises:
         SubmissionError: the slug is reserved and the entry does not record the listed run.
     """
-    from occbench.leaderboard.markdown import REPRODUCED_ENTRIES_FILE, matches_reproduced_entry, reproducible_slugs
+    from occbench.leaderboard.reproduced import REPRODUCED_ENTRIES_FILE, matches_reproduced_entry, reproducible_slugs
 
     if entry.slug not in reproducible_slugs():
         return
@@ -557,8 +557,9 @@ def submit_entry(entry: EntryFiles, submissions_dir: str | Path, leaderboard: st
         SubmissionError / UsageError / ResultError: every problem, one line each; nothing is changed then.
     """
     from occbench.io.outputs import atomic_write_text, replace_dir
-    from occbench.leaderboard.markdown import collect_entries, render_leaderboard
-    from occbench.leaderboard.markdown import input_dirs as leaderboard_inputs
+    from occbench.leaderboard.collect import collect_entries
+    from occbench.leaderboard.markdown import render_leaderboard
+    from occbench.leaderboard.collect import input_dirs as leaderboard_inputs
 
     _check_reserved_slug(entry)
     subs, md = Path(submissions_dir), Path(leaderboard)
@@ -566,7 +567,7 @@ def submit_entry(entry: EntryFiles, submissions_dir: str | Path, leaderboard: st
     problems = _disk_problems(entry, subs, md, replace, site_dir, inputs, input_dirs)
     if problems:
         raise UsageError(problems)
-    from occbench.leaderboard.markdown import read_leaderboard
+    from occbench.leaderboard.collect import read_leaderboard
 
     old_md = read_leaderboard(md, UsageError, label="--leaderboard")  # before anything is written
     target = subs / entry.slug

@@ -237,9 +237,9 @@ def render_frame_png(*, dataset: str | None = None, frame_id: str, pred_dir: Any
 
     Args:
         dataset: registry name; when None, guessed from the submission exactly as ``occbench eval`` does
-            (:func:`occbench.evaluation.score.guess_dataset`), or ``synth-occscannet`` without a submission.
+            (:func:`occbench.evaluation.choose.guess_dataset`), or ``synth-occscannet`` without a submission.
         pred_dir: any submission ``occbench eval`` accepts (a directory of per-frame files, one ``.h5``,
-            official pickles) or an opened :class:`occbench.submissions.scan.Submission`; optional.
+            official pickles) or an opened :class:`occbench.submissions.submission.Submission`; optional.
 
     Raises:
         UsageError: unknown dataset/protocol, or no ground-truth root.
@@ -247,14 +247,16 @@ def render_frame_png(*, dataset: str | None = None, frame_id: str, pred_dir: Any
     """
     from occbench.datasets import dataset_info, open_dataset, resolve_root
     from occbench.protocol import load_protocol
-    from occbench.submissions.scan import Submission, close_hdf5_handles, open_submission
+    from occbench.submissions.submission import Submission
+    from occbench.submissions.scan import open_submission
+    from occbench.submissions.hdf5 import close_hdf5_handles
 
     sub = None
     if pred_dir is not None:
         sub = pred_dir if isinstance(pred_dir, Submission) else open_submission(pred_dir)
     if dataset is None:
         if sub is not None:
-            from occbench.evaluation.score import guess_dataset
+            from occbench.evaluation.choose import guess_dataset
 
             dataset = guess_dataset(sub).name
         else:

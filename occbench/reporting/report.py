@@ -28,6 +28,7 @@ from occbench.errors import ResultError
 from occbench.io.outputs import atomic_write_bytes
 from occbench.labels import CLASS_COLORS, CLASS_NAMES
 from occbench.results import comparison_key, load_result, verify_result
+from occbench.reporting.text import escape_markdown_cell
 
 SEMANTIC = CLASS_NAMES[1:]
 #: (key, header) of the numeric columns, in table order
@@ -181,14 +182,6 @@ def check_comparable(entries: Sequence[ReportEntry]) -> list[str]:
         problems.extend(f"{a.path} and {b.path} were scored against different ground truth (gt_digest differs); "
                         f"they are not comparable; {_MIXED_HINT}" for _, b in others)
     return problems
-
-
-def escape_markdown_cell(text: str) -> str:
-    """``text`` safe inside a markdown table cell: HTML metacharacters as entities (``&`` ``<`` ``>``),
-    ``|`` and backslashes escaped, line breaks and other control characters as spaces."""
-    out = str(text).replace("&", "&amp;").replace("<", "&lt;").replace(">", "&gt;")
-    out = out.replace("\\", "\\\\").replace("|", "\\|")
-    return "".join(" " if (ord(c) < 32 or ord(c) == 127) else c for c in out)
 
 
 def _best(entries: Sequence[ReportEntry], key: str) -> set[int]:
