@@ -46,11 +46,11 @@ def _status_kib(field: str) -> int:
 
 def child(root: str, pred: str, protocol: str, workers: int) -> None:
     """One evaluation in this process; prints a JSON line with time and memory."""
-    from occbench.datasets import DATASETS, DatasetInfo
+    from occbench.datasets import DatasetInfo, register_dataset
     from occbench.evaluation.score import evaluate
 
-    DATASETS.register("bench-occscannet", DatasetInfo("bench-occscannet", "occbench.testing.mocks:MockReader", protocol,
-                                                      (protocol,), "OCCBENCH_BENCH_ROOT"), replace=True)
+    register_dataset(DatasetInfo("bench-occscannet", "occbench.testing.mocks:MockReader", protocol, (protocol,),
+                                 "OCCBENCH_BENCH_ROOT"), protocol_files=[protocol], replace=True)
     peak_anon = [0]
     stop = threading.Event()
 
@@ -85,7 +85,7 @@ def run_child(root: Path, pred: Path, protocol: str, workers: int) -> dict[str, 
 
 def write_protocol(root: Path, name: str, n_frames: int, head: int | None) -> str:
     """A copy of the shipped ``occscannet`` protocol for the mock dataset, expecting ``n_frames``."""
-    from occbench.protocol import load_protocol
+    from occbench.protocols import load_protocol
 
     raw = dict(load_protocol("occscannet").raw)
     frames: dict[str, object] = {"kind": "list_file", "file": "val.txt"}

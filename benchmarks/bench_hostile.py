@@ -86,7 +86,7 @@ def case_list(args_eval: Callable[[Path], list[str]], grid: tuple[int, int, int]
         (pred / "submission.json").write_text(json.dumps({"protocol": str(work / "evil.json")}))
 
     def passwd_protocol(pred: Path, work: Path) -> list[str]:
-        from occbench.protocol import load_protocol
+        from occbench.protocols import load_protocol
 
         raw = json.loads(json.dumps(load_protocol("synth-occscannet").raw))
         raw["splits"]["val"]["frames"]["file"] = "/etc/passwd"
@@ -275,7 +275,7 @@ def main() -> None:
     opts = parser.parse_args()
 
     from occbench.datasets import dataset_info, open_dataset, resolve_root
-    from occbench.protocol import load_protocol
+    from occbench.protocols import load_protocol
     from occbench.submissions.writer import write_submission
 
     info = dataset_info(opts.dataset)

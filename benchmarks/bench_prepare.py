@@ -116,7 +116,7 @@ def bench_nyu_cache(n_frames: int) -> None:
     """Ground-truth cache on raw NYU .bin frames (each load decodes and downsamples)."""
     from occbench.datasets.cache import iter_targets
     from occbench.datasets.nyuv2 import NYUv2Reader
-    from occbench.protocol import SplitSpec
+    from occbench.protocols import SplitSpec
 
     real = Path("/work/shared/reference/real-samples/nyuv2/NYUtest/NYU0001_0000.bin")
     if not real.is_file():
@@ -153,7 +153,7 @@ def bench_nyu_cache(n_frames: int) -> None:
 def bench_cache(n_frames: int) -> None:
     from occbench.datasets.cache import iter_targets
     from occbench.datasets.occscannet import OccScanNetReader
-    from occbench.protocol import SplitSpec
+    from occbench.protocols import SplitSpec
 
     work = Path(tempfile.mkdtemp(prefix="occbench-bench-cache-"))
     try:

@@ -20,7 +20,7 @@ from occbench.evaluation.breakdowns import BreakdownAccumulator
 from occbench.datasets.base import Frame
 from occbench.geometry import vox2pix
 from occbench.metrics import confusion_matrix, scores_from_confusion
-from occbench.protocol import load_protocol
+from occbench.protocols import load_protocol
 from occbench.results import encode_frame_confusions, scores_dict
 from occbench.stats import (
     _bootstrap_counts,

@@ -29,7 +29,8 @@ from occbench.errors import (
 from occbench.geometry import vox2pix
 from occbench.labels import CLASS_NAMES, N_CLASSES
 from occbench.metrics import SSCConfusion, SSCScores, confusion_matrix, scores_from_confusion
-from occbench.protocol import Protocol, list_protocols, load_protocol
+from occbench.protocols import Protocol
+from occbench.protocols import list_protocols, load_protocol
 from occbench.results import load_result, write_result
 from occbench.io.safe_pickle import safe_load
 

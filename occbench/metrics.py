@@ -37,7 +37,7 @@ def confusion_matrix(
     Args:
         pred: integer class per voxel, values in ``[0, n_classes)`` (validated by the submission reader).
         gt: ground truth, same shape, values in ``[0, n_classes)`` or ``ignore_id``. Remaps such as ISO's
-            255 -> empty belong to :meth:`occbench.protocol.Protocol.prepare_gt`, not here.
+            255 -> empty belong to :meth:`occbench.protocols.spec.Protocol.prepare_gt`, not here.
         n_classes: number of classes, empty included.
         ignore_id: the ground-truth id whose voxels are not scored.
 

@@ -10,7 +10,7 @@ A result is a plain JSON object. Schema version 2 fields (version 1: the same wi
 ``protocol``                  ``{name, version, id, semantics_hash, frames_hash, fingerprint}``;
                               ``fingerprint`` = ``<identity hash>-<frames_hash>``, identity hash = SHA-256
                               of the canonical JSON of ``{id, dataset, semantics_hash}``
-                              (:func:`occbench.protocol.fingerprint_from_fields`); v1:
+                              (:func:`occbench.protocols.spec.fingerprint_from_fields`); v1:
                               ``<semantics_hash>-<frames_hash>``
 ``complete``                  False when fewer frames than the protocol expects were scored, or a shard
 ``n_frames``                  distinct frames scored; ``n_frames_expected`` what the protocol expects
@@ -189,7 +189,7 @@ def comparison_key(result: dict[str, Any]) -> tuple[Any, Any, Any, Any]:
 
 def expected_fingerprint(result: dict[str, Any]) -> str | None:
     """The fingerprint a result's recorded protocol fields give under its schema version's rule."""
-    from occbench.protocol import fingerprint_from_fields, fingerprint_v1
+    from occbench.protocols import fingerprint_from_fields, fingerprint_v1
 
     proto = result.get("protocol")
     if not isinstance(proto, dict):
@@ -289,7 +289,7 @@ def _identity_problems(result: dict[str, Any], origin: str) -> list[str]:
     """The fingerprint follows from the recorded protocol fields (rule of the schema version); an unsharded
     result's ``frames_hash`` is the hash of its frame ids; a v2 result's ``gt_digest`` is there and, for a
     shard, follows from ``per_frame.gt_frame_digests``."""
-    from occbench.protocol import frame_list_hash
+    from occbench.protocols import frame_list_hash
 
     problems: list[str] = []
     proto = result.get("protocol")

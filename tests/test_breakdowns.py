@@ -20,7 +20,7 @@ from occbench.reporting.text import format_breakdowns
 from occbench.datasets.base import Frame
 from occbench.errors import SubmissionError
 from occbench.metrics import confusion_matrix
-from occbench.protocol import load_protocol
+from occbench.protocols import load_protocol
 
 ORIGIN = np.array([-2.4, -2.4, 0.5])
 CAM_K = np.array([[50.0, 0, 320], [0, 50.0, 240], [0, 0, 1]])

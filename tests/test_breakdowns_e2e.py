@@ -27,7 +27,7 @@ def synth_root(tmp_path_factory):
 
 def write_predictions(root, out, *, noise: float, transpose: bool, seed: int = 0) -> None:
     from occbench.datasets import open_dataset
-    from occbench.protocol import load_protocol
+    from occbench.protocols import load_protocol
 
     reader = open_dataset("occscannet", root)
     proto = load_protocol("occscannet")

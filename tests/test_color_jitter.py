@@ -122,7 +122,7 @@ def test_jitter_params_random_order_and_range():
 
 
 def test_dataset_uses_it_in_training_only_and_keeps_raw_image():
-    from occbench.protocol import SplitSpec
+    from occbench.protocols import SplitSpec
     from occbench_baselines.common.fixture import FixtureReader
 
     reader = FixtureReader(n_train=2, n_val=1)

@@ -232,7 +232,8 @@ def test_checksum_sees_flips_and_moves() -> None:
 def test_ground_truth_dirs_name_the_root_and_the_cache(monkeypatch: pytest.MonkeyPatch, tmp_path: Path) -> None:
     """What the output-path checks treat as ground-truth input: the root (found or to be generated) and the
     cache folder."""
-    from occbench.datasets import ground_truth_cache_dir, ground_truth_dirs
+    from occbench.paths import ground_truth_cache_dir
+    from occbench.datasets import ground_truth_dirs
     from occbench.synth import default_root_path
 
     monkeypatch.setenv("OCCBENCH_CACHE", str(tmp_path / "c"))
@@ -248,7 +249,7 @@ def test_ground_truth_dirs_name_the_root_and_the_cache(monkeypatch: pytest.Monke
 def test_the_gt_cache_and_the_synthetic_data_share_one_cache_root(monkeypatch: pytest.MonkeyPatch) -> None:
     """`OCCBENCH_CACHE=~/c` (a literal tilde) put the synthetic data under the home folder but the packed ground
     truth under a folder named "~", so the output checks guarded another folder than the one read."""
-    from occbench.datasets import default_cache_root, ground_truth_cache_dir
+    from occbench.paths import default_cache_root, ground_truth_cache_dir
     from occbench.synth import cache_dir
 
     monkeypatch.setenv("OCCBENCH_CACHE", "~/occbench-test-cache")

@@ -22,9 +22,9 @@ def _protocol_file(tmp_path: Path, base: str, counts: dict[str, int]) -> Path:
     """A copy of a shipped protocol with the expected frame counts of this tiny data set."""
     import json
 
-    from occbench.protocol import _protocol_dir
+    from occbench.protocols import protocol_dir
 
-    data = json.loads((_protocol_dir() / f"{base}.json").read_text())
+    data = json.loads((protocol_dir() / f"{base}.json").read_text())
     for split, n in counts.items():
         data["splits"][split]["expected_frames"] = n
     path = tmp_path / f"{base}-tiny.json"

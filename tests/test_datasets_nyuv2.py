@@ -14,7 +14,8 @@ from occbench.datasets.formats import downsample_labels
 from occbench.datasets.nyuv2 import NYU_CAM_K, PKL_KEYS, NYUv2Reader, prepare_nyuv2
 from occbench.errors import DataError, UsageError
 from occbench.labels import nyu36_to_11_table
-from occbench.protocol import SplitSpec, load_protocol
+from occbench.protocols import SplitSpec
+from occbench.protocols import load_protocol
 from occbench.io.safe_pickle import safe_load
 
 TEST = SplitSpec("test", {"kind": "directory", "dir": "NYUtest"}, 654)

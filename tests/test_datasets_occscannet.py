@@ -12,7 +12,8 @@ from datasets_fixtures import occscannet_record, random_occ_target, write_occsca
 from occbench.datasets import open_dataset
 from occbench.datasets.occscannet import OccScanNetReader, parse_list_file
 from occbench.errors import DataError, UnsafePickleError, UsageError
-from occbench.protocol import SplitSpec, load_protocol
+from occbench.protocols import SplitSpec
+from occbench.protocols import load_protocol
 
 IDS = ["scene0000_00/00000", "scene0000_00/00010", "scene0067_01/00051", "scene0301_02/00098"]
 

@@ -10,7 +10,7 @@ import pytest
 from occbench.datasets import open_dataset
 from occbench.datasets.check import check_dataset
 from occbench.datasets.nyuv2 import targets_from_bin, targets_from_pkl
-from occbench.protocol import load_protocol
+from occbench.protocols import load_protocol
 
 synth = pytest.importorskip("occbench.synth")
 

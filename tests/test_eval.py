@@ -23,7 +23,7 @@ from occbench.testing.mocks import (
     mock_dataset_registered,
     mock_predictions,
 )
-from occbench.protocol import load_protocol
+from occbench.protocols import load_protocol, register_protocol_file
 from occbench.results import decode_frame_confusions, dumps_result, verify_result
 from occbench.submissions.scan import open_submission
 from occbench.submissions.writer import write_submission
@@ -220,6 +220,8 @@ def test_the_manifest_never_chooses_the_dataset(tmp_path: Path, monkeypatch: pyt
     from occbench.registry import Registry
 
     bench = make_mock_benchmark(tmp_path / "gt", "occscannet", n_frames=3)
+    for path in bench.protocol_paths:  # the datasets below use the mock's protocol files
+        register_protocol_file(path, replace=True)
     registry: Registry[ds.DatasetInfo] = Registry("dataset")
     registry.register(bench.name, bench.info())
     registry.register("other", ds.DatasetInfo("other", bench.info().reader, bench.protocol_paths[0],
@@ -276,6 +278,8 @@ def test_dataset_inference(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> N
 
     bench = make_mock_benchmark(tmp_path / "gt", "occscannet", n_frames=3)
     pred_dir = write_submission(tmp_path / "pred", mock_predictions(bench))  # no manifest
+    for path in bench.protocol_paths:  # the datasets below use the mock's protocol files
+        register_protocol_file(path, replace=True)
     registry: Registry[ds.DatasetInfo] = Registry("dataset")
     registry.register(bench.name, bench.info())
     monkeypatch.setattr(ds, "DATASETS", registry)

@@ -366,7 +366,7 @@ def test_synthetic_dataset_without_root_uses_the_generated_default(tmp_path: Pat
     import occbench.synth
 
     bench = make_mock_benchmark(tmp_path / "gt", "occscannet", n_frames=3)
-    info = dataclasses.replace(bench.info(), synthetic=True)
+    info = dataclasses.replace(bench.info(), default_data="occbench.synth")
     calls: list[str] = []
 
     def fake_default_root(name: str, *, generate: bool = True) -> Path:
@@ -376,9 +376,9 @@ def test_synthetic_dataset_without_root_uses_the_generated_default(tmp_path: Pat
     monkeypatch.setattr(occbench.synth, "default_root", fake_default_root)
     monkeypatch.delenv(info.root_env, raising=False)
     with mock_dataset_registered(bench):
-        from occbench.datasets import DATASETS
+        from occbench.datasets import register_dataset
 
-        DATASETS.register(bench.name, info, replace=True)
+        register_dataset(info, replace=True)
         pred_dir = write_submission(tmp_path / "pred", mock_predictions(bench), {"dataset": bench.name})
         r = run("eval", "--pred", pred_dir, "--dataset", bench.name, "--split", "val")
     assert r.exit_code == 0, r.output

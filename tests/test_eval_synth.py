@@ -15,7 +15,7 @@ from occbench.cli import cli
 @pytest.mark.parametrize("name", ["synth-occscannet", "synth-nyuv2"])
 def test_ground_truth_copy_scores_perfectly_on_synthetic_data(name: str, tmp_path: Path) -> None:
     from occbench.datasets import open_dataset
-    from occbench.protocol import load_protocol
+    from occbench.protocols import load_protocol
     from occbench.submissions.writer import SubmissionWriter
     from occbench.synth import default_root
 

@@ -129,7 +129,7 @@ def test_paper_preset_scores_a_lightning_checkpoint_and_refuses_a_partial_one(ti
     assert "steps" not in training and not (out / "checkpoints").exists()  # no training happened
     # the predictions are the loaded model's: the same forward in this process gives the same labels
     from occbench.datasets import open_dataset
-    from occbench.protocol import load_protocol
+    from occbench.protocols import load_protocol
     from occbench_baselines.common.data import SSCDataset, collate
     from occbench_baselines.common.runner import apply_overrides
     from occbench_baselines.iso import SPEC

@@ -538,7 +538,7 @@ def test_verify_never_opens_a_protocol_path_named_by_the_entry(tmp_path: Path,
     """`leaderboard verify` passed the result's protocol.name to evaluate(), which loads protocol files
     (allow_path=True): an entry naming a path made verify open it. It re-scores under meta.json's protocol,
     registered only, and the result must name that one."""
-    import occbench.evaluation.score
+    import occbench.evaluation.choose
     from occbench.testing.mocks import make_mock_benchmark, mock_dataset_registered
 
     monkeypatch.setenv("OCCBENCH_CACHE", str(tmp_path / "cache"))
@@ -546,13 +546,13 @@ def test_verify_never_opens_a_protocol_path_named_by_the_entry(tmp_path: Path,
     secret = tmp_path / "secret.json"
     secret.write_text("{}")
     asked: list[str] = []
-    real_load = occbench.evaluation.score.load_protocol
+    real_load = occbench.evaluation.choose.load_protocol
 
     def spy(name: str, **kw: Any) -> Any:
         asked.append(name)
         return real_load(name, **kw)
 
-    monkeypatch.setattr(occbench.evaluation.score, "load_protocol", spy)
+    monkeypatch.setattr(occbench.evaluation.choose, "load_protocol", spy)
     with mock_dataset_registered(bench):
         subs, runs, result = _honest_run(tmp_path, bench)
         _write_entry(subs, "honest", _meta(dataset=bench.name, protocol=bench.name),

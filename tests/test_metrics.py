@@ -17,7 +17,7 @@ from hypothesis.extra.numpy import arrays
 
 from occbench import _kernels
 from occbench.metrics import SSCConfusion, confusion_matrix, scores_from_confusion
-from occbench.protocol import load_protocol
+from occbench.protocols import load_protocol
 
 GOLDEN = Path("/work/shared/reference/golden")
 N_CLASSES = 12

@@ -143,7 +143,7 @@ def _train_steps(n_steps: int, seed: int) -> tuple[list[float], dict]:
 
 
 def _split(name: str):  # noqa: ANN202
-    from occbench.protocol import SplitSpec
+    from occbench.protocols import SplitSpec
 
     return SplitSpec(name=name, frames={}, expected_frames=None)
 

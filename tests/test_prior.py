@@ -47,7 +47,7 @@ def test_run_baseline_prior_end_to_end(tmp_path: Path) -> None:
     assert result["n_frames"] == 2 and result["extra"]["training"]["n_train_frames"] == 4
     # every eval frame gets the same prediction: the mode of the training targets after 255 -> 0
     from occbench.datasets import open_dataset
-    from occbench.protocol import load_protocol
+    from occbench.protocols import load_protocol
 
     reader = open_dataset("synth-occscannet", root)
     proto = load_protocol("synth-occscannet")

@@ -9,7 +9,8 @@ import pytest
 
 from occbench.errors import ProtocolError, UsageError
 from occbench.labels import CLASS_NAMES
-from occbench.protocol import SEMANTIC_FIELDS, list_protocols, load_protocol, parse_protocol
+from occbench.protocols import SEMANTIC_FIELDS, parse_protocol
+from occbench.protocols import list_protocols, load_protocol
 
 
 def test_required_protocols_are_shipped() -> None:

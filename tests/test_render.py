@@ -101,7 +101,7 @@ def test_cli_render_without_a_root_is_a_clear_error(tmp_path: pytest.TempPathFac
 
 def test_cli_render_end_to_end_on_a_tiny_synthetic_dataset(tmp_path) -> None:  # type: ignore[no-untyped-def]
     from occbench.datasets import open_dataset
-    from occbench.protocol import load_protocol
+    from occbench.protocols import load_protocol
 
     root = tmp_path / "synth"
     res = CliRunner().invoke(cli, ["data", "synth", "--format", "occscannet", "--out", str(root), "--scenes", "1",

@@ -23,7 +23,8 @@ from occbench.evaluation.score import evaluate
 from occbench.evaluation.merge import merge_results
 from occbench.evaluation.verify import result_ground_truth_problems
 from occbench.testing.mocks import MockBenchmark, make_mock_benchmark, mock_dataset_registered, mock_predictions
-from occbench.protocol import fingerprint_v1, frame_list_hash, load_protocol
+from occbench.protocols import fingerprint_v1, frame_list_hash
+from occbench.protocols import load_protocol
 from occbench.reporting.report import comparison_table, load_report_entries
 from occbench.reporting.text import escape_markdown_cell
 from occbench.results import dumps_result, load_result, verify_result, write_result

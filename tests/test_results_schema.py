@@ -9,7 +9,8 @@ import numpy as np
 import pytest
 
 from occbench.errors import ResultError
-from occbench.protocol import frame_list_hash, load_protocol
+from occbench.protocols import frame_list_hash
+from occbench.protocols import load_protocol
 from occbench.results import (
     SCHEMA_VERSION, decode_frame_confusions, dumps_result, encode_frame_confusions, load_result, scores_dict,
     verify_result, write_result,

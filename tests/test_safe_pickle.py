@@ -20,7 +20,7 @@ from datasets_fixtures import occscannet_record, random_occ_target, random_raw_l
 from occbench.datasets.nyuv2 import NYUv2Reader
 from occbench.datasets.occscannet import OccScanNetReader
 from occbench.errors import DataError, UnsafePickleError
-from occbench.protocol import SplitSpec
+from occbench.protocols import SplitSpec
 from occbench.io.safe_pickle import safe_load, safe_loads
 
 PROTOCOLS = [2, 3, 4, 5]

@@ -11,7 +11,8 @@ from click.testing import CliRunner
 from occbench.errors import ResultError, UsageError
 from occbench.labels import CLASS_NAMES
 from occbench.metrics import confusion_matrix, scores_from_confusion
-from occbench.protocol import fingerprint_v1, frame_list_hash, load_protocol
+from occbench.protocols import fingerprint_v1, frame_list_hash
+from occbench.protocols import load_protocol
 from occbench.results import encode_frame_confusions, scores_dict, write_result
 from occbench.evaluation.diagnostics import AxisOrderCheck
 from occbench.stats import (

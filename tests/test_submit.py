@@ -445,7 +445,7 @@ def test_submit_pred_refuses_a_protocol_only_the_manifest_names(board: tuple[Pat
 def test_submit_scores_predictions_like_eval(board: tuple[Path, Path], tmp_path: Path) -> None:
     """--pred on the embedded default data: the entry's result is byte for byte what `occbench eval` writes."""
     from occbench.datasets import open_dataset
-    from occbench.protocol import load_protocol
+    from occbench.protocols import load_protocol
     from occbench.submissions.writer import SubmissionWriter
     from occbench.synth import default_root
 

@@ -13,12 +13,13 @@ from click.testing import CliRunner
 from PIL import Image
 
 import occbench.synth as synth
+from occbench.reporting.preview import preview_frame_png
 from occbench.cli import cli
 from occbench.datasets import open_dataset
 from occbench.datasets.formats import decode_depth_png_values, decode_sscnet_bin
 from occbench.errors import DataError, UsageError
 from occbench.geometry import VIS_SURFACE, vox2pix, voxel_centres, voxel_visibility
-from occbench.protocol import load_protocol
+from occbench.protocols import load_protocol
 from occbench.io.safe_pickle import safe_load
 from occbench.synth.generator import (
     AUTHOR_PREFIX,
@@ -225,13 +226,13 @@ def test_nyuv2_reader_pickles_agree_with_bins(nyu_root: Path) -> None:
         assert frame.image is not None and frame.depth is not None and frame.depth.min() > 0.2
 
 
-def test_render_frame_png(occ_root: Path, nyu_root: Path, tmp_path: Path) -> None:
+def test_preview_frame_png(occ_root: Path, nyu_root: Path, tmp_path: Path) -> None:
     for root, fid in ((occ_root, "scene0000_00/00000"), (nyu_root, "NYU0001_0000")):
-        out = synth.render_frame_png(root, fid, tmp_path / "f.png")
+        out = preview_frame_png(root, fid, tmp_path / "f.png")
         img = Image.open(out)
         assert img.width > 4 * 300 and img.height > 240
     with pytest.raises(DataError):
-        synth.render_frame_png(tmp_path, "x", tmp_path / "g.png")
+        preview_frame_png(tmp_path, "x", tmp_path / "g.png")
 
 
 # ------------------------------------------------------------------------------------ default + CLI

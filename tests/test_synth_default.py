@@ -7,7 +7,7 @@ import pytest
 
 from occbench.datasets import open_dataset
 from occbench.datasets.check import check_dataset
-from occbench.protocol import load_protocol
+from occbench.protocols import load_protocol
 from occbench.synth import default_root
 
 pytestmark = pytest.mark.slow

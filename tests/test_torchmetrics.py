@@ -23,7 +23,7 @@ from click.testing import CliRunner  # noqa: E402
 
 from occbench.cli import cli  # noqa: E402
 from occbench.testing.mocks import MockReader, make_mock_benchmark, mock_dataset_registered, mock_predictions  # noqa: E402
-from occbench.protocol import load_protocol  # noqa: E402
+from occbench.protocols import load_protocol  # noqa: E402
 from occbench.results import load_result  # noqa: E402
 from occbench.submissions.writer import write_submission  # noqa: E402
 from occbench.integrations.torchmetrics import (  # noqa: E402

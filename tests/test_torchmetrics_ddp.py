@@ -21,7 +21,7 @@ from click.testing import CliRunner  # noqa: E402
 
 from occbench.cli import cli  # noqa: E402
 from occbench.testing.mocks import make_mock_benchmark, mock_dataset_registered, mock_predictions  # noqa: E402
-from occbench.protocol import load_protocol  # noqa: E402
+from occbench.protocols import load_protocol  # noqa: E402
 from occbench.results import load_result  # noqa: E402
 from occbench.submissions.writer import write_submission  # noqa: E402
 
@@ -34,7 +34,7 @@ WORKER = textwrap.dedent(
     from torch import nn
 
     from occbench.testing.mocks import MockReader
-    from occbench.protocol import load_protocol
+    from occbench.protocols import load_protocol
     from occbench.integrations.torchmetrics import SSCMetric, SSCMetrics
     from occbench_baselines.common.trainer import DistInfo, validation_miou
 

@@ -39,7 +39,8 @@ from occbench.runs.api import ExtraOption, RunOptions, check_overrides
 from occbench.datasets import dataset_info, open_dataset, resolve_root
 from occbench.errors import DataError, UsageError
 from occbench.io.outputs import replace_dir
-from occbench.protocol import Protocol, load_protocol
+from occbench.protocols import Protocol
+from occbench.protocols import load_protocol
 from occbench.runs.threads import CpuSampler, ThreadGovernor
 from occbench_baselines.common.ranks import default_ranks, rank_thread_sampler, under_launcher
 
@@ -137,13 +138,9 @@ def settings_dict(preset: Preset) -> dict[str, Any]:
 def open_data(dataset: str, data_root: Path | None) -> tuple[Any, Path, Protocol]:
     """The reader, root and default protocol of ``dataset`` (synthetic data generated on first use)."""
     info = dataset_info(dataset)
-    root = resolve_root(dataset, data_root)
+    root = resolve_root(dataset, data_root)  # a synthetic dataset's default data, generated on first use
     if root is None:
-        if not info.synthetic:
-            raise UsageError(f"dataset {dataset!r}: give --data-root or set {info.root_env}")
-        from occbench.synth import default_root
-
-        root = default_root(dataset)
+        raise UsageError(f"dataset {dataset!r}: give --data-root or set {info.root_env}")
     if not Path(root).exists():
         raise DataError(f"{root}: data root of {dataset!r} does not exist")
     return open_dataset(dataset, root), Path(root), load_protocol(info.default_protocol)

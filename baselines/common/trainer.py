@@ -599,7 +599,7 @@ def validation_miou(model: nn.Module, dataset: SSCDataset, protocol: Any, *, dev
     (stored grid, as the models make them) go into the protocol's grid with
     :func:`occbench.integrations.torchmetrics.to_protocol_grid`, targets go in as stored (read with the dataset's reader);
     ``compute()`` sums the int64 confusion matrices over ranks, a collective, so every rank calls this.
-    ``protocol`` is a :class:`occbench.protocol.Protocol` or a protocol name.
+    ``protocol`` is a :class:`occbench.protocols.spec.Protocol` or a protocol name.
     """
     from occbench.integrations.torchmetrics import SSCMetric, to_protocol_grid
 

@@ -9,12 +9,12 @@ from __future__ import annotations
 
 import importlib
 import sys
-from typing import Any
 
 import click
 
 from occbench import __version__
-from occbench.errors import OccbenchError, printable
+from occbench.errors import OccbenchError
+from occbench.cli._shared import OccbenchGroup, Terminated, report_error
 
 #: modules that add commands; each defines ``register(cli: click.Group, data: click.Group) -> None``
 COMMAND_MODULES: tuple[str, ...] = (
@@ -26,39 +26,6 @@ COMMAND_MODULES: tuple[str, ...] = (
     "occbench.cli.submit_cmd",
     "occbench.cli.stats_cmd",
 )
-
-
-def report_error(exc: OccbenchError) -> None:
-    """Print every problem of ``exc`` as one line on stderr (control characters escaped: a name taken from a
-    file can never start a line of its own, :func:`occbench.errors.printable`)."""
-    for line in exc.problems:
-        click.echo(f"error: {printable(line)}", err=True)
-
-
-class Terminated(KeyboardInterrupt):
-    """SIGTERM, raised as an exception (:func:`main`) so that a killed command removes its temporary files
-    (the ``finally`` and ``except BaseException`` clean-ups run) instead of dying where it stands."""
-
-
-#: exit status of a command stopped by Ctrl-C (SIGINT) or SIGTERM: 128 + the signal number, as a shell reports
-EXIT_INTERRUPTED, EXIT_TERMINATED = 130, 143
-
-
-class OccbenchGroup(click.Group):
-    """A click group that turns :class:`OccbenchError` into one-line messages and its exit status (2 for bad
-    input), and Ctrl-C (or SIGTERM) into the one line ``interrupted`` and exit status 130 (143), with no
-    traceback."""
-
-    def invoke(self, ctx: click.Context) -> Any:
-        try:
-            return super().invoke(ctx)
-        except OccbenchError as exc:
-            report_error(exc)
-            ctx.exit(exc.exit_status)
-        except KeyboardInterrupt as exc:
-            terminated = isinstance(exc, Terminated)
-            click.echo(f"\ninterrupted{' (SIGTERM)' if terminated else ''}", err=True)
-            ctx.exit(EXIT_TERMINATED if terminated else EXIT_INTERRUPTED)
 
 
 def _raise_terminated(signum: int, frame: object) -> None:

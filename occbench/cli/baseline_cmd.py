@@ -17,9 +17,9 @@ from occbench.errors import UsageError
 
 def format_result_table(result: dict[str, Any], label: str = "result") -> str:
     """The per-class table like the ISO paper's (the same one ``occbench eval`` prints) and the headline."""
-    from occbench.cli.eval_cmd import render
+    from occbench.cli._shared import render_results
 
-    table = render([result], "table", label)
+    table = render_results([result], "table", label)
     head = (f"IoU {100 * result['iou']:.2f}  mIoU {100 * result['miou']:.2f}  "
             f"precision {100 * result['precision']:.2f}  recall {100 * result['recall']:.2f}  "
             f"({result.get('n_frames')} frames, {result['protocol']['name']}"

@@ -9,7 +9,7 @@ from typing import Any
 
 import click
 
-from occbench.cli.eval_cmd import resolve_data_root
+from occbench.cli._shared import resolve_data_root
 
 
 

@@ -17,18 +17,14 @@ what its ``submission.json`` declares is checked against them (:mod:`occbench.ev
 
 from __future__ import annotations
 
-import json
-import sys
-from collections.abc import Callable
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import click
 
-from occbench.errors import DataError, UsageError, printable
-from occbench.labels import CLASS_NAMES
+from occbench.errors import UsageError, printable
 from occbench.result_schema import MAX_RESAMPLES, MAX_SEED, MAX_SHARD_COUNT
-from occbench.reporting.text import pct
+from occbench.cli._shared import with_progress, protocol_files, render_results, resolve_data_root, submission_inputs
 
 if TYPE_CHECKING:
     from occbench.submissions.submission import Submission
@@ -50,35 +46,6 @@ def parse_shard(text: str | None) -> tuple[int, int] | None:
     if count > MAX_SHARD_COUNT:
         raise UsageError(f"--shard {text!r}: N is at most {MAX_SHARD_COUNT}")
     return index, count
-
-
-def resolve_data_root(dataset: str, data_root: str | Path | None) -> Path:
-    """``--data-root``, else the dataset's environment variable, else a synthetic dataset's default root
-    (generated on first use; :func:`occbench.datasets.resolve_root`)."""
-    from occbench.datasets import dataset_info, resolve_root
-
-    root = resolve_root(dataset, data_root)
-    if root is not None:
-        return root
-    info = dataset_info(dataset)
-    raise DataError(f"no ground-truth root for dataset {dataset!r}: pass --data-root or set {info.root_env}")
-
-
-def submission_inputs(sub: Submission) -> tuple[list[Path], list[Path]]:
-    """``(input files, input folders)`` of a submission for the output-path check: an HDF5 file given
-    directly is a file; a directory is a folder (everything in it is an input), its files listed as well
-    so that a hard link elsewhere is caught without walking the folder."""
-    root = Path(sub.root)
-    if root.is_dir():
-        files = sorted({Path(src.path) for src in sub.sources.values()})
-        return files, [root]
-    return [root], []
-
-
-def protocol_files(protocol_option: str | None) -> list[Path]:
-    """The protocol files a ``--protocol`` option names (``a.json,occscannet`` -> ``[a.json]``): inputs too."""
-    names = [name.strip() for name in (protocol_option or "").split(",")]
-    return [Path(name) for name in names if name.endswith(".json") and Path(name).exists()]
 
 
 def check_eval_outputs(out: Path | None, protocol_names: list[str], sub: Submission, dataset: str,
@@ -105,72 +72,6 @@ def out_paths(out: Path, protocol_names: list[str]) -> list[Path]:
     return [out.with_name(f"{out.stem}.{name}{out.suffix or '.json'}") for name in protocol_names]
 
 
-def score_rows(result: dict[str, Any], label: str) -> tuple[list[str], list[list[str]]]:
-    """Headers and the one row of the ISO-paper table: IoU, Prec, Rec, the 11 classes, mIoU (x100)."""
-    classes = [c for c in CLASS_NAMES[1:] if c in result["per_class_iou"]]
-    headers = ["method", "IoU", "Prec", "Rec", *classes, "mIoU"]
-    row = [printable(label), pct(result["iou"]), pct(result["precision"]), pct(result["recall"]),
-           *(pct(result["per_class_iou"][c]) for c in classes), pct(result["miou"])]
-    return headers, [row]
-
-
-def describe(result: dict[str, Any]) -> str:
-    """One header line: protocol, split, frames, completeness."""
-    proto = result["protocol"]
-    shard = result.get("shard")
-    parts = [f"protocol {proto['name']} ({proto['id']})", f"dataset {result['dataset']}", f"split {result['split']}",
-             f"{result['n_frames']}/{result['n_frames_expected']} frames"]
-    if proto.get("registered") is False:  # a --protocol file: say so next to the name it claims
-        parts[0] += " from an UNREGISTERED protocol file"
-    if shard:
-        parts.append(f"shard {shard['index']}/{shard['count']}")
-    if not result["complete"]:
-        parts.append("INCOMPLETE")
-    masked = result["voxels_masked"] / max(1, result["voxels_scored"] + result["voxels_masked"])
-    parts.append(f"{100 * masked:.2f}% voxels masked")
-    return ", ".join(parts) + "; scores x100"
-
-
-def render(results: list[dict[str, Any]], fmt: str, label: str) -> str:
-    """Text of the results in ``fmt`` (table / markdown / csv / json)."""
-    from tabulate import tabulate
-
-    if fmt == "json":
-        from occbench.results import dumps_result
-
-        if len(results) == 1:
-            return dumps_result(results[0]).rstrip("\n")
-        return json.dumps(results, indent=2, sort_keys=True, allow_nan=False)
-    blocks: list[str] = []
-    if fmt == "csv":
-        import csv
-        import io
-
-        buf = io.StringIO()
-        writer = csv.writer(buf, lineterminator="\n")
-        for i, result in enumerate(results):
-            headers, rows = score_rows(result, label)
-            if i == 0:
-                writer.writerow(["protocol", "split", "n_frames", *headers])
-            for row in rows:
-                writer.writerow([result["protocol"]["name"], result["split"], result["n_frames"], *row])
-        return buf.getvalue().rstrip("\n")
-    tablefmt = "pipe" if fmt == "markdown" else "simple"
-    for result in results:
-        headers, rows = score_rows(result, label)
-        table = tabulate(rows, headers=headers, tablefmt=tablefmt, disable_numparse=True,
-                         colalign=("left",) + ("right",) * (len(headers) - 1))
-        blocks.append(f"{describe(result)}\n\n{table}" if fmt == "markdown" else f"{describe(result)}\n{table}")
-        if result.get("ci"):
-            try:
-                from occbench.reporting.text import format_ci
-
-                blocks.append(format_ci(result))
-            except ImportError:
-                pass
-    return "\n\n".join(blocks)
-
-
 def warnings_of(results: list[dict[str, Any]]) -> list[str]:
     """Warning lines about results (incomplete, axis order, checkpoint selection)."""
     lines: list[str] = []
@@ -189,34 +90,6 @@ def warnings_of(results: list[dict[str, Any]]) -> list[str]:
         if axis.get("warning"):
             lines.append(f"{name}: {axis['warning']}")
     return lines
-
-
-class _Progress:
-    """A tqdm bar on stderr, shown only on a terminal and after two seconds."""
-
-    def __init__(self, desc: str) -> None:
-        self.desc = desc
-        self.bar: Any = None
-
-    def __call__(self, done: int, total: int) -> None:
-        if self.bar is None:
-            from tqdm import tqdm
-
-            self.bar = tqdm(total=total, desc=self.desc, unit="frame", file=sys.stderr, disable=None, delay=2.0,
-                            leave=False)
-        self.bar.update(1)
-
-    def close(self) -> None:
-        if self.bar is not None:
-            self.bar.close()
-
-
-def _with_progress(desc: str, fn: Callable[[_Progress], Any]) -> Any:
-    bar = _Progress(desc)
-    try:
-        return fn(bar)
-    finally:
-        bar.close()
 
 
 def register(cli: click.Group, data: click.Group) -> None:
@@ -266,7 +139,7 @@ def register(cli: click.Group, data: click.Group) -> None:
         for line in sub.warnings:  # e.g. ignored dotfiles
             click.echo(f"warning: {printable(line)}", err=True)
         root = resolve_data_root(choice.name, data_root)
-        results = _with_progress("eval", lambda bar: evaluate(
+        results = with_progress("eval", lambda bar: evaluate(
             sub, split=split, dataset=choice, data_root=root, protocols=protocol, partial=partial,
             workers=workers, shard=shard_spec, progress=bar, breakdowns=breakdowns,
             warn=lambda line: click.echo(f"warning: {printable(line)}", err=True)))
@@ -279,7 +152,7 @@ def register(cli: click.Group, data: click.Group) -> None:
                 write_result(result, path)
         for line in warnings_of(results):
             click.echo(f"warning: {printable(line)}", err=True)
-        click.echo(render(results, fmt, label))
+        click.echo(render_results(results, fmt, label))
         if breakdowns and fmt in ("table", "markdown"):
             from occbench.reporting.text import format_breakdowns
 
@@ -315,7 +188,7 @@ def register(cli: click.Group, data: click.Group) -> None:
         for line in sub.warnings:
             click.echo(f"warning: {printable(line)}", err=True)
         root = resolve_data_root(choice.name, data_root) if split is not None else None
-        summary = _with_progress("validate", lambda bar: validate(
+        summary = with_progress("validate", lambda bar: validate(
             sub, split=split, dataset=choice, data_root=root, protocols=protocol, workers=workers, progress=bar))
         click.echo(f"ok: {printable(pred)}: {summary['n_frames']} valid frames for dataset {summary['dataset']} "
                    f"(grid {tuple(summary['grid_shape'])}); coverage: {summary['coverage']}")
@@ -334,7 +207,8 @@ def register(cli: click.Group, data: click.Group) -> None:
         checked against the data when it is there (each shard's per-frame ground-truth digests are
         recomputed); otherwise a note says it was not checked.
         """
-        from occbench.datasets import ground_truth_cache_dir, ground_truth_dirs, resolve_root
+        from occbench.paths import ground_truth_cache_dir
+        from occbench.datasets import ground_truth_dirs, resolve_root
         from occbench.errors import OccbenchError, ResultError
         from occbench.evaluation.verify import result_ground_truth_problems
         from occbench.evaluation.merge import merge_results
@@ -360,7 +234,7 @@ def register(cli: click.Group, data: click.Group) -> None:
             click.echo(f"note: no ground truth of dataset {merged['dataset']} here (pass --data-root): the "
                        "shards' ground-truth digests were not checked against the data", err=True)
         write_result(merged, out)
-        click.echo(render([merged], fmt, out.stem))
+        click.echo(render_results([merged], fmt, out.stem))
         if fmt != "json":
             click.echo(f"wrote {out}", err=True)
 
@@ -371,7 +245,7 @@ def register(cli: click.Group, data: click.Group) -> None:
         from tabulate import tabulate
 
         from occbench.datasets import dataset_info, list_datasets
-        from occbench.protocol import list_protocols, load_protocol
+        from occbench.protocols import list_protocols, load_protocol
 
         if what == "protocols":
             rows = []

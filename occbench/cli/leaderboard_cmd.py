@@ -27,7 +27,7 @@ def _parse_data_roots(pairs: tuple[str, ...]) -> dict[str, Path]:
 
 def register(cli: click.Group, data: click.Group) -> None:
     """Add ``leaderboard``, ``report`` and ``render`` to the top-level group."""
-    from occbench.cli import OccbenchGroup
+    from occbench.cli._shared import OccbenchGroup
 
     @cli.group(cls=OccbenchGroup)
     def leaderboard() -> None:
@@ -120,16 +120,16 @@ def register(cli: click.Group, data: click.Group) -> None:
           scripts/reproduce_submissions.sh && occbench leaderboard verify --runs runs/reproduce
           occbench run-baseline iso --threads 1 --out runs/iso1 && occbench leaderboard verify --run synth-iso=runs/iso1
         """
-        from occbench.cli.eval_cmd import _Progress
+        from occbench.cli._shared import Progress
         from occbench.leaderboard.reproduced import verify_reproduced
 
-        bars: list[_Progress] = []
+        bars: list[Progress] = []
 
-        def bar_for(slug: str) -> _Progress:
+        def bar_for(slug: str) -> Progress:
             """One bar per entry re-scored (as eval's: a terminal only, after 2 s), the previous one closed."""
             for bar in bars:
                 bar.close()
-            bars.append(_Progress(f"verify {slug}"))
+            bars.append(Progress(f"verify {slug}"))
             return bars[-1]
 
         if (runs_dir is None) == (not named_runs):
@@ -230,7 +230,7 @@ def register(cli: click.Group, data: click.Group) -> None:
           occbench render --pred preds/ --frame scene0000_00/00000 --out frame.png
         """
         from occbench.reporting import render as rnd
-        from occbench.cli.eval_cmd import submission_inputs
+        from occbench.cli._shared import submission_inputs
         from occbench.datasets import ground_truth_dirs
         from occbench.evaluation.choose import DatasetChoice, guess_dataset
         from occbench.io.outputs import atomic_write_bytes, check_output_path

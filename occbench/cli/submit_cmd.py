@@ -87,11 +87,11 @@ def _score_predictions(sub: Submission, name: str, split: str, data_root: str | 
                        workers: int) -> dict[str, Any]:
     """Score ``sub`` against dataset ``name`` exactly as ``occbench eval`` does (same functions, no --partial,
     no --shard)."""
-    from occbench.cli.eval_cmd import _with_progress, resolve_data_root
+    from occbench.cli._shared import with_progress, resolve_data_root
     from occbench.evaluation.score import evaluate
 
     root = resolve_data_root(name, data_root)
-    results = _with_progress("eval", lambda bar: evaluate(sub, split=split, dataset=name, data_root=root,
+    results = with_progress("eval", lambda bar: evaluate(sub, split=split, dataset=name, data_root=root,
                                                           protocols=protocol, workers=workers, progress=bar))
     if len(results) != 1:
         raise UsageError(f"--protocol {protocol!r} gives {len(results)} results; submit one protocol at a time")
@@ -200,7 +200,7 @@ def register(cli: click.Group, data: click.Group) -> None:
         input_dirs: list[Path] = []
         sub, pred_dataset = None, None
         if pred is not None:
-            from occbench.cli.eval_cmd import protocol_files, submission_inputs
+            from occbench.cli._shared import protocol_files, submission_inputs
             from occbench.datasets import ground_truth_dirs
             from occbench.evaluation.choose import infer_dataset
             from occbench.submissions.scan import open_submission

@@ -63,7 +63,7 @@ def register(cli: click.Group, data: click.Group) -> None:
     def synth_preview_cmd(data_root: Path, frame_id: str, out: Path) -> None:
         """Draw one frame: image | depth | labels seen from the camera | labels from the top."""
         from occbench.io.outputs import check_output_path
-        from occbench.synth import render_frame_png
+        from occbench.reporting.preview import preview_frame_png
 
         check_output_path(out, input_dirs=[data_root])  # the PNG never replaces a file of the dataset it draws
-        click.echo(str(render_frame_png(data_root, frame_id, out)))
+        click.echo(str(preview_frame_png(data_root, frame_id, out)))

@@ -14,7 +14,7 @@ from pathlib import Path
 import numpy as np
 
 from occbench.errors import OccbenchError
-from occbench.protocol import SplitSpec
+from occbench.protocols import SplitSpec
 
 
 @dataclass

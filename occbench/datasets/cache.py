@@ -42,7 +42,7 @@ from pathlib import Path
 
 import numpy as np
 
-from occbench.datasets import default_cache_root, ground_truth_cache_dir
+from occbench.paths import default_cache_root, ground_truth_cache_dir
 from occbench.datasets.base import DatasetReader
 from occbench.errors import DataError
 from occbench.io.outputs import atomic_write_text, default_file_mode

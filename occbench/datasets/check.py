@@ -22,7 +22,8 @@ import numpy as np
 from occbench.datasets import dataset_info, open_dataset
 from occbench.datasets.base import DatasetReader
 from occbench.errors import DataError, OccbenchError
-from occbench.protocol import Protocol, SplitSpec, load_protocol
+from occbench.protocols import Protocol, SplitSpec
+from occbench.protocols import load_protocol
 
 
 @dataclass

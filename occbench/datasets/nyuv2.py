@@ -32,7 +32,7 @@ from occbench.datasets.formats import (SSCNET_BIN_MAX_BYTES, decode_depth_png_va
 from occbench.errors import DataError, UsageError, printable
 from occbench.io.outputs import atomic_write_bytes
 from occbench.labels import nyu36_to_11_table
-from occbench.protocol import SplitSpec
+from occbench.protocols import SplitSpec
 from occbench.io.safe_io import os_reason, read_regular, require_regular
 from occbench.io.safe_pickle import safe_load
 

@@ -28,7 +28,7 @@ import numpy as np
 from occbench.datasets.base import DatasetReader, Frame
 from occbench.datasets.nyuv2 import read_png_uint16, read_rgb_640x480
 from occbench.errors import DataError, UsageError
-from occbench.protocol import SplitSpec
+from occbench.protocols import SplitSpec
 from occbench.io.safe_pickle import safe_load
 
 TARGET_1_4_SHAPE: tuple[int, int, int] = (60, 60, 36)

@@ -52,7 +52,7 @@ from occbench.geometry import (
     vox2pix,
     world_to_stored,
 )
-from occbench.protocol import Protocol
+from occbench.protocols import Protocol
 from occbench.results import encode_frame_confusions, scores_dict
 
 #: visibility groups in print order; ``no_depth`` holds every voxel of frames without a depth map

@@ -5,6 +5,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from occbench.datasets import DatasetReader
 from occbench.datasets import dataset_info
+from occbench.datasets import default_data_exists
 from occbench.datasets import list_datasets
 from occbench.datasets import open_dataset
 from occbench.datasets import resolve_root
@@ -13,8 +14,8 @@ from occbench.errors import OccbenchError
 from occbench.errors import SubmissionError
 from occbench.errors import UsageError
 from occbench.errors import printable
-from occbench.protocol import Protocol
-from occbench.protocol import load_protocol
+from occbench.protocols import Protocol
+from occbench.protocols import load_protocol
 from occbench.submissions.sources import MANIFEST_FILE
 from occbench.submissions.submission import Submission
 from pathlib import Path
@@ -43,20 +44,6 @@ def infer_dataset(sub: Submission, dataset: str | None = None) -> str:
 
 def _root_variable_set(name: str) -> bool:
     return bool(os.environ.get(dataset_info(name).root_env))
-
-
-def _default_data_exists(name: str) -> bool:
-    """True for a synthetic dataset whose generated default data is already there (never generates)."""
-    info = dataset_info(name)
-    if not info.synthetic:
-        return False
-    try:
-        from occbench.synth import default_root
-
-        default_root(name, generate=False)
-    except OccbenchError:
-        return False
-    return True
 
 
 def guess_dataset(sub: Submission, dataset: str | None = None) -> DatasetChoice:
@@ -129,7 +116,7 @@ def _guess_from_frames(sub: Submission) -> DatasetChoice:
             name = with_variable[0]
             return DatasetChoice(name, f"{ids_like} fit {fits}; only {dataset_info(name).root_env} is set")
         if not with_variable:
-            generated = [c for c in candidates if _default_data_exists(c)]
+            generated = [c for c in candidates if default_data_exists(c)]
             if len(generated) == 1:
                 return DatasetChoice(generated[0], f"{ids_like} fit {fits}; no root variable is set and "
                                                    f"only {generated[0]} has data here (its generated default)")

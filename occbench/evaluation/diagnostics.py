@@ -3,8 +3,8 @@
 from __future__ import annotations
 from occbench.metrics import confusion_matrix
 from occbench.metrics import scores_from_confusion
-from occbench.protocol import Protocol
-from occbench.protocol import protocols_for_dataset
+from occbench.protocols import Protocol
+from occbench.protocols import protocols_for_dataset
 from typing import Any
 import numpy as np
 

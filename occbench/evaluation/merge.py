@@ -8,7 +8,7 @@ from occbench.digests import gt_digest
 from occbench.digests import predictions_digest
 from occbench.errors import ResultError
 from occbench.evaluation.verify import load_protocol_for_result
-from occbench.protocol import frame_list_hash
+from occbench.protocols import frame_list_hash
 from occbench.result_schema import result_schema_problems
 from occbench.results import SCHEMA_VERSION
 from occbench.results import decode_frame_confusions
@@ -157,7 +157,7 @@ def merge_results(results: Sequence[dict[str, Any]], origins: Sequence[str] | No
     with_breakdowns = [("breakdowns" in r) for r, _ in shards]
     if all(with_breakdowns):
         from occbench.evaluation.breakdowns import merge_breakdowns
-        from occbench.protocol import load_protocol
+        from occbench.protocols import load_protocol
 
         merged["breakdowns"] = merge_breakdowns([r["breakdowns"] for r, _ in shards],
                                                 load_protocol(first["protocol"]["name"]),

@@ -39,7 +39,7 @@ from occbench import __version__
 from occbench.datasets import DatasetReader
 from occbench.errors import DataError, SubmissionError, UsageError
 from occbench.metrics import confusion_matrix, confusion_matrix_with_unknown
-from occbench.protocol import Protocol, frame_list_hash
+from occbench.protocols import Protocol, frame_list_hash
 from occbench.result_schema import MAX_SHARD_COUNT
 from occbench.results import (
     SCHEMA_VERSION, encode_frame_confusions, scores_dict,

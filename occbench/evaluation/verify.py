@@ -6,7 +6,7 @@ from occbench.digests import gt_digest
 from occbench.errors import DataError
 from occbench.errors import ResultError
 from occbench.evaluation.choose import open_reader
-from occbench.protocol import load_protocol
+from occbench.protocols import load_protocol
 from pathlib import Path
 from typing import Any
 
@@ -54,7 +54,7 @@ def load_protocol_for_result(result: dict[str, Any]) -> dict[str, Any]:
     A result read back from JSON has its ``per_class_iou`` keys sorted, so the class order cannot come from it.
     """
     from occbench.labels import CLASS_NAMES
-    from occbench.protocol import list_protocols
+    from occbench.protocols import list_protocols
 
     for proto in map(load_protocol, list_protocols()):
         if proto.id == result["protocol"]["id"] and proto.semantics_hash() == result["protocol"]["semantics_hash"]:

@@ -13,7 +13,7 @@ or torchmetrics, and nothing in occbench imports it. Two classes:
     ``(C, *grid)``), reduced by ``argmax`` (first maximal index, as ``torch.argmax``). Any batch shape.
   - ``target`` is, by default, **as stored** (``target_grid="stored"``): as the dataset files hold it and as
     MonoScene / ISO loaders give it. The protocol's ``gt_axes_transform`` is applied to its last three axes
-    exactly as :meth:`occbench.protocol.Protocol.prepare_gt` applies it (EmbodiedOcc: axes 0 and 1 of the
+    exactly as :meth:`occbench.protocols.spec.Protocol.prepare_gt` applies it (EmbodiedOcc: axes 0 and 1 of the
     grid swapped). ``target_grid="protocol"`` takes targets already in the protocol's grid (EmbodiedOcc's
     own loader transposes them). Predictions are always in the protocol's grid (what ``occbench eval``
     scores); :func:`to_protocol_grid` moves stored-grid predictions there.
@@ -55,7 +55,8 @@ import torch
 
 from occbench.errors import OccbenchError
 from occbench.metrics import scores_from_confusion
-from occbench.protocol import Protocol, load_protocol
+from occbench.protocols import Protocol
+from occbench.protocols import load_protocol
 from occbench.results import scores_dict
 from occbench.integrations.torch_compat import import_beside_cpu_torch
 
@@ -246,7 +247,7 @@ class SSCMetric(_torchmetrics.Metric):
 
     Args:
         protocol: a protocol name (``nyuv2``, ``occscannet``, ``occscannet-embodiedocc``, ...), id, a loaded
-            :class:`occbench.protocol.Protocol`, or a JSON file (the person writing the training loop chooses
+            :class:`occbench.protocols.spec.Protocol`, or a JSON file (the person writing the training loop chooses
             the rules, as ``--protocol path.json`` on the command line; such a protocol is unregistered).
         target_grid: ``"stored"`` (default): targets as stored, the protocol's axis transform is applied;
             ``"protocol"``: targets already in the protocol's grid.

@@ -14,8 +14,8 @@ from occbench.leaderboard.entries import META_FILE
 from occbench.leaderboard.entries import SubmissionMeta
 from occbench.leaderboard.entries import list_entries
 from occbench.leaderboard.entries import load_meta
-from occbench.protocol import Protocol
-from occbench.protocol import load_protocol
+from occbench.protocols import Protocol
+from occbench.protocols import load_protocol
 from occbench.results import DERIVED_FIELDS
 from occbench.results import PER_CLASS_FIELDS
 from occbench.results import load_result

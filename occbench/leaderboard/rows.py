@@ -9,8 +9,8 @@ from occbench.leaderboard.entries import ReportedScores
 from occbench.leaderboard.entries import SEMANTIC_CLASSES
 from occbench.leaderboard.entries import SubmissionMeta
 from occbench.leaderboard.entries import load_reported
-from occbench.protocol import Protocol
-from occbench.protocol import load_protocol
+from occbench.protocols import Protocol
+from occbench.protocols import load_protocol
 from occbench.reporting.text import escape_markdown_cell
 from occbench.results import load_result
 from occbench.results import verify_result

@@ -219,7 +219,7 @@ def protocol_registration_problems(result: Mapping[str, Any], origin: str) -> li
     shipped protocol, or its id / version differ from the shipped file's (the semantics hash is compared by
     :func:`occbench.leaderboard.rows.check_result`).
     """
-    from occbench.protocol import list_protocols, load_protocol
+    from occbench.protocols import list_protocols, load_protocol
 
     info = result.get("protocol") if isinstance(result.get("protocol"), dict) else {}
     name = info.get("name")
@@ -241,7 +241,7 @@ def protocol_registration_problems(result: Mapping[str, Any], origin: str) -> li
 
 def _result_disagreements(result: Mapping[str, Any], given: Mapping[str, Any], origin: str) -> list[str]:
     """``--dataset`` / ``--split`` / ``--protocol`` given next to a result must say what the result says."""
-    from occbench.protocol import list_protocols, load_protocol
+    from occbench.protocols import list_protocols, load_protocol
 
     proto = result.get("protocol") if isinstance(result.get("protocol"), dict) else {}
     problems = []
@@ -363,7 +363,7 @@ def prepare_reported(scores: dict[str, Any], given: Mapping[str, Any], *, slug: 
         SubmissionError: every problem found, one line each.
     """
     from occbench.datasets import list_datasets
-    from occbench.protocol import list_protocols, load_protocol
+    from occbench.protocols import list_protocols, load_protocol
 
     problems = [f"missing {FIELD_PROMPTS[n][1]}" for n in missing_fields("reported", given)]
     meta = _common_meta(given, problems)

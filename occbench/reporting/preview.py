@@ -146,7 +146,7 @@ def detect_dataset(root: str | Path) -> str:
     raise DataError(f"{root}: neither an Occ-ScanNet layout (train_subscenes.txt) nor a NYUv2 one (NYUtrain/)")
 
 
-def render_frame_png(root: str | Path, frame_id: str, out_png: str | Path) -> Path:
+def preview_frame_png(root: str | Path, frame_id: str, out_png: str | Path) -> Path:
     """Write the side-by-side PNG of ``frame_id`` of the dataset at ``root`` to ``out_png`` (atomically)."""
     from occbench.datasets import open_dataset
 

@@ -209,15 +209,6 @@ def render_grids_png(image: np.ndarray | None, pred: np.ndarray | None, gt: np.n
     return compose_png(views, title=title)
 
 
-def _default_root(dataset: str) -> Path | None:
-    try:
-        from occbench import synth
-    except ImportError:
-        return None
-    default_root: Any = getattr(synth, "default_root", None)
-    return Path(default_root(dataset)) if default_root is not None else None
-
-
 def _listed_in_splits(reader: Any, protocol: Any, frame_id: str) -> bool | None:
     """Whether ``frame_id`` is in one of ``protocol``'s split lists at the reader's root; None when a list
     cannot be read (the frame is then looked up as before, and its own error names what is missing)."""
@@ -246,7 +237,7 @@ def render_frame_png(*, dataset: str | None = None, frame_id: str, pred_dir: Any
         DataError / SubmissionError: unreadable frame or prediction (naming the file).
     """
     from occbench.datasets import dataset_info, open_dataset, resolve_root
-    from occbench.protocol import load_protocol
+    from occbench.protocols import load_protocol
     from occbench.submissions.submission import Submission
     from occbench.submissions.scan import open_submission
     from occbench.submissions.hdf5 import close_hdf5_handles
@@ -263,9 +254,7 @@ def render_frame_png(*, dataset: str | None = None, frame_id: str, pred_dir: Any
             dataset = "synth-occscannet"
     info = dataset_info(dataset)
     protocol = load_protocol(protocol_name or info.default_protocol, allow_path=True)  # the operator's --protocol
-    root = resolve_root(dataset, data_root)
-    if root is None and info.synthetic:
-        root = _default_root(dataset)
+    root = resolve_root(dataset, data_root)  # a synthetic dataset's default data, generated on first use
     if root is None:
         raise UsageError(f"no ground-truth root for {dataset!r}: pass --data-root or set {info.root_env}")
     reader = open_dataset(dataset, root)

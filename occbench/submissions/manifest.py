@@ -106,7 +106,7 @@ def check_manifest(data: Any, where: str, problems: list[str]) -> dict[str, Any]
 
 def _manifest_protocol_problem(value: Any) -> str | None:
     from occbench.errors import OccbenchError
-    from occbench.protocol import list_protocols, load_protocol
+    from occbench.protocols import list_protocols, load_protocol
 
     names = value if isinstance(value, list) else [p.strip() for p in value.split(",") if p.strip()]
     if not names:

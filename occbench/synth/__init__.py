@@ -8,7 +8,6 @@ baseline runs on a fresh machine without a download.
 * :func:`generate_dataset` / :class:`SynthConfig`: write a dataset (``occbench data synth``).
 * :func:`default_root`: the default dataset of a registered synthetic name, generated on first use into
   ``$OCCBENCH_CACHE`` (default ``~/.cache/occbench``) ``/synth/<name>-v<version>-seed<seed>/``.
-* :func:`render_frame_png`: image | depth | label views of one frame, for visual checks.
 """
 
 from __future__ import annotations
@@ -19,6 +18,7 @@ from dataclasses import asdict
 from pathlib import Path
 
 from occbench.errors import DataError, UsageError
+from occbench.paths import default_cache_root
 from occbench.synth.generator import (
     FORMATS,
     INFO_FILE,
@@ -28,7 +28,6 @@ from occbench.synth.generator import (
     generate_dataset,
     read_info,
 )
-from occbench.reporting.preview import render_frame_png
 
 #: the default configuration of each registered synthetic dataset; their protocol files state the counts
 DEFAULT_CONFIGS: dict[str, SynthConfig] = {
@@ -40,9 +39,7 @@ DEFAULT_CONFIGS: dict[str, SynthConfig] = {
 
 
 def cache_dir() -> Path:
-    """``$OCCBENCH_CACHE`` or ``~/.cache/occbench`` (:func:`occbench.datasets.default_cache_root`)."""
-    from occbench.datasets import default_cache_root  # lazily: occbench.datasets imports this package
-
+    """``$OCCBENCH_CACHE`` or ``~/.cache/occbench`` (:func:`occbench.paths.default_cache_root`)."""
     return default_cache_root()
 
 
@@ -106,4 +103,4 @@ def _checked(root: Path, config: SynthConfig) -> Path:
 
 
 __all__ = ["DEFAULT_CONFIGS", "FORMATS", "SYNTH_VERSION", "SynthConfig", "SynthSummary", "cache_dir",
-           "default_root", "default_root_path", "generate_dataset", "read_info", "render_frame_png"]
+           "default_root", "default_root_path", "generate_dataset", "read_info"]

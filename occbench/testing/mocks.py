@@ -32,11 +32,11 @@ from typing import Literal
 
 import numpy as np
 
-from occbench.datasets import DATASETS, DatasetInfo
+from occbench.datasets import DATASETS, DatasetInfo, register_dataset
 from occbench.datasets.base import DatasetReader, Frame
 from occbench.errors import DataError
 from occbench.io.outputs import atomic_write_text
-from occbench.protocol import SplitSpec, load_protocol
+from occbench.protocols import SplitSpec, load_protocol, register_protocol_file, unregister_protocol
 
 MockKind = Literal["nyuv2", "occscannet"]
 STORED_GRID: dict[str, tuple[int, int, int]] = {"nyuv2": (60, 36, 60), "occscannet": (60, 60, 36)}
@@ -149,19 +149,21 @@ def make_mock_benchmark(root: str | Path, like: MockKind = "nyuv2", *, n_frames:
 
 
 def register_mock_dataset(bench: MockBenchmark) -> None:
-    """Add (or replace) the mock dataset in the dataset registry of this process."""
-    DATASETS.register(bench.name, bench.info(), replace=True)
+    """Add (or replace) the mock dataset and its protocol files in the registries of this process."""
+    register_dataset(bench.info(), protocol_files=bench.protocol_paths, replace=True)
 
 
 @contextmanager
 def mock_dataset_registered(bench: MockBenchmark) -> Iterator[MockBenchmark]:
-    """Register the mock dataset for the duration of a ``with`` block (tests), then remove it again."""
-    register_mock_dataset(bench)
+    """Register the mock dataset and its protocols for the duration of a ``with`` block (tests), then remove
+    them again: a mock must not outlive its test."""
+    names = [register_protocol_file(path, replace=True).name for path in bench.protocol_paths]
     try:
-        yield bench
+        with DATASETS.registered(bench.name, bench.info()):
+            yield bench
     finally:
-        # the registry has no public removal: a mock must not outlive its test
-        DATASETS._items.pop(bench.name, None)  # noqa: SLF001
+        for name in names:
+            unregister_protocol(name)
 
 
 def mock_predictions(bench: MockBenchmark, *, split: str | None = None, seed: int = 1,

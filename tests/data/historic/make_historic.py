@@ -13,7 +13,8 @@ from typing import Any
 
 import numpy as np
 
-from occbench.protocol import frame_list_hash, load_protocol
+from occbench.protocols import frame_list_hash
+from occbench.protocols import load_protocol
 from occbench.results import encode_frame_confusions, scores_dict, write_result
 
 HERE = Path(__file__).resolve().parent

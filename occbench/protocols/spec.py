@@ -1,29 +1,21 @@
-"""Named, versioned evaluation protocols, loaded from the JSON data files in ``occbench/protocols/``.
+"""A protocol as data: :class:`Protocol` and :class:`SplitSpec`, the validation of a protocol file
+(:func:`parse_protocol`: every field type-checked and bounded, split paths kept inside the ground-truth root),
+and the hashes that identify a protocol in a result (semantics hash, frame-list hash, fingerprint).
 
-A protocol holds everything that differs between papers (protocols.md §7): class list, empty and ignore
-ids, the unknown policy (``ignore`` as MonoScene on NYUv2 and EmbodiedOcc; ``as_empty`` as ISO on
-Occ-ScanNet), grid shape and axis order, the permutation applied to stored ground truth, split lists with
-their expected frame counts, the classes of the mIoU, the absent-class rule and the per-class epsilon.
-A change of semantics means a new file (or version); files are never edited in place.
-
-Adding a protocol = adding one JSON file to ``occbench/protocols/``.
+The fields and their meaning are described in :mod:`occbench.protocols`.
 """
 
 from __future__ import annotations
 
 import hashlib
 import json
-import os
 import re
 from dataclasses import dataclass, field
-from functools import cache
-from importlib import resources
-from pathlib import Path
 from typing import Any, Literal
 
 import numpy as np
 
-from occbench.errors import OccbenchError, ProtocolError, UsageError, printable
+from occbench.errors import ProtocolError, UsageError
 
 UnknownPolicy = Literal["ignore", "as_empty"]
 
@@ -332,114 +324,3 @@ def parse_protocol(data: dict[str, Any], origin: str, *, registered: bool = True
         checkpoint_selected_on_eval_split=bool(data.get("checkpoint_selected_on_eval_split", False)),
         notes=tuple(data.get("notes", ())), raw=data, registered=registered, origin="" if registered else origin,
     )
-
-
-def _protocol_dir() -> Path:
-    return Path(str(resources.files("occbench") / "protocols"))
-
-
-def _read_protocol_file(path: Path, *, registered: bool) -> Protocol:
-    from occbench.io.safe_json import load_json_file
-
-    data = load_json_file(path, ProtocolError, what="protocol file", max_bytes=MAX_PROTOCOL_BYTES)
-    return parse_protocol(data, str(path), registered=registered)
-
-
-@cache
-def _all_protocols() -> dict[str, Protocol]:
-    out: dict[str, Protocol] = {}
-    for path in sorted(_protocol_dir().glob("*.json")):
-        proto = _read_protocol_file(path, registered=True)
-        out[proto.name] = proto
-    return out
-
-
-def list_protocols() -> list[str]:
-    """Names of all shipped protocols, sorted."""
-    return sorted(_all_protocols())
-
-
-#: protocol files named by registered datasets, by (real path, size, mtime): they count as registered
-_REGISTRY_FILES: dict[tuple[str, int, int], Protocol] = {}
-
-
-def _registry_protocol_files() -> list[str]:
-    """Protocol file paths that a registered dataset names (``DatasetInfo.protocols``): the registry is
-    code, so its files are as trusted as the shipped ones (the mock datasets of the tests use them)."""
-    try:
-        from occbench.datasets import dataset_info, list_datasets
-    except ImportError:  # pragma: no cover - the registry always exists in the package
-        return []
-    paths: list[str] = []
-    for name in list_datasets():
-        info = dataset_info(name)
-        for entry in (info.default_protocol, *info.protocols):
-            if entry.endswith(".json") and entry not in paths:
-                paths.append(entry)
-    return paths
-
-
-def _registry_protocol(path: str) -> Protocol:
-    real = os.path.realpath(path)
-    try:
-        st = os.stat(real)
-    except OSError:
-        return _read_protocol_file(Path(path), registered=True)  # reports the problem
-    key = (real, st.st_size, st.st_mtime_ns)
-    proto = _REGISTRY_FILES.get(key)
-    if proto is None:
-        proto = _read_protocol_file(Path(path), registered=True)
-        if len(_REGISTRY_FILES) > 256:
-            _REGISTRY_FILES.clear()
-        _REGISTRY_FILES[key] = proto
-    return proto
-
-
-def load_protocol(name_or_path: str, *, allow_path: bool = False) -> Protocol:
-    """A registered protocol by name (``nyuv2``) or id (``nyuv2_monoscene_v1``); a JSON file only when the
-    person running the command gave it (``allow_path=True``: the CLI's ``--protocol path.json``).
-
-    Registered = shipped in ``occbench/protocols/``, or a protocol file named by a registered dataset. A
-    file given with ``allow_path`` is read through :mod:`occbench.io.safe_json`, validated like a shipped one,
-    and marked ``registered=False`` (results record ``protocol.registered: false``, and the leaderboard
-    refuses them). Names that come from files (a submission's manifest, a result's protocol name) are
-    always looked up with the default, so a submission can never choose its own scoring rules.
-
-    Raises:
-        UsageError: not a registered protocol (a path without ``allow_path``, an unknown name, not a string).
-        ProtocolError: a protocol file that cannot be read or is malformed.
-    """
-    if not isinstance(name_or_path, str):
-        raise UsageError(f"protocol {name_or_path!r}: a protocol is named by a string")
-    protocols = _all_protocols()
-    if name_or_path in protocols:
-        return protocols[name_or_path]
-    for proto in protocols.values():
-        if proto.id == name_or_path:
-            return proto
-    registry_files = _registry_protocol_files()
-    real = os.path.realpath(name_or_path) if name_or_path.endswith(".json") else None
-    for path in registry_files:
-        if name_or_path == path or (real is not None and real == os.path.realpath(path)):
-            return _registry_protocol(path)
-    for path in registry_files:
-        try:
-            proto = _registry_protocol(path)
-        except OccbenchError:
-            continue
-        if name_or_path in (proto.name, proto.id):
-            return proto
-    known = ", ".join(sorted(protocols))
-    looks_like_path = name_or_path.endswith(".json") or "/" in name_or_path or os.sep in name_or_path
-    if looks_like_path and not allow_path:
-        raise UsageError(f"protocol {printable(name_or_path)!r} is not a registered protocol; a protocol file is "
-                         f"accepted only from the command line (--protocol path.json); known: {known}")
-    path = Path(name_or_path)
-    if looks_like_path:
-        return _read_protocol_file(path, registered=False)
-    raise UsageError(f"unknown protocol {name_or_path!r}; known: {known}")
-
-
-def protocols_for_dataset(dataset: str) -> list[Protocol]:
-    """All shipped protocols whose ``dataset`` field is ``dataset``."""
-    return [p for p in _all_protocols().values() if p.dataset == dataset]
