@@ -16,7 +16,18 @@ from typing import Any
 
 import numpy as np
 
-from occbench.runs.api import ExtraOption, RunOptions, check_overrides
+from occbench.errors import DataError, UsageError
+from occbench.runs import (
+    PARTIAL_PREDICTIONS,
+    ExtraOption,
+    RunOptions,
+    SubmissionWriter,
+    check_overrides,
+    find_empty_frames,
+    open_data,
+    score_run,
+    select_fraction,
+)
 
 
 def voxel_mode(targets: Any, grid: tuple[int, int, int], *, unknown_as_empty: bool,
@@ -32,8 +43,6 @@ def voxel_mode(targets: Any, grid: tuple[int, int, int], *, unknown_as_empty: bo
     for target in targets:
         t = np.asarray(target, dtype=np.uint8).reshape(-1)
         if t.size != n:
-            from occbench.errors import DataError
-
             raise DataError(f"a training target has {t.size} voxels, expected {n} ({grid})")
         if unknown_as_empty:
             t = np.where(t == 255, 0, t)
@@ -58,25 +67,16 @@ class PriorBaseline:
     def run(self, options: RunOptions) -> dict[str, Any]:
         """Count, predict, score; writes ``<out>/predictions`` (replaced whole once complete) and
         ``<out>/results.json``, holding the run folder's lock (as the torch baselines)."""
-        from occbench_baselines.common.runner import run_folder_lock
+        from occbench.runs import run_folder_lock
 
         with run_folder_lock(options.output_dir(self.name)):
             return self._run(options)
 
     def _run(self, options: RunOptions) -> dict[str, Any]:
-        from occbench.stats import add_confidence_intervals
-        from occbench.evaluation.score import evaluate
-        from occbench.results import write_result
-        from occbench.submissions.writer import SubmissionWriter
-        from occbench_baselines.common.runner import (PARTIAL_PREDICTIONS, find_empty_frames, open_data,
-                                                      publish_predictions, select_fraction)
-
         t0 = time.perf_counter()
         options.validate()
         check_overrides(self, options.overrides)
         if options.weights is not None:
-            from occbench.errors import UsageError
-
             raise UsageError("the prior baseline has no weights (--weights is not accepted)")
         out_dir = options.output_dir(self.name)
         reader, root, protocol = open_data(options.dataset, options.data_root)
@@ -96,20 +96,18 @@ class PriorBaseline:
         with SubmissionWriter(partial_dir, manifest, grid_shape=tuple(protocol.grid_shape)) as writer:  # type: ignore[arg-type]
             for fid in reader.frame_ids(eval_split):
                 writer.add(fid, np.ascontiguousarray(pred))
-        pred_dir = publish_predictions(out_dir)
-        result = evaluate(pred_dir, split=eval_split.name, dataset=options.dataset, data_root=root,
-                          protocols=protocol.name, partial=True)[0]
-        if len(set(result["per_frame"]["scene_ids"])) >= 2:  # scene-level intervals, as `occbench eval --ci`
-            add_confidence_intervals(result)
-        result["extra"] = {"run": {"baseline": self.name, "dataset": options.dataset, "seed": options.seed,
-                                   "train_fraction": options.train_fraction,
-                                   "fraction_unit": getattr(options, "fraction_unit", "scene")},
-                           "training": {"n_train_frames": len(chosen), "n_train_frames_available": len(train_ids),
-                                        "n_train_frames_expected": protocol.resolve_split("train").expected_frames,
-                                        "empty_frames_skipped": len(empty)},
-                           "data_root": str(root), "timings_s": {"total": round(time.perf_counter() - t0, 1)}}
-        write_result(result, out_dir / "results.json")
-        return result
+
+        def extra() -> dict[str, Any]:
+            return {"run": {"baseline": self.name, "dataset": options.dataset, "seed": options.seed,
+                            "train_fraction": options.train_fraction,
+                            "fraction_unit": getattr(options, "fraction_unit", "scene")},
+                    "training": {"n_train_frames": len(chosen), "n_train_frames_available": len(train_ids),
+                                 "n_train_frames_expected": protocol.resolve_split("train").expected_frames,
+                                 "empty_frames_skipped": len(empty)},
+                    "data_root": str(root), "timings_s": {"total": round(time.perf_counter() - t0, 1)}}
+
+        return score_run(out_dir, dataset=options.dataset, split=eval_split.name, data_root=root, protocol=protocol,
+                         extra=extra)
 
 
 SPEC = PriorBaseline()

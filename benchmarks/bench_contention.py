@@ -67,7 +67,7 @@ POLICIES: dict[str, tuple[str, str, dict[str, str | None]]] = {
 def load_preset(spec: str) -> Any:
     """The ISO preset of ``spec`` ("NAME [key=value ...]", the ``--set`` overrides) for the default data."""
     from occbench.runs.api import parse_overrides
-    from occbench_baselines.common.runner import apply_overrides
+    from occbench_baselines.common.presets import apply_overrides
     from occbench_baselines.iso import SPEC
 
     name, *sets = spec.split()
@@ -188,7 +188,7 @@ def train_dataset(n_frames: int, preset_name: str = "cpu") -> tuple[Any, Any, An
     from dataclasses import replace
 
     from occbench_baselines.common.data import SSCDataset
-    from occbench_baselines.common.runner import open_data
+    from occbench.runs.frames import open_data
 
     reader, root, protocol = open_data("synth-occscannet", None)
     preset = load_preset(preset_name)

@@ -7,7 +7,7 @@
 ISO is built from ``occbench_baselines.iso.paper_preset("nyuv2")``, i.e. the release's configuration and
 training semantics: EfficientNet-B7 2D UNet, 200 features, the 3D UNet + CRP on (60, 36, 60),
 DepthNet(201, 256, 200, 64) called once per frame (``depthnet_batching=per_sample``), official D-FLoSP
-fusion, and the official prior (:mod:`occbench_baselines.iso.official_prior`: Depth-Anything V1 ViT-L/14 with
+fusion, and the official prior (:mod:`occbench_baselines.iso.official_prior.architecture`: Depth-Anything V1 ViT-L/14 with
 the DPT head on the last four blocks, DINOv2's position-embedding interpolation, the ZoeDepth metric head and
 ``infer_pil``'s preprocessing) frozen and run without gradients. ``--prior-weights FILE`` loads the
 metric-indoor checkpoint; by default the weights are PyTorch's initialisation (the step time does not depend
@@ -90,7 +90,7 @@ def build_iso(tiny: bool, prior_weights: Path | None) -> torch.nn.Module:
     """The paper preset's ISO (official prior, frozen; DepthNet per sample), or its tiny version."""
     from occbench_baselines.iso import paper_preset
     from occbench_baselines.iso.model import ISO
-    from occbench_baselines.iso.official_prior import build_official_prior
+    from occbench_baselines.iso.official_prior.architecture import build_official_prior
 
     cfg = paper_preset("nyuv2").model
     assert (cfg.depth_source, cfg.depth_learned, cfg.depthnet_batching) == ("official", False, "per_sample")

@@ -1,21 +1,23 @@
 """occbench: the benchmark and evaluator for monocular 3D semantic occupancy (semantic scene completion).
 
-Public API (baselines and users import only these names):
+Public API (users and baselines import these names; the subpackages hold the rest, DEVELOPING.md):
 
-* protocols: :func:`load_protocol`, :func:`list_protocols`, :class:`Protocol`
+* protocols: :func:`load_protocol`, :func:`list_protocols`, :class:`Protocol`, :class:`SplitSpec`
 * metric: :func:`confusion_matrix`, :func:`scores_from_confusion`, :class:`SSCConfusion`, :class:`SSCScores`
 * data: :func:`open_dataset`, :func:`list_datasets`, :class:`DatasetReader`, :class:`Frame`
+* submissions: :func:`write_submission`, :class:`SubmissionWriter`, :func:`open_submission`
+* evaluation: :func:`evaluate`, :func:`validate`
 * geometry: :func:`vox2pix`
 * results: :func:`load_result`, :func:`write_result`
+* pickles: :func:`safe_load` (the restricted unpickler)
 * errors: :class:`OccbenchError` and subclasses
 
-``import occbench`` never imports torch.
+``import occbench`` never imports torch. Nothing inside the package imports this module (it is the facade).
 """
 
 from __future__ import annotations
 
-__version__ = "0.1.0"
-
+from occbench._version import __version__
 from occbench.datasets import DatasetReader, Frame, list_datasets, open_dataset
 from occbench.errors import (
     DataError,
@@ -26,17 +28,21 @@ from occbench.errors import (
     UnsafePickleError,
     UsageError,
 )
+from occbench.evaluation.score import evaluate
+from occbench.evaluation.validate import validate
 from occbench.geometry import vox2pix
+from occbench.io.safe_pickle import safe_load
 from occbench.labels import CLASS_NAMES, N_CLASSES
 from occbench.metrics import SSCConfusion, SSCScores, confusion_matrix, scores_from_confusion
-from occbench.protocols import Protocol
-from occbench.protocols import list_protocols, load_protocol
+from occbench.protocols import Protocol, SplitSpec, list_protocols, load_protocol
 from occbench.results import load_result, write_result
-from occbench.io.safe_pickle import safe_load
+from occbench.submissions.scan import open_submission
+from occbench.submissions.writer import SubmissionWriter, write_submission
 
 __all__ = [
     "CLASS_NAMES", "N_CLASSES", "DataError", "DatasetReader", "Frame", "OccbenchError", "Protocol",
-    "ProtocolError", "ResultError", "SSCConfusion", "SSCScores", "SubmissionError", "UnsafePickleError",
-    "UsageError", "__version__", "confusion_matrix", "list_datasets", "list_protocols", "load_protocol",
-    "load_result", "open_dataset", "safe_load", "scores_from_confusion", "vox2pix", "write_result",
+    "ProtocolError", "ResultError", "SSCConfusion", "SSCScores", "SplitSpec", "SubmissionError",
+    "SubmissionWriter", "UnsafePickleError", "UsageError", "__version__", "confusion_matrix", "evaluate",
+    "list_datasets", "list_protocols", "load_protocol", "load_result", "open_dataset", "open_submission",
+    "safe_load", "scores_from_confusion", "validate", "vox2pix", "write_result", "write_submission",
 ]

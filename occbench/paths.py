@@ -1,4 +1,7 @@
-"""TODO: occbench.paths."""
+"""Where occbench keeps what it makes on a machine: one cache root (``$OCCBENCH_CACHE``, else
+``~/.cache/occbench``) holding the packed ground-truth cache (``<cache>/gt``) and the generated synthetic data sets
+(``<cache>/synth``, :func:`occbench.synth.default_root_path`).
+"""
 
 from __future__ import annotations
 from pathlib import Path

@@ -63,6 +63,8 @@ class Registry(Generic[T]):
         self._discover = discover
         self._unknown = unknown
         self._items: dict[str, T | Any] = {}
+        #: the objects lazy targets gave (the registered targets stay as registered: :meth:`target`)
+        self._loaded: dict[str, T] = {}
 
     def _entries(self) -> dict[str, T | Any]:
         if self._discover is not None:
@@ -81,10 +83,12 @@ class Registry(Generic[T]):
         if name in items and not replace:
             raise ValueError(f"{self.kind} {name!r} is already registered")
         items[name] = target
+        self._loaded.pop(name, None)
 
     def unregister(self, name: str) -> None:
         """Remove ``name`` (nothing happens when it is not registered)."""
         self._entries().pop(name, None)
+        self._loaded.pop(name, None)
 
     @contextmanager
     def registered(self, name: str, target: T | str) -> Iterator[None]:
@@ -93,9 +97,11 @@ class Registry(Generic[T]):
         missing = object()
         previous = items.get(name, missing)
         items[name] = target
+        self._loaded.pop(name, None)
         try:
             yield
         finally:
+            self._loaded.pop(name, None)
             if previous is missing:
                 items.pop(name, None)
             else:
@@ -117,9 +123,9 @@ class Registry(Generic[T]):
         target = self.target(name)
         if not is_lazy(target):
             return target  # type: ignore[return-value]
-        obj: T = import_target(target) if isinstance(target, str) else target.load()
-        self._items[name] = obj
-        return obj
+        if name not in self._loaded:
+            self._loaded[name] = import_target(target) if isinstance(target, str) else target.load()
+        return self._loaded[name]
 
     def names(self) -> list[str]:
         """Registered names, sorted."""

@@ -40,7 +40,7 @@ def test_epoch_budget_and_caps() -> None:
 
 
 def test_fraction_of_scenes_keeps_whole_rooms_and_nests() -> None:
-    from occbench_baselines.common.runner import select_fraction
+    from occbench.runs.frames import select_fraction
 
     ids = [f"scene{s:04d}_00/{v:05d}" for s in range(30) for v in range(7)]  # the default: 30 rooms x 7 views
 

@@ -1,6 +1,6 @@
 """ISO against the official code's outputs (shared/reference/golden/iso, README there).
 
-The weights are regenerated from the key names (:func:`occbench_baselines.iso.official_prior.seeded_state_dict`,
+The weights are regenerated from the key names (:func:`occbench_baselines.iso.official_prior.weights.seeded_state_dict`,
 the README's ``golden_weights`` rule) and loaded into occbench's modules; every stored array must be
 reproduced to float32 rounding: ``max|ours - golden| / max|golden| <= 1e-5`` (the README's tolerance: BLAS
 builds and thread counts round differently; with 2 threads on the development machine the full prior is

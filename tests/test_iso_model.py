@@ -180,7 +180,7 @@ def test_ablation_switches_map_to_config():
 
 def _tiny_official_prior(monkeypatch) -> None:
     """``depth_source=official`` builds the tiny official prior (same structure, 4 narrow blocks)."""
-    from occbench_baselines.iso import official_prior as OP
+    from occbench_baselines.iso.official_prior import architecture as OP
 
     def build(model_dir=None, learned=False, seed=0):  # noqa: ANN001, ANN202, ARG001
         torch.manual_seed(1)
@@ -240,7 +240,7 @@ def test_depthnet_batching_per_sample_is_the_official_train_mode_call():
     if not (golden_dir / "depthnet.npz").is_file():
         pytest.skip("golden DepthNet outputs missing")
     from occbench_baselines.iso.depthnet import DepthNet
-    from occbench_baselines.iso.official_prior import seeded_state_dict
+    from occbench_baselines.iso.official_prior.weights import seeded_state_dict
 
     rules = json.loads((golden_dir / "weights_rules.json").read_text())
     with np.load(golden_dir / "depthnet.npz") as z:

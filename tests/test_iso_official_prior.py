@@ -19,6 +19,7 @@ torch = pytest.importorskip("torch")
 
 from occbench.errors import DataError, UsageError  # noqa: E402
 from occbench_baselines.iso import official_prior as OP  # noqa: E402
+from occbench_baselines.iso.official_prior import weights as OP_weights  # noqa: E402
 from occbench_baselines.iso.depth_prior import DEPTH_SOURCES, DepthPrior, build_depth_prior  # noqa: E402
 
 MANIFEST = Path("/work/shared/reference/checkpoints/iso_nyu_state_dict.json")
@@ -96,7 +97,7 @@ def test_key_map_functions_apply_the_data_file(monkeypatch):
     """With a renaming rule in the data, both functions rename and invert each other (not a hidden identity)."""
     table = json.loads(OP.KEY_MAP_PATH.read_text())
     table["official_to_module"] = [["core.core.pretrained.", "backbone."], ["conv2.", "bottleneck."]]
-    monkeypatch.setattr(OP, "_key_map", lambda: table)
+    monkeypatch.setattr(OP_weights, "_key_map", lambda: table)
     state = {"core.core.pretrained.cls_token": 1, "conv2.weight": 2, "attractors.0._net.0.bias": 3}
     mapped = OP.official_to_module(state)
     assert mapped == {"backbone.cls_token": 1, "bottleneck.weight": 2, "attractors.0._net.0.bias": 3}

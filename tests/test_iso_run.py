@@ -49,7 +49,7 @@ def test_run_baseline_iso_tiny_end_to_end(tiny_root, tmp_path):
     ckpt = torch.load(out / "checkpoints" / "last.ckpt", weights_only=True)
     assert any(k.startswith("depthnet_1_1.") for k in ckpt["state_dict"])
     # the checkpoint loads strictly into the model the spec builds for the same settings
-    from occbench_baselines.common.runner import apply_overrides
+    from occbench_baselines.common.presets import apply_overrides
     from occbench_baselines.iso import SPEC, build_model
 
     preset = apply_overrides(SPEC.preset("cpu", "synth-occscannet"),
@@ -90,7 +90,7 @@ TINY_PAPER = ["--preset", "paper", "--set", "model.encoder=efficientnet_b0", "--
 @pytest.fixture()
 def tiny_official_prior(monkeypatch):
     """``depth_source=official`` builds the tiny official prior (same structure; the ViT-L is tested elsewhere)."""
-    from occbench_baselines.iso import official_prior as OP
+    from occbench_baselines.iso.official_prior import architecture as OP
 
     def build(model_dir=None, learned=False, seed=0):  # noqa: ANN001, ANN202, ARG001
         prior = OP.build_official_prior("tiny", frozen=not learned)
@@ -102,7 +102,7 @@ def tiny_official_prior(monkeypatch):
 
 
 def _tiny_paper_model():
-    from occbench_baselines.common.runner import apply_overrides
+    from occbench_baselines.common.presets import apply_overrides
     from occbench_baselines.iso import SPEC, build_model
 
     sets = dict(p.split("=", 1) for p in TINY_PAPER[3::2])
@@ -131,7 +131,7 @@ def test_paper_preset_scores_a_lightning_checkpoint_and_refuses_a_partial_one(ti
     from occbench.datasets import open_dataset
     from occbench.protocols import load_protocol
     from occbench_baselines.common.data import SSCDataset, collate
-    from occbench_baselines.common.runner import apply_overrides
+    from occbench_baselines.common.presets import apply_overrides
     from occbench_baselines.iso import SPEC
 
     preset = apply_overrides(SPEC.preset("paper", "synth-occscannet"), dict(p.split("=", 1) for p in TINY_PAPER[3::2]))
@@ -191,7 +191,7 @@ def test_release_layout_checkpoint_scores_end_to_end_at_paper_size(tmp_path):
     The checkpoint's classifier bias favours class 7 by 1e4, so every voxel of the prediction must be 7 if,
     and only if, the file's weights are the ones the forward used.
     """
-    from occbench_baselines.iso.official_prior import seeded_state_dict
+    from occbench_baselines.iso.official_prior.weights import seeded_state_dict
 
     root = tmp_path / "nyu"
     generate_dataset(SynthConfig("nyuv2", scenes=3, views_per_scene=1, seed=0), root)  # 2 train, 1 test frame

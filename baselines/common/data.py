@@ -42,11 +42,13 @@ import numpy as np
 import torch
 from PIL import Image, ImageEnhance
 
-from occbench.datasets.base import DatasetReader
+from occbench import DatasetReader
 from occbench.errors import DataError, UsageError
 from occbench_baselines.common.pipeline import (FrameCache, compute_frame_tensors, input_digest,
                                                 scale_intrinsics)
 
+#: ImageNet channel mean and standard deviation (RGB, of values in [0, 1]): the normalisation of the
+#: EfficientNet encoder's and the DINOv2 depth prior's input (torchvision / timm defaults)
 IMAGENET_MEAN = (0.485, 0.456, 0.406)
 IMAGENET_STD = (0.229, 0.224, 0.225)
 

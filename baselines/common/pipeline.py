@@ -24,17 +24,12 @@ from pathlib import Path
 import numpy as np
 
 from occbench.geometry import WORLD_GRID, vox2pix
-from occbench.io.outputs import atomic_write_bytes
+from occbench.runs import atomic_write_bytes
 
 #: bump when a derived tensor's definition changes (invalidates every cache entry)
 CACHE_VERSION = 1
 FRUSTUM_SIZE = 8
 N_RELATIONS = 4
-
-
-def frame_is_empty(target: np.ndarray) -> bool:
-    """True when no voxel is occupied (every label is 0 or 255): such frames are skipped in training."""
-    return not bool(((target != 0) & (target != 255)).any())
 
 
 def scale_intrinsics(cam_k: np.ndarray, factor_x: float, factor_y: float) -> np.ndarray:

@@ -29,7 +29,7 @@ from typing import Any
 
 from occbench import errors as occbench_errors
 from occbench.errors import OccbenchError, UsageError
-from occbench.runs.threads import CpuSampler
+from occbench.runs import CpuSampler
 
 
 def default_ranks(batch_size: int, micro_batch: int | None, requested: int | None) -> int:

@@ -21,201 +21,37 @@ of the preset's model / data / train config (parsed after the field's current ty
 
 from __future__ import annotations
 
-import contextlib
-import dataclasses
-import fcntl
 import math
 import os
 import shutil
 import time
-from collections.abc import Callable, Iterator, Mapping
-from dataclasses import dataclass, fields, replace
+from collections.abc import Callable, Mapping
+from dataclasses import fields, replace
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from occbench.runs.api import ExtraOption, RunOptions, check_overrides
-from occbench.datasets import dataset_info, open_dataset, resolve_root
+from occbench import Protocol, load_result
 from occbench.errors import DataError, UsageError
-from occbench.io.outputs import replace_dir
-from occbench.protocols import Protocol
-from occbench.protocols import load_protocol
-from occbench.runs.threads import CpuSampler, ThreadGovernor
-from occbench_baselines.common.ranks import default_ranks, rank_thread_sampler, under_launcher
-
-GENERIC_PREFIXES = ("model", "data", "train")
-
-
-@dataclass(frozen=True)
-class Preset:
-    """One named configuration: model, data and training settings.
-
-    ``eval_batch_size`` is the inference batch.
-    """
-
-    name: str
-    model: Any
-    data: Any
-    train: Any
-    eval_batch_size: int = 1
-
-
-def parse_value(text: str, current: Any, where: str) -> Any:
-    """Parse ``text`` to the type of ``current`` (bool, int, float, str, Path, tuple, None)."""
-    low = text.strip().lower()
-    try:
-        if low in ("none", "null"):
-            return None
-        if isinstance(current, bool):
-            if low in ("1", "true", "yes", "on"):
-                return True
-            if low in ("0", "false", "no", "off"):
-                return False
-            raise ValueError(text)
-        if isinstance(current, int):
-            return int(text)
-        if isinstance(current, float):
-            return float(text)
-        if isinstance(current, tuple):
-            parts = [p for p in text.replace("x", ",").split(",") if p.strip()]
-            if not current:  # an empty default says nothing about the element type: numbers if they parse
-                return tuple(_guess(p.strip()) for p in parts)
-            elem = current[0]
-            return tuple(type(elem)(p) for p in parts) if isinstance(elem, (int, float)) else tuple(parts)
-        if current is None:
-            return _guess(text)
-        if isinstance(current, Path):
-            return Path(text)
-        return text
-    except ValueError:
-        raise UsageError(f"--set {where}={text}: cannot parse as {type(current).__name__}") from None
-
-
-def _guess(text: str) -> Any:
-    """A value for a field whose default is None: int, float, a path (has ``/`` or a suffix), else text."""
-    for conv in (int, float):
-        try:
-            return conv(text)
-        except ValueError:
-            pass
-    return Path(text) if "/" in text or Path(text).suffix else text
-
-
-def apply_overrides(preset: Preset, overrides: Mapping[str, str]) -> Preset:
-    """The preset with every dotted ``--set`` override applied (unknown fields refused, all listed)."""
-    parts = {"model": preset.model, "data": preset.data, "train": preset.train}
-    problems = []
-    top: dict[str, Any] = {}
-    for key, text in overrides.items():
-        prefix, _, name = key.partition(".")
-        if not name:
-            continue
-        if prefix == "preset" and name == "eval_batch_size":
-            top[name] = parse_value(text, preset.eval_batch_size, key)
-            continue
-        obj = parts.get(prefix)
-        if obj is None or name not in {f.name for f in fields(obj)}:
-            known = ", ".join(f"{prefix}.{f.name}" for f in fields(obj)) if obj is not None else "model., data., train."
-            problems.append(f"--set {key}: unknown setting (known: {known})")
-            continue
-        parts[prefix] = replace(obj, **{name: parse_value(text, getattr(obj, name), key)})
-    if problems:
-        raise UsageError(problems)
-    return replace(preset, model=parts["model"], data=parts["data"], train=parts["train"], **top)
-
-
-def settings_dict(preset: Preset) -> dict[str, Any]:
-    """Plain-JSON view of a preset (paths as strings)."""
-    def plain(obj: Any) -> Any:
-        d = dataclasses.asdict(obj)
-        return {k: (str(v) if isinstance(v, Path) else list(v) if isinstance(v, tuple) else v) for k, v in d.items()}
-
-    return {"name": preset.name, "model": plain(preset.model), "data": plain(preset.data),
-            "train": plain(preset.train), "eval_batch_size": preset.eval_batch_size}
-
-
-def open_data(dataset: str, data_root: Path | None) -> tuple[Any, Path, Protocol]:
-    """The reader, root and default protocol of ``dataset`` (synthetic data generated on first use)."""
-    info = dataset_info(dataset)
-    root = resolve_root(dataset, data_root)  # a synthetic dataset's default data, generated on first use
-    if root is None:
-        raise UsageError(f"dataset {dataset!r}: give --data-root or set {info.root_env}")
-    if not Path(root).exists():
-        raise DataError(f"{root}: data root of {dataset!r} does not exist")
-    return open_dataset(dataset, root), Path(root), load_protocol(info.default_protocol)
-
-
-def find_empty_frames(reader: Any, frame_ids: list[str], cache_dir: Path | None) -> list[str]:
-    """Frames with no occupied voxel: the reader's ``empty_frames`` when it has one, else read the targets."""
-    method = getattr(reader, "empty_frames", None)
-    if callable(method):
-        return list(method(frame_ids, cache_dir=cache_dir))
-    if isinstance(method, (set, frozenset, list, tuple)):
-        return [f for f in frame_ids if f in method]
-    from occbench_baselines.common.pipeline import frame_is_empty
-
-    return [f for f in frame_ids if frame_is_empty(np.asarray(reader.load_target(f)))]
-
-
-def training_data_digest(reader: Any, all_train: list[str], chosen: list[str], cache_dir: Path | None) -> str:
-    """``sha256:<hex>`` over the stored targets of the ``chosen`` training frames, in order: the identity of the
-    data a checkpoint was trained on (same frame ids at another root, or regenerated in place, differ here).
-
-    The per-frame digests come from the ground-truth cache entry of ``all_train`` (built by
-    :func:`find_empty_frames` just before), so this reads no target again.
-    """
-    from occbench.datasets.cache import target_digests
-    from occbench.digests import gt_digest
-
-    by_frame = dict(zip(all_train, target_digests(reader, all_train, cache_dir=cache_dir), strict=True))
-    return gt_digest([by_frame[f] for f in chosen])
-
-
-#: how ``--train-fraction`` draws its subset (``RunOptions.fraction_unit``; :func:`select_fraction`)
-FRACTION_UNITS: tuple[str, ...] = ("scene", "frame")
-
-
-def select_fraction(frame_ids: list[str], fraction: float, seed: int, scene_of: Callable[[str], str],
-                    unit: str = "scene") -> list[str]:
-    """A deterministic ``fraction`` of the training frames, in the original order.
-
-    ``unit="scene"`` (what ``--train-fraction`` uses by default): the scenes (rooms) are shuffled with
-    ``seed`` and the first ``max(1, round(fraction * S))`` of the S scenes are kept with all their frames.
-    A fraction of the data is then a fraction of the rooms, as a data set grows by scanning more rooms;
-    frames of one room are strongly correlated (the reason :mod:`occbench.stats` resamples scenes), so a
-    subset with one frame from every room is almost as informative as all of them.
-    ``unit="frame"``: scenes and the frames within each scene are shuffled with ``seed``; frames are taken
-    round-robin over the scenes (one per scene per round) until ``max(1, round(fraction * n))`` are chosen,
-    so every scene contributes before any contributes twice. For one seed, a smaller fraction's subset is
-    part of every larger one's, in both units.
-
-    Raises:
-        UsageError: an unknown ``unit``.
-    """
-    if unit not in FRACTION_UNITS:
-        raise UsageError(f"--fraction-unit {unit}: must be one of {', '.join(FRACTION_UNITS)}")
-    if fraction >= 1.0:
-        return list(frame_ids)
-    rng = np.random.default_rng(seed)
-    scenes: dict[str, list[str]] = {}
-    for f in frame_ids:
-        scenes.setdefault(scene_of(f), []).append(f)
-    names = sorted(scenes)
-    rng.shuffle(names)
-    if unit == "scene":
-        kept = set(names[:max(1, round(fraction * len(names)))])
-        return [f for f in frame_ids if scene_of(f) in kept]
-    k = max(1, round(fraction * len(frame_ids)))
-    pools = [list(rng.permutation(scenes[n])) for n in names]
-    chosen: set[str] = set()
-    rnd = 0
-    while len(chosen) < k:
-        for pool in pools:
-            if rnd < len(pool) and len(chosen) < k:
-                chosen.add(pool[rnd])
-        rnd += 1
-    return [f for f in frame_ids if f in chosen]
+from occbench.runs import (
+    PARTIAL_PREDICTIONS,
+    CpuSampler,
+    ExtraOption,
+    RunOptions,
+    SubmissionWriter,
+    ThreadGovernor,
+    check_overrides,
+    find_empty_frames,
+    load_baseline,
+    open_data,
+    run_folder_lock,
+    score_run,
+    select_fraction,
+    training_data_digest,
+)
+from occbench_baselines.common.presets import GENERIC_PREFIXES, Preset, apply_overrides, settings_dict
+from occbench_baselines.common.ranks import default_ranks, rank_thread_sampler, spawn_ranks, under_launcher
 
 
 class TorchBaseline:
@@ -266,88 +102,6 @@ class TorchBaseline:
         return run_torch_baseline(self, options)
 
 
-#: the lock file of a run folder (:func:`run_folder_lock`)
-RUN_LOCK_FILE = ".run-baseline.lock"
-
-#: where predictions are written before they replace ``<out>/predictions`` (:func:`run_torch_baseline`)
-PARTIAL_PREDICTIONS = ".predictions.partial"
-
-
-@contextlib.contextmanager
-def run_folder_lock(out_dir: Path) -> Iterator[None]:
-    """Hold an exclusive ``flock`` on ``<out_dir>/.run-baseline.lock`` for the run (released when the process
-    ends, also when it is killed), so two runs never write one folder at once, and, once held, prepare the
-    folder (:func:`prepare_run_folder`).
-
-    Raises:
-        UsageError: another process holds it, or :func:`prepare_run_folder` refuses the folder.
-    """
-    created = not out_dir.exists()
-    out_dir.mkdir(parents=True, exist_ok=True)
-    with open(out_dir / RUN_LOCK_FILE, "a+b") as lock:
-        try:
-            fcntl.flock(lock.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except BlockingIOError:
-            raise UsageError(f"{out_dir}: another run-baseline is writing this folder now; wait for it to end "
-                             "or give another --out") from None
-        try:
-            prepare_run_folder(out_dir)
-            yield
-        except BaseException:
-            if created and [p.name for p in out_dir.iterdir()] == [RUN_LOCK_FILE]:
-                # refused before it wrote anything (bad options): leave no folder behind
-                (out_dir / RUN_LOCK_FILE).unlink()
-                out_dir.rmdir()
-            raise
-        finally:
-            fcntl.flock(lock.fileno(), fcntl.LOCK_UN)
-
-
-def prepare_run_folder(out_dir: Path) -> None:
-    """Before a run writes ``out_dir`` (its lock held, :func:`run_folder_lock`): refuse a ``predictions/`` that
-    holds anything but predictions (a run replaces that folder whole, :func:`publish_predictions`), and remove
-    the temporary files a killed run left (``.predictions.partial``, half-written checkpoints and result).
-
-    Raises:
-        UsageError: ``predictions`` is not a folder of ``.npy`` predictions and a ``submission.json``.
-    """
-    pred_dir = out_dir / "predictions"
-    if os.path.lexists(pred_dir):
-        if pred_dir.is_symlink() or not pred_dir.is_dir():
-            raise UsageError(f"{pred_dir}: not a folder of predictions; a run replaces it whole: move it or "
-                             "give another --out")
-        foreign = [Path(folder, name) for folder, dirs, files in os.walk(pred_dir)  # links are not followed
-                   for name in [*files, *(d for d in dirs if os.path.islink(os.path.join(folder, d)))]
-                   if not _is_prediction_file(Path(folder, name))]
-        if foreign:
-            raise UsageError(f"{pred_dir}: holds {len(foreign)} file(s) that are not predictions (e.g. "
-                             f"{foreign[0].relative_to(pred_dir)}); a run replaces this folder whole: move "
-                             "them or give another --out")
-    if (out_dir / PARTIAL_PREDICTIONS).exists():
-        shutil.rmtree(out_dir / PARTIAL_PREDICTIONS)
-    for leftover in [*out_dir.glob(".results.json.*.tmp"), *(out_dir / "checkpoints").glob(".*.ckpt.*.tmp")]:
-        leftover.unlink(missing_ok=True)
-
-
-def _is_prediction_file(path: Path) -> bool:
-    """What a run's ``predictions/`` holds: ``.npy`` frames, the manifest, a temporary file of an atomic write."""
-    if path.is_symlink():
-        return False
-    return path.suffix == ".npy" or path.name == "submission.json" or (path.name.startswith(".")
-                                                                       and path.suffix == ".tmp")
-
-
-def publish_predictions(out_dir: Path) -> Path:
-    """Put the finished ``<out_dir>/.predictions.partial`` in place of ``<out_dir>/predictions`` (swapped in one
-    step, :func:`occbench.io.outputs.replace_dir`; the previous predictions are deleted) and remove the
-    ``results.json`` that scored the previous ones; returns the predictions folder."""
-    pred_dir = out_dir / "predictions"
-    (out_dir / "results.json").unlink(missing_ok=True)
-    if replace_dir(out_dir / PARTIAL_PREDICTIONS, pred_dir):
-        shutil.rmtree(out_dir / PARTIAL_PREDICTIONS)
-    return pred_dir
-
-
 def run_torch_baseline(spec: TorchBaseline, options: RunOptions, *, show_progress: bool = True) -> dict[str, Any]:
     """Run a torch baseline end to end (module docstring) and return its result dict.
 
@@ -363,10 +117,6 @@ def run_torch_baseline(spec: TorchBaseline, options: RunOptions, *, show_progres
 def _run_torch_baseline(spec: TorchBaseline, options: RunOptions, *, show_progress: bool) -> dict[str, Any]:
     import torch
 
-    from occbench.stats import add_confidence_intervals
-    from occbench.evaluation.score import evaluate
-    from occbench.results import write_result
-    from occbench.submissions.writer import SubmissionWriter
     from occbench_baselines.common import trainer as T
     from occbench_baselines.common.data import SSCDataset, hash_seed
 
@@ -478,7 +228,6 @@ def _run_torch_baseline(spec: TorchBaseline, options: RunOptions, *, show_progre
     eval_ids = reader.frame_ids(eval_split)
     eval_data = replace(preset.data, with_cp=False)  # the relation matrix is only used by the loss
     eval_ds = SSCDataset(reader, eval_ids, eval_data, train=False, cache_dir=cache_dir, seed=options.seed)
-    pred_dir = out_dir / "predictions"
     # predictions go to a fresh folder that replaces predictions/ only once complete: an interrupted rerun
     # never leaves the old manifest over a mix of old and new frames, nor old frames the new run lacks
     partial_dir = out_dir / PARTIAL_PREDICTIONS
@@ -507,23 +256,18 @@ def _run_torch_baseline(spec: TorchBaseline, options: RunOptions, *, show_progre
     pred_s = time.perf_counter() - t_pred
     if not dist_info.is_main:
         return {}
-    publish_predictions(out_dir)
-    results = evaluate(pred_dir, split=eval_split.name, dataset=options.dataset, data_root=root,
-                       protocols=protocol.name, partial=True)
-    result = results[0]
-    # scene-level intervals, as `occbench eval --ci` (defaults: 10,000 resamples, seed 0); a scene bootstrap
-    # needs two scenes at least (a one-frame NYUv2 test set has one)
-    if len(set(result["per_frame"]["scene_ids"])) >= 2:
-        add_confidence_intervals(result)
-    result["extra"] = _jsonable({"run": settings, "training": report, "data_root": str(root),
-                                 "device": str(device), "world_size": dist_info.world,
-                                 "ranks_started_by": ("run-baseline" if os.environ.get("OCCBENCH_RANKS_SPAWNED")
-                                                      else "torchrun" if dist_info.world > 1 else None),
-                                 "threads": governor.summary(),
-                                 "timings_s": {"train": round(train_s, 1), "predict": round(pred_s, 1),
-                                               "total": round(time.perf_counter() - t_start, 1)}})
-    write_result(result, out_dir / "results.json")
-    return result
+
+    def extra() -> dict[str, Any]:
+        return _jsonable({"run": settings, "training": report, "data_root": str(root),
+                          "device": str(device), "world_size": dist_info.world,
+                          "ranks_started_by": ("run-baseline" if os.environ.get("OCCBENCH_RANKS_SPAWNED")
+                                               else "torchrun" if dist_info.world > 1 else None),
+                          "threads": governor.summary(),
+                          "timings_s": {"train": round(train_s, 1), "predict": round(pred_s, 1),
+                                        "total": round(time.perf_counter() - t_start, 1)}})
+
+    return score_run(out_dir, dataset=options.dataset, split=eval_split.name, data_root=root, protocol=protocol,
+                     extra=extra)
 
 
 def _ranks_for_frames(world: int, preset: Preset, options: RunOptions, reader: Any, protocol: Protocol) -> int:
@@ -542,17 +286,12 @@ def _ranks_for_frames(world: int, preset: Preset, options: RunOptions, reader: A
 def _run_in_ranks(spec: TorchBaseline, options: RunOptions, world: int, show_progress: bool) -> dict[str, Any]:
     """The run in ``world`` CPU ranks (:mod:`occbench_baselines.common.ranks`); rank 0 writes ``results.json``,
     which is returned as the run's result."""
-    from occbench.results import load_result
-    from occbench_baselines.common.ranks import spawn_ranks
-
     spawn_ranks(_run_rank, world, (spec.name, options, show_progress))
     return load_result(options.output_dir(spec.name) / "results.json")
 
 
 def _run_rank(name: str, options: RunOptions, show_progress: bool) -> None:
     """One rank of :func:`_run_in_ranks` (a spawned process): the baseline by its registered name, the run."""
-    from occbench.runs.api import load_baseline
-
     spec = load_baseline(name)
     if not isinstance(spec, TorchBaseline):
         raise UsageError(f"baseline {name!r} does not run in ranks")

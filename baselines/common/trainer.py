@@ -43,7 +43,7 @@ import torch
 from torch import nn
 
 from occbench.errors import RunError, UsageError
-from occbench.io.outputs import atomic_write_bytes
+from occbench.runs import atomic_write_bytes
 from occbench_baselines.common.data import SSCDataset, collate, hash_seed, to_device
 
 

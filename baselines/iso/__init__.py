@@ -33,9 +33,10 @@ from __future__ import annotations
 from dataclasses import fields, replace
 from typing import Any
 
-from occbench.runs.api import ExtraOption
+from occbench.runs import ExtraOption
 from occbench.errors import UsageError
-from occbench_baselines.common.runner import Preset, TorchBaseline, parse_value
+from occbench_baselines.common.presets import Preset, parse_value
+from occbench_baselines.common.runner import TorchBaseline
 
 #: the paper's ablation switches, as ``--set`` keys without a prefix (each maps to an ISOConfig field)
 ABLATION_OPTIONS: dict[str, ExtraOption] = {

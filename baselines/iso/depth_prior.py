@@ -39,9 +39,8 @@ import torch.nn.functional as F
 from torch import nn
 
 from occbench.errors import DataError, UsageError
+from occbench_baselines.common.data import IMAGENET_MEAN, IMAGENET_STD
 
-IMAGENET_MEAN = (0.485, 0.456, 0.406)
-IMAGENET_STD = (0.229, 0.224, 0.225)
 
 
 @runtime_checkable
@@ -329,7 +328,7 @@ class SimulatedPrior(nn.Module):
 #: ``builder(model_dir=..., learned=..., seed=...)`` (a new one is one entry here)
 PRIOR_BUILDERS: dict[str, str] = {
     # ISO's released prior: Depth-Anything V1 ViT-L + ZoeDepth metric head (model_dir = metric-indoor .pt file)
-    "official": "occbench_baselines.iso.official_prior:build_from_options",
+    "official": "occbench_baselines.iso.official_prior.architecture:build_from_options",
 }
 DEPTH_SOURCES = ("depth-anything", "zoedepth", "gt", "simulated", *PRIOR_BUILDERS)
 

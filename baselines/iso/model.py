@@ -190,7 +190,7 @@ class ISO(nn.Module):
     def _prior_names(self, state: Mapping[str, Any], *, to_release: bool) -> dict[str, Any]:
         if not (self.uses_depth and self.config.depth_source == "official"):
             return dict(state)
-        from occbench_baselines.iso.official_prior import module_to_official, official_to_module
+        from occbench_baselines.iso.official_prior.weights import module_to_official, official_to_module
 
         prefix = "net_depth."
         convert = module_to_official if to_release else official_to_module

@@ -30,7 +30,8 @@ from dataclasses import replace
 from typing import Any
 
 from occbench_baselines.common.data import DataConfig
-from occbench_baselines.common.runner import Preset, TorchBaseline
+from occbench_baselines.common.presets import Preset
+from occbench_baselines.common.runner import TorchBaseline
 from occbench_baselines.common.trainer import TrainConfig
 
 

@@ -12,7 +12,7 @@ import sys
 
 import click
 
-from occbench import __version__
+from occbench._version import __version__
 from occbench.errors import OccbenchError
 from occbench.cli._shared import OccbenchGroup, Terminated, report_error
 

@@ -1,4 +1,7 @@
-"""TODO: occbench.cli._shared."""
+"""What the command modules share: the error and interrupt handling of every command group
+(:class:`OccbenchGroup`), the ground-truth root of a command, the inputs an output may never replace, the
+progress bar, and the result tables ``eval``, ``merge`` and ``run-baseline`` print.
+"""
 
 from __future__ import annotations
 from collections.abc import Callable

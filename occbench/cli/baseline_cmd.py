@@ -87,7 +87,7 @@ def register(cli: click.Group, data: click.Group) -> None:
             if not eps:
                 raise UsageError("no baseline installed: install occbench[baselines]")
             for ep_name in sorted(eps):
-                click.echo(f"{ep_name}\t{eps[ep_name].value}")
+                click.echo(f"{ep_name}\t{getattr(eps[ep_name], 'value', eps[ep_name])}")
             return
         explicit_threads(threads, os.environ)  # a bad --threads / OMP_NUM_THREADS fails before any work
         spec = load_baseline(name)

@@ -57,44 +57,27 @@ def register(cli: click.Group, data: click.Group) -> None:
           occbench leaderboard render --html build/site   # and the static site
           occbench leaderboard render --check     # in CI
         """
-        from occbench.io.outputs import check_output_path
-        from occbench.leaderboard.markdown import check_leaderboard, render_leaderboard
-        from occbench.leaderboard.collect import collect_entries, input_dirs
-
         roots = _parse_data_roots(data_roots)
         # what collect_entries reads: the entries and the ground truth their digests are checked against
         inputs = input_dirs(submissions_dir, roots)
         if not check:
             check_output_path(out, input_dirs=inputs)  # before any work
             if html_dir is not None:
-                from occbench.leaderboard.site import check_site_dir
-
                 check_site_dir(html_dir, inputs=[*inputs, out])
         collected = collect_entries(submissions_dir, data_roots=roots)  # once: it runs the paired bootstraps
         if check:
-            problems = check_leaderboard(submissions_dir, out, collected=collected)
-            if html_dir is not None:
-                from occbench.leaderboard.site import check_site
-
-                problems += check_site(submissions_dir, html_dir, collected=collected)
+            problems = output_problems(collected, submissions_dir, out, html_dir)
             if problems:
                 raise ResultError(problems)
             click.echo(f"{out}: up to date" + (f"; {html_dir}: up to date" if html_dir is not None else ""))
             return
-        if collected.problems:
-            raise ResultError(collected.problems)
-        text = render_leaderboard(collected.rows, collected.comparisons)
-        site = None
-        if html_dir is not None:
-            from occbench.leaderboard.site import render_site, write_site
-
-            # all rendered (the folder was checked before any work) before anything is written
-            site = render_site(collected.rows, collected.comparisons)
-        atomic_write_text(out, text)
+        # all rendered (the folder was checked before any work) before anything is written
+        rendered = render_outputs(collected, with_site=html_dir is not None)
+        atomic_write_text(out, rendered.markdown)
         click.echo(f"wrote {out}")
-        if site is not None and html_dir is not None:
-            write_site(site, html_dir, inputs=[*inputs, out])
-            click.echo(f"wrote {html_dir} ({len(site)} pages)")
+        if rendered.site is not None and html_dir is not None:
+            write_site(rendered.site, html_dir, inputs=[*inputs, out])
+            click.echo(f"wrote {html_dir} ({len(rendered.site)} pages)")
 
     @leaderboard.command("verify")
     @click.option("--runs", "runs_dir", type=click.Path(file_okay=False, path_type=Path), default=None,

@@ -1,4 +1,10 @@
-"""TODO: occbench.evaluation.choose."""
+"""What an evaluation scores against: the dataset, its protocols and its ground-truth root.
+
+The person running the evaluation chooses; a submission's ``submission.json`` only declares, and a declaration that
+disagrees is refused with the fix in the message. Without ``--dataset`` the dataset is guessed from the frame ids
+(:func:`guess_dataset`: the grid they fit, then the root variables set, then the synthetic data present; never
+generating anything); without ``--protocol`` it is the dataset's default (:func:`resolve_protocols`).
+"""
 
 from __future__ import annotations
 from collections.abc import Sequence

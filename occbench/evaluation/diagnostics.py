@@ -1,4 +1,10 @@
-"""TODO: occbench.evaluation.diagnostics."""
+"""Scoring diagnostics: warnings about a submission that scores, but probably not as meant.
+
+:class:`AxisOrderCheck` scores the first frames of a square-grid protocol (Occ-ScanNet, 60x60x36) also with grid
+axes 0 and 1 swapped; when the swapped order scores far better (mIoU above :data:`FAR_RATIO` times and
+:data:`FAR_MARGIN` above the order as given), the result carries a one-line warning naming the fix (the
+EmbodiedOcc family swaps those axes, ISO does not).
+"""
 
 from __future__ import annotations
 from occbench.metrics import confusion_matrix

@@ -1,8 +1,11 @@
-"""TODO: occbench.evaluation.merge."""
+"""``occbench merge``: the shard results of one evaluation (``eval --shard i/N``) into the result an unsharded run
+gives, byte for byte. Matrices are summed, every score re-derived, the split digests recomputed from the per-frame
+digests the shards carry; every inconsistency between the shards is one line.
+"""
 
 from __future__ import annotations
 from collections.abc import Sequence
-from occbench import __version__
+from occbench._version import __version__
 from occbench.digests import decode_digests
 from occbench.digests import gt_digest
 from occbench.digests import predictions_digest

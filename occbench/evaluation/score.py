@@ -7,19 +7,19 @@ memory stays flat however large the split), its stored target is read once (thro
 the result's ``gt_digest`` records which ground truth was scored), and every protocol that lists the frame
 adds the frame's 12x12 confusion matrix (:func:`occbench.metrics.confusion_matrix`) of
 ``protocol.prepare_gt(target)``.
-Split-level scores are then derived from the summed matrix, as MonoScene's ``SSCMetrics`` does
-(protocols.md §2.6): counts are summed over frames, ratios taken once.
+Split-level scores are then derived from the summed matrix, as MonoScene's ``SSCMetrics`` does: counts are
+summed over frames, ratios taken once.
 
 Every problem of the submission (layout, coverage, each frame's array) is collected and raised together as
 one :class:`SubmissionError`; no result is returned for an invalid submission.
 
-Sharding: ``shard=(i, n)`` scores frames ``i::n`` of each protocol's frame list; :func:`merge_results`
+Sharding: ``shard=(i, n)`` scores frames ``i::n`` of each protocol's frame list; :func:`occbench.evaluation.merge.merge_results`
 re-assembles the shards into the result an unsharded run gives, byte for byte (per-frame digests travel in
 shard results as ``per_frame.frame_digests`` and ``per_frame.gt_frame_digests`` for that purpose).
 
-The dataset, when not given, is guessed from the frame ids (:func:`guess_dataset`); a guess says why, and a
-guessed dataset holding none of the submission's frames is one "pass --dataset" error. The protocol is the
-one given, else the dataset's default (:func:`resolve_protocols`). What a submission's ``submission.json``
+The dataset, when not given, is guessed from the frame ids (:func:`occbench.evaluation.choose.guess_dataset`); a
+guess says why, and a guessed dataset holding none of the submission's frames is one "pass --dataset" error. The
+protocol is the one given, else the dataset's default (:func:`occbench.evaluation.choose.resolve_protocols`). What a submission's ``submission.json``
 declares (dataset, protocol, split) is checked against these, never used to choose them: the scoring rules
 come from the person running the evaluation.
 """
@@ -35,7 +35,7 @@ from typing import Any, TypeVar
 
 import numpy as np
 
-from occbench import __version__
+from occbench._version import __version__
 from occbench.datasets import DatasetReader
 from occbench.errors import DataError, SubmissionError, UsageError
 from occbench.metrics import confusion_matrix, confusion_matrix_with_unknown

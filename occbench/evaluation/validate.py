@@ -1,4 +1,6 @@
-"""TODO: occbench.evaluation.validate."""
+"""``occbench validate``: every check of :func:`occbench.evaluation.score.evaluate` (layout, manifest, coverage of
+a split when one is given, each frame's array), without scoring; one line per problem.
+"""
 
 from __future__ import annotations
 from collections.abc import Sequence

@@ -1,4 +1,9 @@
-"""TODO: occbench.evaluation.verify."""
+"""Checks of a result against what it claims: the ground truth it was scored against and its scoring constants.
+
+* :func:`result_ground_truth_problems`: recompute the per-frame target digests of a result's frames from the data
+  at a root (through the ground-truth cache) and compare them with its ``gt_digest``;
+* :func:`load_protocol_for_result`: the scoring constants of a result's protocol, to re-derive its scores.
+"""
 
 from __future__ import annotations
 from occbench.digests import decode_digests

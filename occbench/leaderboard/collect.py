@@ -1,4 +1,7 @@
-"""TODO: occbench.leaderboard.collect."""
+"""Reading ``submissions/``: :func:`collect_entries` reads and checks every entry into :class:`Collected` (the rows
+that can be rendered, every problem, the paired comparisons), including the identity of the ground truth the
+reproduced results were scored against (:func:`entries_ground_truth_problems`).
+"""
 
 from __future__ import annotations
 from collections import defaultdict

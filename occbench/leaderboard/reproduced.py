@@ -1,4 +1,8 @@
-"""TODO: occbench.leaderboard.reproduced."""
+"""The entries this repository regenerates itself (``reproduced_entries.txt``, the table
+``scripts/reproduce_submissions.sh`` runs), which are labelled *reproduced here* (:func:`reproduced_here`), and
+``occbench leaderboard verify`` (:func:`verify_reproduced`): re-scoring a run's predictions against an entry's
+result file, which is what ties its confusion matrices to real predictions.
+"""
 
 from __future__ import annotations
 from collections.abc import Callable

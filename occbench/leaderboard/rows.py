@@ -1,4 +1,8 @@
-"""TODO: occbench.leaderboard.rows."""
+"""The rows of the leaderboard: :class:`Row`, built from one entry (a reported row from ``reported.json``, with
+its consistency check; a reproduced row from a result file, with every check that keeps a result off the board:
+:func:`check_result`), and what both renderers (markdown and site) show of rows: their source, notes, ranking,
+data-scaling rows and grouping into tables.
+"""
 
 from __future__ import annotations
 from collections import defaultdict

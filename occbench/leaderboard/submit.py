@@ -583,22 +583,14 @@ def submit_entry(entry: EntryFiles, submissions_dir: str | Path, leaderboard: st
             raise SubmissionError([p.replace(str(staging), str(subs)) for p in alone.problems])
         existed = replace_dir(folder, target)
         swapped = True
-        collected = collect_entries(subs)  # all entries with the new one: any problem refuses the submission
-        if collected.problems:
-            raise ResultError(collected.problems)
-        text = render_leaderboard(collected.rows, collected.comparisons)
-        site = None
-        if site_dir is not None:
-            from occbench.leaderboard.site import render_site
-
-            site = render_site(collected.rows, collected.comparisons)
+        # all entries with the new one: any problem refuses the submission
+        rendered = render_outputs(collect_entries(subs), with_site=site_dir is not None)
+        text = rendered.markdown
         atomic_write_text(md, text)
         pages = None
-        if site is not None and site_dir is not None:
-            from occbench.leaderboard.site import write_site
-
-            write_site(site, site_dir, inputs=[*leaderboard_inputs(subs), *input_dirs, *inputs, md])
-            pages = len(site)
+        if rendered.site is not None and site_dir is not None:
+            write_site(rendered.site, site_dir, inputs=[*leaderboard_inputs(subs), *input_dirs, *inputs, md])
+            pages = len(rendered.site)
     except BaseException:
         if swapped:
             if existed:

@@ -1,4 +1,12 @@
-"""TODO: occbench.reporting.text."""
+"""Plain-text renderings of scores for people: percentages, markdown cells, and the tables the CLI prints.
+
+* :func:`pct`: a fraction as ``x100`` with two decimals, the one number format of tables and pages;
+* :func:`escape_markdown_cell`: text from other people (``meta.json``) made safe inside a markdown table cell;
+* :func:`format_ci`, :func:`format_comparison`, :func:`format_axis_check`, :func:`format_breakdowns`: the markdown
+  tables of a result's confidence intervals, a paired comparison, the axis-order check and the breakdowns.
+
+Pure functions: they return strings and never print.
+"""
 
 from __future__ import annotations
 from occbench.labels import CLASS_NAMES

@@ -16,11 +16,12 @@ from __future__ import annotations
 
 from collections.abc import Mapping
 from dataclasses import dataclass, field
-from importlib.metadata import entry_points
+from importlib.metadata import EntryPoint, entry_points
 from pathlib import Path
 from typing import Any, Protocol, runtime_checkable
 
 from occbench.errors import UsageError
+from occbench.registry import Registry
 
 #: the entry-point group baselines register under (pyproject.toml)
 ENTRY_POINT_GROUP = "occbench.baselines"
@@ -172,31 +173,45 @@ def check_overrides(spec: BaselineSpec, overrides: Mapping[str, str]) -> None:
         raise UsageError(problems)
 
 
-def available_baselines() -> dict[str, Any]:
-    """Installed baseline entry points, ``name -> EntryPoint`` (not loaded: loading may import torch)."""
+def _installed_baselines() -> dict[str, EntryPoint]:
+    """The ``occbench.baselines`` entry points of the installed packages (not loaded: loading may import torch)."""
     return {ep.name: ep for ep in entry_points(group=ENTRY_POINT_GROUP)}
 
 
+def _unknown_baseline(kind: str, name: str, names: list[str]) -> str:
+    known = ", ".join(sorted(names)) or "none (install occbench[baselines])"
+    return f"unknown {kind} {name!r}; installed: {known}"
+
+
+#: the installed baselines: entry points found on first use (the plug-in door for third-party baselines), and
+#: any registered in code (``BASELINES.register(name, "package.module:SPEC")``)
+BASELINES: Registry[BaselineSpec] = Registry("baseline", discover=_installed_baselines, unknown=_unknown_baseline)
+
+
+def available_baselines() -> dict[str, Any]:
+    """Installed baselines, ``name -> registered target`` (an entry point or a ``"module:attr"`` string; not
+    loaded: loading may import torch)."""
+    return {name: BASELINES.target(name) for name in BASELINES.names()}
+
+
 def load_baseline(name: str) -> BaselineSpec:
-    """Load the ``SPEC`` of baseline ``name`` through its entry point.
+    """Load the ``SPEC`` of baseline ``name`` (:data:`BASELINES`).
 
     Raises:
         UsageError: unknown name (listing the installed ones), or the baseline's dependencies (torch)
             are not installed ("install occbench[baselines]").
     """
-    eps = available_baselines()
-    if name not in eps:
-        known = ", ".join(sorted(eps)) or "none (install occbench[baselines])"
-        raise UsageError(f"unknown baseline {name!r}; installed: {known}")
+    target = BASELINES.target(name)
     try:
-        spec = eps[name].load()
+        spec = BASELINES.get(name)
     except ModuleNotFoundError as exc:
         missing = exc.name or str(exc)
         raise UsageError(f"baseline {name!r} needs {missing!r}: install occbench[baselines]") from None
     if not isinstance(spec, BaselineSpec):
-        raise UsageError(f"baseline {name!r}: entry point {eps[name].value} is not a BaselineSpec")
+        where = getattr(target, "value", target)
+        raise UsageError(f"baseline {name!r}: entry point {where} is not a BaselineSpec")
     return spec
 
 
-__all__ = ["ENTRY_POINT_GROUP", "BaselineSpec", "ExtraOption", "RunOptions", "available_baselines",
+__all__ = ["BASELINES", "ENTRY_POINT_GROUP", "BaselineSpec", "ExtraOption", "RunOptions", "available_baselines",
            "check_overrides", "load_baseline", "parse_overrides"]

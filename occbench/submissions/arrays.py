@@ -1,4 +1,9 @@
-"""TODO: occbench.submissions.arrays."""
+"""Readers of one frame's array: ``.npy`` (parsed by hand, ``allow_pickle=False`` semantics), ``.npz`` (one
+member, through a size-bounded stream), the official ``.pkl`` (the restricted unpickler with a budget sized to
+the grid) and HDF5 datasets (:mod:`occbench.submissions.hdf5`). Each checks what the file declares
+(:mod:`occbench.submissions.declared`) before it reads the body, so no file makes the evaluator allocate more
+than a grid's worth of memory.
+"""
 
 from __future__ import annotations
 

@@ -1,4 +1,7 @@
-"""TODO: occbench.submissions.checks."""
+"""Checks of one loaded prediction array (:func:`check_prediction`: dtype, shape with a hint for swapped axes
+or a leading batch axis, NaN, labels outside ``0..11`` with 255 named), and its normal form for the digest and
+the kernel (:func:`normalise_prediction`: C-contiguous uint8).
+"""
 
 from __future__ import annotations
 

@@ -1,4 +1,10 @@
-"""TODO: occbench.submissions.declared."""
+"""Checks of what a prediction file *declares* (element type, shape, body size) before its body is read.
+
+Every reader calls :func:`checked_layout` with the declared dtype and shape: an array that cannot be a prediction
+of the grid is refused without allocating anything (a header may declare a trillion elements), with the same
+problem lines :func:`occbench.submissions.checks.check_prediction` gives for a loaded array. Numbers and shapes
+in messages are cut short (:func:`brief`).
+"""
 
 from __future__ import annotations
 

@@ -1,4 +1,7 @@
-"""TODO: occbench.submissions.hdf5."""
+"""HDF5 prediction datasets: the layout checks before any data is read (no external or virtual storage,
+supported filters and order, bounded chunks; :func:`hdf5_dataset_problems`), deflate chunks inflated with a bound
+first (HDF5's own filter would grow its buffer without limit), and one read-only handle per file.
+"""
 
 from __future__ import annotations
 

@@ -1,4 +1,8 @@
-"""TODO: occbench.submissions.manifest."""
+"""The optional manifest of a submission: ``submission.json`` at the top of a directory, or a JSON string
+attribute of an HDF5 file's root group (bounded from the file's bytes before it is read). Its ``dataset``,
+``protocol`` and ``split`` are declarations, type-checked here and checked against the evaluation's choices
+later (:mod:`occbench.evaluation.choose`); its ``protocol`` may name registered protocols only.
+"""
 
 from __future__ import annotations
 

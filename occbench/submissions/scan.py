@@ -1,34 +1,13 @@
-"""Prediction submissions: reading, validating and writing them.
+"""Scanning a submission (:func:`open_submission`): a directory of per-frame files, one HDF5 file, or the official
+output pickles; nothing is loaded yet.
 
-A submission is one of (formats.md §5, design-notes.md §8.3):
-
-* a **directory** with one file per frame, named by frame id: ``<frame_id>.npy`` or ``<frame_id>.npz``
-  (exactly one array). NYUv2 ids are stems (``NYU0003_0000.npy``); Occ-ScanNet ids have a scene folder
-  (``scene0000_00/00000.npy``);
-* **one HDF5 file** (``.h5`` / ``.hdf5``, given directly or as the only data file of a directory) holding
-  all frames: datasets named by frame id, groups for scene folders (``/scene0000_00/00000``);
-* the **official MonoScene/ISO output pickles** ``<name>.pkl`` (``generate_output.py``: a dict whose
-  ``y_pred`` is a uint16 array), possibly under a ``NYU/`` subfolder. They are read only through
-  :mod:`occbench.io.safe_pickle`, which refuses anything but numpy arrays and plain containers and never runs
-  a payload.
-
-An optional manifest ``submission.json`` at the top describes it (``dataset``, ``protocol``, ``split``,
-``method`` and free-form fields); an HDF5 file may carry it as a JSON string attribute ``submission.json``
-of its root group. Its ``dataset``, ``protocol`` and ``split`` are declarations, checked against what the
-person running the evaluation chose (:mod:`occbench.evaluation.score`); they never choose anything.
-
-A prediction is an integer array in the protocol's grid (``protocol.grid_shape``) with class ids 0..11
-(any integer dtype; 255 "unknown" is a ground-truth value, never a prediction). :func:`check_prediction`
-lists every problem of one array; :func:`check_coverage` lists missing, unknown and duplicated frames.
-Every problem is one line naming the file and what is wrong.
-
-The reader treats every submission as possibly hostile (docs/evaluator.md, "What the reader refuses"):
-only regular files inside the submission are opened (:mod:`occbench.io.safe_io`: FIFOs, devices, loops and
-symlinks leaving it are refused by type, never opened), HDF5 links, external storage and virtual datasets
-are refused, and what a file *declares* (``.npy`` header, ``.npz`` member header and size, HDF5 shape,
-dtype, filters and chunks, each array of a pickle) is checked against the grid before its body is read,
-so no file makes the evaluator allocate more than a few grids' worth of memory. The manifest is read
-through :mod:`occbench.io.safe_json` and may only name registered protocols.
+A directory is listed with ``os.scandir`` (no per-file ``stat``), at most
+:data:`occbench.submissions.sources.MAX_SUBMISSION_ENTRIES` entries; only regular files inside the submission
+are taken (a symlink is resolved and must stay inside and end at a regular file; FIFOs, devices and loops are
+refused by type, never opened); dot-named data files are errors, other dotfiles warnings. An HDF5 file's
+metadata is bounded from its bytes before h5py opens anything (:mod:`occbench.submissions.hdf5_extent`); only
+datasets reached through hard links are frames, each checked before any data is read
+(:func:`occbench.submissions.hdf5.hdf5_dataset_problems`).
 """
 
 from __future__ import annotations

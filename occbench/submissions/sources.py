@@ -1,4 +1,7 @@
-"""TODO: occbench.submissions.sources."""
+"""What a submission may hold: file names and suffixes, the bounds on what a file may declare, and
+:class:`FrameSource` (where one frame's prediction is stored). Frame ids are read back exactly as written
+(:func:`frame_id_problem`), so a writer can check an id before it writes it.
+"""
 
 from __future__ import annotations
 

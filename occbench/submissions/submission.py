@@ -1,4 +1,7 @@
-"""TODO: occbench.submissions.submission."""
+""":class:`Submission`: a scanned submission (frame id -> where its array is stored, the manifest, the layout
+problems), loading one validated frame, and the coverage of a split (:func:`check_coverage`: missing, unknown
+and duplicated frames).
+"""
 
 from __future__ import annotations
 

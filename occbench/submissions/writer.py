@@ -1,4 +1,7 @@
-"""TODO: occbench.submissions.writer."""
+"""Writing a submission: :class:`SubmissionWriter` (frame by frame, each ``<frame_id>.npy`` as uint8, written
+atomically; the manifest last) and :func:`write_submission` (a dict of arrays). Every array is checked as the
+evaluator checks it, and every frame id so that the reader reads the same id back.
+"""
 
 from __future__ import annotations
 
