@@ -12,11 +12,14 @@ Public API (users and baselines import these names; the subpackages hold the res
 * pickles: :func:`safe_load` (the restricted unpickler)
 * errors: :class:`OccbenchError` and subclasses
 
-``import occbench`` never imports torch. Nothing inside the package imports this module (it is the facade).
+``import occbench`` never imports torch, and stays light: the evaluation and submission names are imported on
+first use (``import occbench.cli`` for ``occbench --help`` reads no scorer). Nothing inside the package imports
+this module (it is the facade).
 """
 
 from __future__ import annotations
 
+from occbench._lazy import exports_on_first_use
 from occbench._version import __version__
 from occbench.datasets import DatasetReader, Frame, list_datasets, open_dataset
 from occbench.errors import (
@@ -28,16 +31,22 @@ from occbench.errors import (
     UnsafePickleError,
     UsageError,
 )
-from occbench.evaluation.score import evaluate
-from occbench.evaluation.validate import validate
 from occbench.geometry import vox2pix
 from occbench.io.safe_pickle import safe_load
 from occbench.labels import CLASS_NAMES, N_CLASSES
 from occbench.metrics import SSCConfusion, SSCScores, confusion_matrix, scores_from_confusion
 from occbench.protocols import Protocol, SplitSpec, list_protocols, load_protocol
 from occbench.results import load_result, write_result
-from occbench.submissions.scan import open_submission
-from occbench.submissions.writer import SubmissionWriter, write_submission
+
+#: public names imported on first use: the scorer and the submission reader and writer
+__getattr__ = exports_on_first_use(__name__, {
+    "evaluate": "occbench.evaluation.score",
+    "validate": "occbench.evaluation.validate",
+    "open_submission": "occbench.submissions.scan",
+    "SubmissionWriter": "occbench.submissions.writer",
+    "write_submission": "occbench.submissions.writer",
+})
+
 
 __all__ = [
     "CLASS_NAMES", "N_CLASSES", "DataError", "DatasetReader", "Frame", "OccbenchError", "Protocol",

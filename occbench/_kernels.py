@@ -24,95 +24,87 @@ from __future__ import annotations
 import functools
 
 import numpy as np
-
-try:  # numba is a hard dependency, but keep the evaluator usable without it (slower)
-    from numba import njit
-
-    HAVE_NUMBA = True
-except ImportError:  # pragma: no cover - exercised only where numba is missing
-    HAVE_NUMBA = False
+from numba import njit
 
 #: words (8 voxels) per call of the fast kernel: 2**31 words = 2**30 steps of 2 words, each adding at most one
 #: count to a uint32 sub-histogram bin, so none can overflow; longer inputs are split by the wrapper
 _MAX_WORDS_PER_CALL = 1 << 31
 
 
-if HAVE_NUMBA:
+@njit(cache=True, nogil=True)
+def _confusion_u8x8(pred_words: np.ndarray, gt_words: np.ndarray, n_classes: int, ignore_id: int,
+                    out: np.ndarray) -> int:
+    """Byte-code histogram of uint8 voxels packed 8 per uint64 word, for ``n_classes == 12``.
 
-    @njit(cache=True, nogil=True)
-    def _confusion_u8x8(pred_words: np.ndarray, gt_words: np.ndarray, n_classes: int, ignore_id: int,
-                        out: np.ndarray) -> int:
-        """Byte-code histogram of uint8 voxels packed 8 per uint64 word, for ``n_classes == 12``.
+    ``pred_words`` and ``gt_words`` hold an even number of words, at most ``_MAX_WORDS_PER_CALL`` (so no
+    uint32 bin can overflow: one count per bin and step at most). Per byte lane (SWAR, no carry crosses a
+    byte): ``code = g*8 + g*4 + p`` mod 256. Two words are handled per step, their 16 lanes counting into
+    16 uint32 sub-histograms, added to ``out`` (256,) int64 at the end. Returns a flag: bit 1 = a prediction
+    >= n_classes, bit 2 = a GT value >= n_classes other than ``ignore_id``. Range flags:
+    ``(x & 0x7F) + (128 - n)`` has its high bit set iff ``x & 0x7F >= n``, OR ``x`` catches ``x >= 128``;
+    they are OR-ed over all words and masked with the high bits once at the end.
+    """
+    low7 = np.uint64(0x7F7F7F7F7F7F7F7F)
+    high = np.uint64(0x8080808080808080)
+    ones = np.uint64(0x0101010101010101)
+    mask_shl2 = np.uint64(0xFCFCFCFCFCFCFCFC)
+    mask_shl3 = np.uint64(0xF8F8F8F8F8F8F8F8)
+    limit = np.uint64(128 - n_classes) * ones
+    ignore_word = np.uint64(ignore_id) * ones
+    byte = np.uint64(255)
+    hist = np.zeros((16, 256), dtype=np.uint32)
+    bad_pred = np.uint64(0)
+    bad_gt = np.uint64(0)
+    n_words = pred_words.shape[0]
+    i = 0
+    while i + 2 <= n_words:
+        for k in range(2):  # constant trip count: unrolled, lanes 8k..8k+7 are constants
+            p = pred_words[i + k]
+            g = gt_words[i + k]
+            g8 = (g << np.uint64(3)) & mask_shl3
+            g4 = (g << np.uint64(2)) & mask_shl2
+            g12 = ((g8 & low7) + (g4 & low7)) ^ ((g8 ^ g4) & high)
+            c = ((g12 & low7) + (p & low7)) ^ ((g12 ^ p) & high)
+            bad_pred |= ((p & low7) + limit) | p
+            x = g ^ ignore_word  # zero byte where g == ignore_id
+            bad_gt |= (((g & low7) + limit) | g) & (((x & low7) + low7) | x)
+            lane = 8 * k
+            hist[lane, c & byte] += 1
+            hist[lane + 1, (c >> np.uint64(8)) & byte] += 1
+            hist[lane + 2, (c >> np.uint64(16)) & byte] += 1
+            hist[lane + 3, (c >> np.uint64(24)) & byte] += 1
+            hist[lane + 4, (c >> np.uint64(32)) & byte] += 1
+            hist[lane + 5, (c >> np.uint64(40)) & byte] += 1
+            hist[lane + 6, (c >> np.uint64(48)) & byte] += 1
+            hist[lane + 7, c >> np.uint64(56)] += 1
+        i += 2
+    for b in range(256):
+        total = np.int64(0)
+        for lane in range(16):
+            total += np.int64(hist[lane, b])
+        out[b] += total
+    return (1 if (bad_pred & high) != 0 else 0) | (2 if (bad_gt & high) != 0 else 0)
 
-        ``pred_words`` and ``gt_words`` hold an even number of words, at most ``_MAX_WORDS_PER_CALL`` (so no
-        uint32 bin can overflow: one count per bin and step at most). Per byte lane (SWAR, no carry crosses a
-        byte): ``code = g*8 + g*4 + p`` mod 256. Two words are handled per step, their 16 lanes counting into
-        16 uint32 sub-histograms, added to ``out`` (256,) int64 at the end. Returns a flag: bit 1 = a prediction
-        >= n_classes, bit 2 = a GT value >= n_classes other than ``ignore_id``. Range flags:
-        ``(x & 0x7F) + (128 - n)`` has its high bit set iff ``x & 0x7F >= n``, OR ``x`` catches ``x >= 128``;
-        they are OR-ed over all words and masked with the high bits once at the end.
-        """
-        low7 = np.uint64(0x7F7F7F7F7F7F7F7F)
-        high = np.uint64(0x8080808080808080)
-        ones = np.uint64(0x0101010101010101)
-        mask_shl2 = np.uint64(0xFCFCFCFCFCFCFCFC)
-        mask_shl3 = np.uint64(0xF8F8F8F8F8F8F8F8)
-        limit = np.uint64(128 - n_classes) * ones
-        ignore_word = np.uint64(ignore_id) * ones
-        byte = np.uint64(255)
-        hist = np.zeros((16, 256), dtype=np.uint32)
-        bad_pred = np.uint64(0)
-        bad_gt = np.uint64(0)
-        n_words = pred_words.shape[0]
-        i = 0
-        while i + 2 <= n_words:
-            for k in range(2):  # constant trip count: unrolled, lanes 8k..8k+7 are constants
-                p = pred_words[i + k]
-                g = gt_words[i + k]
-                g8 = (g << np.uint64(3)) & mask_shl3
-                g4 = (g << np.uint64(2)) & mask_shl2
-                g12 = ((g8 & low7) + (g4 & low7)) ^ ((g8 ^ g4) & high)
-                c = ((g12 & low7) + (p & low7)) ^ ((g12 ^ p) & high)
-                bad_pred |= ((p & low7) + limit) | p
-                x = g ^ ignore_word  # zero byte where g == ignore_id
-                bad_gt |= (((g & low7) + limit) | g) & (((x & low7) + low7) | x)
-                lane = 8 * k
-                hist[lane, c & byte] += 1
-                hist[lane + 1, (c >> np.uint64(8)) & byte] += 1
-                hist[lane + 2, (c >> np.uint64(16)) & byte] += 1
-                hist[lane + 3, (c >> np.uint64(24)) & byte] += 1
-                hist[lane + 4, (c >> np.uint64(32)) & byte] += 1
-                hist[lane + 5, (c >> np.uint64(40)) & byte] += 1
-                hist[lane + 6, (c >> np.uint64(48)) & byte] += 1
-                hist[lane + 7, c >> np.uint64(56)] += 1
-            i += 2
-        for b in range(256):
-            total = np.int64(0)
-            for lane in range(16):
-                total += np.int64(hist[lane, b])
-            out[b] += total
-        return (1 if (bad_pred & high) != 0 else 0) | (2 if (bad_gt & high) != 0 else 0)
-
-    @njit(cache=True, nogil=True)
-    def _confusion_general(pred: np.ndarray, gt: np.ndarray, n_classes: int, ignore_id: int,
-                           out: np.ndarray, unknown: np.ndarray) -> int:
-        """Direct loop for any integer dtypes into ``out`` (n_classes, n_classes) and ``unknown``
-        (n_classes,) int64 (predictions on ``gt == ignore_id`` voxels); returns a flag."""
-        flag = 0
-        for i in range(pred.shape[0]):
-            p = np.int64(pred[i])
-            if p < 0 or p >= n_classes:  # checked on ignored voxels too, as the fast path does
-                flag |= 1
-                continue
-            g = np.int64(gt[i])
-            if g == ignore_id:
-                unknown[p] += 1
-                continue
-            if g < 0 or g >= n_classes:
-                flag |= 2
-                continue
-            out[g, p] += 1
-        return flag
+@njit(cache=True, nogil=True)
+def _confusion_general(pred: np.ndarray, gt: np.ndarray, n_classes: int, ignore_id: int,
+                       out: np.ndarray, unknown: np.ndarray) -> int:
+    """Direct loop for any integer dtypes into ``out`` (n_classes, n_classes) and ``unknown``
+    (n_classes,) int64 (predictions on ``gt == ignore_id`` voxels); returns a flag."""
+    flag = 0
+    for i in range(pred.shape[0]):
+        p = np.int64(pred[i])
+        if p < 0 or p >= n_classes:  # checked on ignored voxels too, as the fast path does
+            flag |= 1
+            continue
+        g = np.int64(gt[i])
+        if g == ignore_id:
+            unknown[p] += 1
+            continue
+        if g < 0 or g >= n_classes:
+            flag |= 2
+            continue
+        out[g, p] += 1
+    return flag
 
 
 @functools.cache
@@ -176,8 +168,6 @@ def confusion_split(pred: np.ndarray, gt: np.ndarray, n_classes: int,
         raise ValueError(f"pred shape {pred.shape} != gt shape {gt.shape}")
     if pred.dtype.kind not in "iub" or gt.dtype.kind not in "iub":
         raise ValueError(f"integer arrays expected, got pred {pred.dtype} and gt {gt.dtype}")
-    if not HAVE_NUMBA:
-        return confusion_numpy(pred, gt, n_classes, ignore_id), _unknown_numpy(pred, gt, n_classes, ignore_id)
     p = np.ascontiguousarray(pred).reshape(-1)
     g = np.ascontiguousarray(gt).reshape(-1)
     if p.dtype == np.uint8 and g.dtype == np.uint8 and _fast_path_ok(n_classes, ignore_id):
@@ -214,8 +204,3 @@ def confusion_split(pred: np.ndarray, gt: np.ndarray, n_classes: int,
 def _unknown_codes_tuple(n_classes: int, ignore_id: int) -> tuple[int, ...]:
     """Byte codes of (gt = ignore_id, pred = p) for p in 0..n_classes-1 (the fast path's sentinel bins)."""
     return tuple((ignore_id * n_classes + p) % 256 for p in range(n_classes))
-
-
-def _unknown_numpy(pred: np.ndarray, gt: np.ndarray, n_classes: int, ignore_id: int) -> np.ndarray:
-    p = np.asarray(pred).ravel()[np.asarray(gt).ravel() == ignore_id].astype(np.int64)
-    return np.bincount(p, minlength=n_classes).astype(np.int64)

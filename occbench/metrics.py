@@ -46,7 +46,7 @@ def confusion_matrix(
     """
     if pred.shape != gt.shape:
         raise ValueError(f"pred shape {pred.shape} != gt shape {gt.shape}")
-    from occbench import _kernels  # local import: numba is compiled lazily on first use
+    from occbench import _kernels  # imported on first use: importing numba costs ~0.3 s that `import occbench` skips
 
     return _kernels.confusion(pred, gt, n_classes, ignore_id)
 
@@ -68,7 +68,7 @@ def confusion_matrix_with_unknown(
     """
     if pred.shape != gt.shape:
         raise ValueError(f"pred shape {pred.shape} != gt shape {gt.shape}")
-    from occbench import _kernels
+    from occbench import _kernels  # on first use, as in confusion_matrix
 
     return _kernels.confusion_split(pred, gt, n_classes, ignore_id)
 

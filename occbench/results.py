@@ -64,11 +64,15 @@ from typing import Any
 
 import numpy as np
 
+from occbench._lazy import forward_to
+from occbench.digests import decode_digests, gt_digest
 from occbench.errors import ResultError
+from occbench.io.outputs import atomic_write_text
+from occbench.io.safe_json import load_json_file
 from occbench.labels import CLASS_NAMES
 from occbench.metrics import scores_from_confusion
+from occbench.protocols import fingerprint_from_fields, fingerprint_v1, frame_list_hash
 from occbench.result_schema import MAX_FRAME_VOXELS, MAX_RESULT_FRAMES, result_schema_problems
-from occbench.digests import decode_digests, gt_digest
 
 SCHEMA_VERSION = 2
 
@@ -139,8 +143,6 @@ def dumps_result(result: dict[str, Any]) -> str:
 
 def write_result(result: dict[str, Any], path: str | Path) -> None:
     """Write a result atomically (temporary file in the same folder, then rename)."""
-    from occbench.io.outputs import atomic_write_text
-
     atomic_write_text(Path(path), dumps_result(result))
 
 
@@ -160,8 +162,6 @@ def load_result(path: str | Path) -> dict[str, Any]:
         ResultError: unreadable, not a result, from a newer schema, or a field of the wrong type or size
             (one line per field, naming the file).
     """
-    from occbench.io.safe_json import load_json_file
-
     p = Path(path)
     # bounded: regular files only, size and nesting capped, no NaN (occbench.io.safe_json)
     data = load_json_file(p, ResultError, problem="not a readable result file", what="result file")
@@ -189,8 +189,6 @@ def comparison_key(result: dict[str, Any]) -> tuple[Any, Any, Any, Any]:
 
 def expected_fingerprint(result: dict[str, Any]) -> str | None:
     """The fingerprint a result's recorded protocol fields give under its schema version's rule."""
-    from occbench.protocols import fingerprint_from_fields, fingerprint_v1
-
     proto = result.get("protocol")
     if not isinstance(proto, dict):
         return None
@@ -289,8 +287,6 @@ def _identity_problems(result: dict[str, Any], origin: str) -> list[str]:
     """The fingerprint follows from the recorded protocol fields (rule of the schema version); an unsharded
     result's ``frames_hash`` is the hash of its frame ids; a v2 result's ``gt_digest`` is there and, for a
     shard, follows from ``per_frame.gt_frame_digests``."""
-    from occbench.protocols import frame_list_hash
-
     problems: list[str] = []
     proto = result.get("protocol")
     if not isinstance(proto, dict):
@@ -319,3 +315,10 @@ def _identity_problems(result: dict[str, Any], origin: str) -> list[str]:
                 elif gt_digest(frames) != digest:
                     problems.append(f"{origin}: gt_digest does not follow from per_frame.gt_frame_digests")
     return problems
+
+
+# names that moved out of this module in occbench 0.2: still importable from here, with a
+# DeprecationWarning naming the new home, until occbench 0.3
+__getattr__ = forward_to(__name__, {
+    "encode_digests": "occbench.digests",
+})

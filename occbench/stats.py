@@ -37,6 +37,7 @@ from typing import Any
 
 import numpy as np
 
+from occbench._lazy import forward_to
 from occbench.errors import ResultError, UsageError
 from occbench.labels import CLASS_NAMES
 from occbench.metrics import scores_from_confusion
@@ -246,8 +247,6 @@ def frame_bootstrap_ci(frame_cms: np.ndarray, **kwargs: Any) -> dict[str, Any]:
 
 def result_frames(result: dict[str, Any], name: str) -> tuple[list[str], list[str], np.ndarray]:
     """(frame_ids, scene_ids, (n, 12, 12) matrices) of a result, checked against its confusion_matrix."""
-    from occbench.results import decode_frame_confusions
-
     per_frame = result.get("per_frame")
     if not isinstance(per_frame, dict) or not {"frame_ids", "confusion"} <= set(per_frame):
         raise ResultError(f"{name}: no per_frame confusion matrices (re-run occbench eval to write them)")
@@ -398,3 +397,15 @@ def add_confidence_intervals(result: dict[str, Any], *, n_resamples: int = 10000
     cms = decode_frame_confusions(per_frame["confusion"], len(per_frame["frame_ids"]))
     result["ci"] = bootstrap_ci(cms, per_frame["scene_ids"], n_resamples=n_resamples, seed=seed, level=level)
     return result
+
+
+# names that moved out of this module in occbench 0.2: still importable from here, with a
+# DeprecationWarning naming the new home, until occbench 0.3
+__getattr__ = forward_to(__name__, {
+    "AxisOrderCheck": "occbench.evaluation",
+    "FAR_MARGIN": "occbench.evaluation.diagnostics",
+    "FAR_RATIO": "occbench.evaluation.diagnostics",
+    "format_axis_check": "occbench.reporting.text",
+    "format_ci": "occbench.reporting.text",
+    "format_comparison": "occbench.reporting.text",
+})

@@ -7,7 +7,6 @@ from __future__ import annotations
 import json
 import os
 import shutil
-from collections.abc import Iterator
 from pathlib import Path
 
 import h5py
@@ -18,19 +17,16 @@ from click.testing import CliRunner, Result
 from occbench.cli import cli
 from occbench.testing.mocks import MockBenchmark, make_mock_benchmark, mock_dataset_registered, mock_predictions
 from occbench.submissions.writer import write_submission
+from conftest import MockSubmission
 
 REPO = Path(__file__).resolve().parents[1]
 
-@pytest.fixture(autouse=True)
-def _private_cache(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
-    monkeypatch.setenv("OCCBENCH_CACHE", str(tmp_path / "cache"))
+pytestmark = pytest.mark.usefixtures("private_cache")
 
 
 @pytest.fixture()
-def nyu(tmp_path: Path) -> Iterator[tuple[MockBenchmark, Path]]:
-    bench = make_mock_benchmark(tmp_path / "gt", "nyuv2", n_frames=4, seed=5)
-    with mock_dataset_registered(bench):
-        yield bench, write_submission(tmp_path / "pred", mock_predictions(bench), {"dataset": bench.name})
+def nyu(mock_submission: MockSubmission) -> tuple[MockBenchmark, Path]:
+    return mock_submission("nyuv2", n_frames=4, seed=5)
 
 
 @pytest.fixture()

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import json
 import shutil
-from collections.abc import Iterator
 from pathlib import Path
 
 import numpy as np
@@ -27,6 +26,7 @@ from occbench.protocols import load_protocol, register_protocol_file
 from occbench.results import decode_frame_confusions, dumps_result, verify_result
 from occbench.submissions.scan import open_submission
 from occbench.submissions.writer import write_submission
+from conftest import MockSubmission
 
 RESULT_FIELDS = {
     "schema_version", "occbench_version", "dataset", "split", "protocol", "complete", "n_frames",
@@ -36,26 +36,17 @@ RESULT_FIELDS = {
 }
 
 
-@pytest.fixture(autouse=True)
-def _private_cache(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
-    """Keep the ground-truth cache of the mock roots out of the user's cache folder."""
-    monkeypatch.setenv("OCCBENCH_CACHE", str(tmp_path / "cache"))
+pytestmark = pytest.mark.usefixtures("private_cache")
 
 
 @pytest.fixture()
-def nyu(tmp_path: Path) -> Iterator[tuple[MockBenchmark, Path]]:
-    bench = make_mock_benchmark(tmp_path / "gt", "nyuv2", n_frames=5, seed=3)
-    with mock_dataset_registered(bench):
-        pred_dir = write_submission(tmp_path / "pred", mock_predictions(bench), {"dataset": bench.name})
-        yield bench, pred_dir
+def nyu(mock_submission: MockSubmission) -> tuple[MockBenchmark, Path]:
+    return mock_submission("nyuv2", n_frames=5, seed=3)
 
 
 @pytest.fixture()
-def scannet(tmp_path: Path) -> Iterator[tuple[MockBenchmark, Path]]:
-    bench = make_mock_benchmark(tmp_path / "gt", "occscannet", n_frames=7, seed=4)
-    with mock_dataset_registered(bench):
-        pred_dir = write_submission(tmp_path / "pred", mock_predictions(bench), {"dataset": bench.name})
-        yield bench, pred_dir
+def scannet(mock_submission: MockSubmission) -> tuple[MockBenchmark, Path]:
+    return mock_submission("occscannet", n_frames=7, seed=4)
 
 
 def expected_cm(bench: MockBenchmark, pred_dir: Path, protocol_path: str) -> np.ndarray:

@@ -6,7 +6,7 @@ import json
 import pickle
 import subprocess
 import sys
-from collections.abc import Callable, Iterator
+from collections.abc import Callable
 from pathlib import Path
 
 import h5py
@@ -18,29 +18,22 @@ from occbench.cli import cli
 from occbench.testing.mocks import MockBenchmark, make_mock_benchmark, mock_dataset_registered, mock_predictions
 from occbench.results import load_result, verify_result
 from occbench.submissions.writer import write_submission
+from conftest import MockSubmission
 
 NYU = (60, 36, 60)
 
 
-@pytest.fixture(autouse=True)
-def _private_cache(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
-    """Keep the ground-truth cache of the mock roots out of the user's cache folder."""
-    monkeypatch.setenv("OCCBENCH_CACHE", str(tmp_path / "cache"))
+pytestmark = pytest.mark.usefixtures("private_cache")
 
 
 @pytest.fixture()
-def nyu(tmp_path: Path) -> Iterator[tuple[MockBenchmark, Path]]:
-    bench = make_mock_benchmark(tmp_path / "gt", "nyuv2", n_frames=4, seed=5)
-    with mock_dataset_registered(bench):
-        yield bench, write_submission(tmp_path / "pred", mock_predictions(bench),
-                                      {"dataset": bench.name, "method": "noisy"})
+def nyu(mock_submission: MockSubmission) -> tuple[MockBenchmark, Path]:
+    return mock_submission("nyuv2", n_frames=4, seed=5, method="noisy")
 
 
 @pytest.fixture()
-def scannet(tmp_path: Path) -> Iterator[tuple[MockBenchmark, Path]]:
-    bench = make_mock_benchmark(tmp_path / "gt", "occscannet", n_frames=6, seed=6)
-    with mock_dataset_registered(bench):
-        yield bench, write_submission(tmp_path / "pred", mock_predictions(bench), {"dataset": bench.name})
+def scannet(mock_submission: MockSubmission) -> tuple[MockBenchmark, Path]:
+    return mock_submission("occscannet", n_frames=6, seed=6)
 
 
 def run(*args: str | Path) -> Result:

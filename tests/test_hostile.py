@@ -26,7 +26,7 @@ import subprocess
 import sys
 import zipfile
 import zlib
-from collections.abc import Callable, Iterator
+from collections.abc import Callable
 from pathlib import Path
 
 import h5py
@@ -41,23 +41,19 @@ from occbench.results import load_result
 from occbench.io.safe_pickle import PickleBudget, safe_loads
 from occbench.submissions.writer import SubmissionWriter, write_submission
 from occbench.submissions.scan import open_submission
+from conftest import MockSubmission
 
 NYU = (60, 36, 60)
 FRAME = "NYU0001_0000"
 PASSWD = "/etc/passwd"
 
 
-@pytest.fixture(autouse=True)
-def _private_cache(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
-    monkeypatch.setenv("OCCBENCH_CACHE", str(tmp_path / "cache"))
+pytestmark = pytest.mark.usefixtures("private_cache")
 
 
 @pytest.fixture()
-def nyu(tmp_path: Path) -> Iterator[tuple[MockBenchmark, Path]]:
-    bench = make_mock_benchmark(tmp_path / "gt", "nyuv2", n_frames=3, seed=5)
-    with mock_dataset_registered(bench):
-        yield bench, write_submission(tmp_path / "pred", mock_predictions(bench),
-                                      {"dataset": bench.name, "method": "noisy"})
+def nyu(mock_submission: MockSubmission) -> tuple[MockBenchmark, Path]:
+    return mock_submission("nyuv2", n_frames=3, seed=5, method="noisy")
 
 
 def run(*args: str | Path) -> Result:

@@ -359,16 +359,6 @@ def test_numpy_fallback_matches_kernel() -> None:
         assert np.array_equal(_kernels.confusion_numpy(pred, gt, 12, 255), confusion_matrix(pred, gt))
 
 
-def test_without_numba_the_bincount_fallback_is_used(monkeypatch: pytest.MonkeyPatch) -> None:
-    rng = np.random.default_rng(12)
-    pred, gt = random_frames(rng)[0]
-    fast = confusion_matrix(pred, gt)
-    monkeypatch.setattr(_kernels, "HAVE_NUMBA", False)
-    assert np.array_equal(confusion_matrix(pred, gt), fast)
-    with pytest.raises(ValueError, match="prediction"):
-        confusion_matrix(np.full(4, 12, np.uint8), np.zeros(4, np.uint8))
-
-
 @st.composite
 def frame_pairs(draw: st.DrawFn) -> list[tuple[np.ndarray, np.ndarray]]:
     n = draw(st.integers(1, 3))

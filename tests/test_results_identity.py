@@ -8,7 +8,6 @@ import hashlib
 import json
 import os
 import pickle
-from collections.abc import Iterator
 from pathlib import Path
 from types import SimpleNamespace
 from typing import Any
@@ -22,26 +21,22 @@ from occbench.errors import ResultError
 from occbench.evaluation.score import evaluate
 from occbench.evaluation.merge import merge_results
 from occbench.evaluation.verify import result_ground_truth_problems
-from occbench.testing.mocks import MockBenchmark, make_mock_benchmark, mock_dataset_registered, mock_predictions
+from occbench.testing.mocks import MockBenchmark
 from occbench.protocols import fingerprint_v1, frame_list_hash
 from occbench.protocols import load_protocol
 from occbench.reporting.report import comparison_table, load_report_entries
 from occbench.reporting.text import escape_markdown_cell
 from occbench.results import dumps_result, load_result, verify_result, write_result
-from occbench.submissions.writer import write_submission
 from historic import make_historic
+from conftest import MockSubmission
 
 
-@pytest.fixture(autouse=True)
-def _private_cache(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
-    monkeypatch.setenv("OCCBENCH_CACHE", str(tmp_path / "cache"))
+pytestmark = pytest.mark.usefixtures("private_cache")
 
 
 @pytest.fixture()
-def nyu(tmp_path: Path) -> Iterator[tuple[MockBenchmark, Path]]:
-    bench = make_mock_benchmark(tmp_path / "gt", "nyuv2", n_frames=4, seed=8)
-    with mock_dataset_registered(bench):
-        yield bench, write_submission(tmp_path / "pred", mock_predictions(bench), {"dataset": bench.name})
+def nyu(mock_submission: MockSubmission) -> tuple[MockBenchmark, Path]:
+    return mock_submission("nyuv2", n_frames=4, seed=8)
 
 
 def run(*args: str | Path) -> Result:

@@ -504,13 +504,6 @@ def _refused_once(res: Any, *expected: str) -> None:
     assert lines and all(any(e in ln for ln in lines) for e in expected), lines
 
 
-@pytest.fixture()
-def private_cache(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> Path:
-    cache = tmp_path / "cache"
-    monkeypatch.setenv("OCCBENCH_CACHE", str(cache))
-    return cache
-
-
 def test_submit_never_writes_the_leaderboard_over_its_result_file(board: tuple[Path, Path], tmp_path: Path,
                                                                    private_cache: Path) -> None:
     """`submit --result in.json --leaderboard in.json` used to replace the result with markdown."""

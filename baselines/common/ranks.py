@@ -27,7 +27,7 @@ import zlib
 from collections.abc import Callable
 from typing import Any
 
-from occbench import errors as occbench_errors
+import occbench.errors as occbench_errors
 from occbench.errors import OccbenchError, UsageError
 from occbench.runs import CpuSampler
 

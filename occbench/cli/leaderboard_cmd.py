@@ -57,6 +57,11 @@ def register(cli: click.Group, data: click.Group) -> None:
           occbench leaderboard render --html build/site   # and the static site
           occbench leaderboard render --check     # in CI
         """
+        from occbench.io.outputs import check_output_path
+        from occbench.leaderboard.collect import collect_entries, input_dirs
+        from occbench.leaderboard.publish import check_board, render_outputs
+        from occbench.leaderboard.site import check_site_dir, write_site
+
         roots = _parse_data_roots(data_roots)
         # what collect_entries reads: the entries and the ground truth their digests are checked against
         inputs = input_dirs(submissions_dir, roots)
@@ -66,7 +71,7 @@ def register(cli: click.Group, data: click.Group) -> None:
                 check_site_dir(html_dir, inputs=[*inputs, out])
         collected = collect_entries(submissions_dir, data_roots=roots)  # once: it runs the paired bootstraps
         if check:
-            problems = output_problems(collected, submissions_dir, out, html_dir)
+            problems = check_board(collected, submissions_dir, out, html_dir)
             if problems:
                 raise ResultError(problems)
             click.echo(f"{out}: up to date" + (f"; {html_dir}: up to date" if html_dir is not None else ""))
@@ -170,8 +175,8 @@ def register(cli: click.Group, data: click.Group) -> None:
         Example:
           occbench report a/results.json b/results.json --format latex --out table.tex --plot-dir plots
         """
-        from occbench.reporting import report as rep
         from occbench.io.outputs import check_output_dir, check_output_path, check_output_paths
+        from occbench.reporting import report as rep
 
         inputs = rep.report_inputs(results)  # the results and the meta.json beside each
         if out is not None:
@@ -212,11 +217,11 @@ def register(cli: click.Group, data: click.Group) -> None:
         Example:
           occbench render --pred preds/ --frame scene0000_00/00000 --out frame.png
         """
-        from occbench.reporting import render as rnd
         from occbench.cli._shared import submission_inputs
         from occbench.datasets import ground_truth_dirs
         from occbench.evaluation.choose import DatasetChoice, guess_dataset
         from occbench.io.outputs import atomic_write_bytes, check_output_path
+        from occbench.reporting import render as rnd
         from occbench.submissions.scan import open_submission
 
         sub = open_submission(pred_dir) if pred_dir is not None else None

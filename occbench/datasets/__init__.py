@@ -13,6 +13,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from types import ModuleType
 
+from occbench._lazy import forward_to
 from occbench.datasets.base import DatasetReader, Frame
 from occbench.errors import DataError, UsageError
 from occbench.paths import ground_truth_cache_dir
@@ -169,3 +170,10 @@ __all__ = [
     "DATASETS", "DatasetInfo", "DatasetReader", "Frame", "dataset_info", "default_data_exists", "default_data_path",
     "default_data_root", "ground_truth_dirs", "list_datasets", "open_dataset", "register_dataset", "resolve_root",
 ]
+
+
+# names that moved out of this module in occbench 0.2: still importable from here, with a
+# DeprecationWarning naming the new home, until occbench 0.3
+__getattr__ = forward_to(__name__, {
+    "default_cache_root": "occbench.paths",
+})

@@ -41,19 +41,14 @@ from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
 
 import numpy as np
+from numba import njit
 
-from occbench.paths import default_cache_root, ground_truth_cache_dir
 from occbench.datasets.base import DatasetReader
+from occbench.digests import target_digest
 from occbench.errors import DataError
 from occbench.io.outputs import atomic_write_text, default_file_mode
-from occbench.digests import target_digest
-
-try:  # numba is a hard dependency; without it the checksum falls back to zlib's CRC-32
-    from numba import njit
-
-    HAVE_NUMBA = True
-except ImportError:  # pragma: no cover - exercised only where numba is missing
-    HAVE_NUMBA = False
+from occbench.io.safe_io import read_regular
+from occbench.paths import default_cache_root, ground_truth_cache_dir
 
 CACHE_FORMAT_VERSION = 2  # 2: per-frame SHA-256 digests in the index
 
@@ -87,46 +82,45 @@ def cache_key(reader: DatasetReader, frame_ids: Sequence[str]) -> str:
     return h.hexdigest()[:32]
 
 
-if HAVE_NUMBA:
-
-    @njit(cache=True, nogil=True)
-    def _fletcher_words(words: np.ndarray) -> np.uint64:  # pragma: no cover - jit
-        # four independent Fletcher lanes (a_j running sum, b_j sum of running sums) over interleaved
-        # uint32 words, written as scalars so the adds pipeline; folded with distinct odd weights
-        a0 = a1 = a2 = a3 = np.uint64(0)
-        b0 = b1 = b2 = b3 = np.uint64(0)
-        n = words.size // 4
-        for i in range(n):
-            a0 += np.uint64(words[4 * i])
-            b0 += a0
-            a1 += np.uint64(words[4 * i + 1])
-            b1 += a1
-            a2 += np.uint64(words[4 * i + 2])
-            b2 += a2
-            a3 += np.uint64(words[4 * i + 3])
-            b3 += a3
-        for i in range(4 * n, words.size):  # tail words
-            a0 += np.uint64(words[i])
-            b0 += a0
-        a = a0 + a1 * np.uint64(3) + a2 * np.uint64(5) + a3 * np.uint64(7)
-        b = b0 + b1 * np.uint64(11) + b2 * np.uint64(13) + b3 * np.uint64(17)
-        return b * np.uint64(0x9E3779B97F4A7C15) + a
+@njit(cache=True, nogil=True)
+def _fletcher_words(words: np.ndarray) -> np.uint64:  # pragma: no cover - jit
+    # four independent Fletcher lanes (a_j running sum, b_j sum of running sums) over interleaved
+    # uint32 words, written as scalars so the adds pipeline; folded with distinct odd weights
+    a0 = a1 = a2 = a3 = np.uint64(0)
+    b0 = b1 = b2 = b3 = np.uint64(0)
+    n = words.size // 4
+    for i in range(n):
+        a0 += np.uint64(words[4 * i])
+        b0 += a0
+        a1 += np.uint64(words[4 * i + 1])
+        b1 += a1
+        a2 += np.uint64(words[4 * i + 2])
+        b2 += a2
+        a3 += np.uint64(words[4 * i + 3])
+        b3 += a3
+    for i in range(4 * n, words.size):  # tail words
+        a0 += np.uint64(words[i])
+        b0 += a0
+    a = a0 + a1 * np.uint64(3) + a2 * np.uint64(5) + a3 * np.uint64(7)
+    b = b0 + b1 * np.uint64(11) + b2 * np.uint64(13) + b3 * np.uint64(17)
+    return b * np.uint64(0x9E3779B97F4A7C15) + a
 
 
 def _checksum(target: np.ndarray) -> int:
-    """Per-frame checksum: a 4-lane Fletcher-64 over uint32 words (numba), else zlib's CRC-32.
+    """Per-frame checksum: a 4-lane Fletcher-64 over uint32 words (numba), zlib's CRC-32 for a grid whose size is
+    not a multiple of 4 bytes (none of the published ones).
 
-    Fletcher's running second sum makes it sensitive to bit flips and to moved data alike; it runs about
-    twice as fast as CRC-32 here (docs/benchmarks.md), which matters because every warm pass checks every frame. Which of the two
-    an index holds is recorded in it (``checksum``), so a cache built with the other one is rebuilt.
+    Fletcher's running second sum makes it sensitive to bit flips and to moved data alike; it runs about twice as
+    fast as CRC-32 here (docs/benchmarks.md), which matters because every warm pass checks every frame. The index
+    records the checksum's name (``checksum``), so a cache built with another one is rebuilt.
     """
     flat = np.ascontiguousarray(target).reshape(-1)
-    if HAVE_NUMBA and flat.size % 4 == 0:
+    if flat.size % 4 == 0:
         return int(_fletcher_words(flat.view(np.uint32)))
     return zlib.crc32(memoryview(flat).cast("B"))
 
 
-CHECKSUM_NAME = "fletcher64x4-u32" if HAVE_NUMBA else "crc32"
+CHECKSUM_NAME = "fletcher64x4-u32"
 
 
 #: the largest index read (45,755 Occ-ScanNet train frames take about 6 MB)
@@ -140,8 +134,6 @@ def _read_index(index: Path) -> str:
     Raises:
         DataError: not a regular file, too large, unreadable.
     """
-    from occbench.io.safe_io import read_regular
-
     return read_regular(index, str(index), DataError, max_bytes=MAX_INDEX_BYTES,
                         what="ground-truth cache index").decode("utf-8")
 

@@ -21,9 +21,9 @@ import numpy as np
 
 from occbench.datasets import dataset_info, open_dataset
 from occbench.datasets.base import DatasetReader
+from occbench.datasets.cache import verify_cache_sources
 from occbench.errors import DataError, OccbenchError
-from occbench.protocols import Protocol, SplitSpec
-from occbench.protocols import load_protocol
+from occbench.protocols import Protocol, SplitSpec, load_protocol
 
 
 @dataclass
@@ -196,8 +196,6 @@ def deep_check(report: DataCheckReport, dataset: str, root: str | Path, *, cache
                on_frame: Callable[[], None] | None = None) -> DataCheckReport:
     """Add the content check of the ground-truth cache to ``report`` (:func:`occbench.datasets.cache.
     verify_cache_sources`): one problem per frame whose source content no longer matches its cache entry."""
-    from occbench.datasets.cache import verify_cache_sources
-
     reader = open_dataset(dataset, Path(root))
     entries, frames, problems = verify_cache_sources(reader, cache_dir=cache_dir, on_frame=on_frame)
     report.problems.extend(problems)

@@ -13,15 +13,9 @@ naming the source.
 from __future__ import annotations
 
 import numpy as np
+from numba import njit
 
 from occbench.errors import DataError
-
-try:  # numba is a hard dependency; the numpy path below gives the same output without it (slower)
-    from numba import njit
-
-    HAVE_NUMBA = True
-except ImportError:  # pragma: no cover - exercised only where numba is missing
-    HAVE_NUMBA = False
 
 #: the full-resolution SSCNet grid, stored order (X, Z, Y) at 0.02 m
 SSCNET_GRID: tuple[int, int, int] = (240, 144, 240)
@@ -115,75 +109,73 @@ def encode_sscnet_bin(voxel_origin: np.ndarray, cam_pose: np.ndarray, labels_raw
 
 
 # ------------------------------------------------------------------------------------------ downsampling
-if HAVE_NUMBA:
-
-    @njit(cache=True, nogil=True)
-    def _downsample_kernel(labels: np.ndarray, words: np.ndarray, words_per_row: int, ds: int,
-                           out: np.ndarray) -> None:  # pragma: no cover - jit
-        n = ds * ds * ds
-        threshold = 0.95 * n
-        hist = np.zeros(256, dtype=np.int32)
-        touched = np.empty(n, dtype=np.int32)
-        for x in range(out.shape[0]):
-            for y in range(out.shape[1]):
-                for z in range(out.shape[2]):
-                    # Labels come in long runs, so counts are added per run of equal values: one histogram
-                    # update per run instead of per voxel (the per-voxel update chain on one bin is slow).
-                    # The argmax over 1..254 (ties -> smallest id) is kept up to date at each update: after
-                    # hist[v] += r only v's count grew, so the argmax is the old best or v.
-                    best = 0
-                    best_count = 0
-                    n_touched = 0
-                    run_value = labels[x * ds, y * ds, z * ds]
-                    run_length = 0
-                    run_word = np.uint32(run_value) * np.uint32(0x01010101)
-                    for i in range(x * ds, (x + 1) * ds):
-                        for j in range(y * ds, (y + 1) * ds):
-                            if words_per_row > 0:
-                                # a row of ds bytes read as ds/4 uint32 words: whole rows equal to the current
-                                # run (the common case) are counted without a per-byte loop
-                                w0 = z * words_per_row
-                                uniform = True
-                                for w in range(w0, w0 + words_per_row):
-                                    if words[i, j, w] != run_word:
-                                        uniform = False
-                                        break
-                                if uniform:
-                                    run_length += ds
-                                    continue
-                            for k in range(z * ds, (z + 1) * ds):
-                                v = labels[i, j, k]
-                                if v == run_value:
-                                    run_length += 1
-                                    continue
-                                c = hist[run_value] + run_length
-                                if c == run_length:
-                                    touched[n_touched] = run_value
-                                    n_touched += 1
-                                hist[run_value] = c
-                                if run_value != 0 and run_value != 255:
-                                    if c > best_count or (c == best_count and run_value < best):
-                                        best = run_value
-                                        best_count = c
-                                run_value = v
-                                run_word = np.uint32(v) * np.uint32(0x01010101)
-                                run_length = 1
-                    c = hist[run_value] + run_length
-                    if c == run_length:
-                        touched[n_touched] = run_value
-                        n_touched += 1
-                    hist[run_value] = c
-                    if run_value != 0 and run_value != 255:
-                        if c > best_count or (c == best_count and run_value < best):
-                            best = run_value
-                    n0 = hist[0]
-                    n255 = hist[255]
-                    if n0 + n255 > threshold:
-                        out[x, y, z] = 0 if n0 > n255 else 255
-                    else:
-                        out[x, y, z] = best
-                    for t in range(n_touched):  # reset only the bins this block used
-                        hist[touched[t]] = 0
+@njit(cache=True, nogil=True)
+def _downsample_kernel(labels: np.ndarray, words: np.ndarray, words_per_row: int, ds: int,
+                       out: np.ndarray) -> None:  # pragma: no cover - jit
+    n = ds * ds * ds
+    threshold = 0.95 * n
+    hist = np.zeros(256, dtype=np.int32)
+    touched = np.empty(n, dtype=np.int32)
+    for x in range(out.shape[0]):
+        for y in range(out.shape[1]):
+            for z in range(out.shape[2]):
+                # Labels come in long runs, so counts are added per run of equal values: one histogram
+                # update per run instead of per voxel (the per-voxel update chain on one bin is slow).
+                # The argmax over 1..254 (ties -> smallest id) is kept up to date at each update: after
+                # hist[v] += r only v's count grew, so the argmax is the old best or v.
+                best = 0
+                best_count = 0
+                n_touched = 0
+                run_value = labels[x * ds, y * ds, z * ds]
+                run_length = 0
+                run_word = np.uint32(run_value) * np.uint32(0x01010101)
+                for i in range(x * ds, (x + 1) * ds):
+                    for j in range(y * ds, (y + 1) * ds):
+                        if words_per_row > 0:
+                            # a row of ds bytes read as ds/4 uint32 words: whole rows equal to the current
+                            # run (the common case) are counted without a per-byte loop
+                            w0 = z * words_per_row
+                            uniform = True
+                            for w in range(w0, w0 + words_per_row):
+                                if words[i, j, w] != run_word:
+                                    uniform = False
+                                    break
+                            if uniform:
+                                run_length += ds
+                                continue
+                        for k in range(z * ds, (z + 1) * ds):
+                            v = labels[i, j, k]
+                            if v == run_value:
+                                run_length += 1
+                                continue
+                            c = hist[run_value] + run_length
+                            if c == run_length:
+                                touched[n_touched] = run_value
+                                n_touched += 1
+                            hist[run_value] = c
+                            if run_value != 0 and run_value != 255:
+                                if c > best_count or (c == best_count and run_value < best):
+                                    best = run_value
+                                    best_count = c
+                            run_value = v
+                            run_word = np.uint32(v) * np.uint32(0x01010101)
+                            run_length = 1
+                c = hist[run_value] + run_length
+                if c == run_length:
+                    touched[n_touched] = run_value
+                    n_touched += 1
+                hist[run_value] = c
+                if run_value != 0 and run_value != 255:
+                    if c > best_count or (c == best_count and run_value < best):
+                        best = run_value
+                n0 = hist[0]
+                n255 = hist[255]
+                if n0 + n255 > threshold:
+                    out[x, y, z] = 0 if n0 > n255 else 255
+                else:
+                    out[x, y, z] = best
+                for t in range(n_touched):  # reset only the bins this block used
+                    hist[touched[t]] = 0
 
 
 def downsample_labels(labels: np.ndarray, ds: int) -> np.ndarray:
@@ -212,20 +204,19 @@ def downsample_labels(labels: np.ndarray, ds: int) -> np.ndarray:
         if arr.size and (int(arr.min()) < 0 or int(arr.max()) > 255):
             raise ValueError("labels must lie in 0..255")
         arr = arr.astype(np.uint8)
-    if HAVE_NUMBA:
-        out = np.empty(tuple(s // ds for s in arr.shape), dtype=np.uint8)
-        arr = np.ascontiguousarray(arr)
-        if ds % 4 == 0:  # rows of a block are whole uint32 words (the last axis is a multiple of ds)
-            words, words_per_row = arr.view(np.uint32), ds // 4
-        else:
-            words, words_per_row = np.zeros((1, 1, 1), np.uint32), 0
-        _downsample_kernel(arr, words, words_per_row, ds, out)
-        return out
-    return _downsample_labels_numpy(arr, ds)
+    out = np.empty(tuple(s // ds for s in arr.shape), dtype=np.uint8)
+    arr = np.ascontiguousarray(arr)
+    if ds % 4 == 0:  # rows of a block are whole uint32 words (the last axis is a multiple of ds)
+        words, words_per_row = arr.view(np.uint32), ds // 4
+    else:
+        words, words_per_row = np.zeros((1, 1, 1), np.uint32), 0
+    _downsample_kernel(arr, words, words_per_row, ds, out)
+    return out
 
 
 def _downsample_labels_numpy(arr: np.ndarray, ds: int) -> np.ndarray:
-    """The numpy path of :func:`downsample_labels` (``arr`` uint8, dimensions divisible by ``ds``)."""
+    """:func:`downsample_labels` in plain numpy (``arr`` uint8, dimensions divisible by ``ds``): the independent
+    reference its kernel is tested and benchmarked against."""
     a, b, c = (s // ds for s in arr.shape)
     n = ds**3
     # (a, ds, b, ds, c, ds) -> (a, b, c, ds, ds, ds): each block's voxels become contiguous

@@ -27,14 +27,19 @@ from typing import Any
 import numpy as np
 
 from occbench.datasets.base import DatasetReader, Frame
-from occbench.datasets.formats import (SSCNET_BIN_MAX_BYTES, decode_depth_png_values, decode_sscnet_bin_mapped,
-                                       downsample_labels)
+from occbench.datasets.cache import empty_frames
+from occbench.datasets.formats import (
+    SSCNET_BIN_MAX_BYTES,
+    decode_depth_png_values,
+    decode_sscnet_bin_mapped,
+    downsample_labels,
+)
 from occbench.errors import DataError, UsageError, printable
 from occbench.io.outputs import atomic_write_bytes
-from occbench.labels import nyu36_to_11_table
-from occbench.protocols import SplitSpec
 from occbench.io.safe_io import os_reason, read_regular, require_regular
 from occbench.io.safe_pickle import safe_load
+from occbench.labels import nyu36_to_11_table
+from occbench.protocols import SplitSpec
 
 #: fixed NYU intrinsics for the native 640x480 image (SSCNet ``volume_param.m``, formats.md §2.5)
 NYU_CAM_K: np.ndarray = np.array([[518.8579, 0.0, 320.0], [0.0, 518.8579, 240.0], [0.0, 0.0, 1.0]])
@@ -245,8 +250,6 @@ class NYUv2Reader(DatasetReader):
 
     def empty_frames(self, frame_ids: Iterable[str], *, cache_dir: str | Path | None = None) -> list[str]:
         """Frames whose target has no voxel of a class 1..11 (see :func:`occbench.datasets.cache.empty_frames`)."""
-        from occbench.datasets.cache import empty_frames
-
         return empty_frames(self, list(frame_ids), cache_dir=cache_dir)
 
     def load_target_1_16(self, frame_id: str) -> np.ndarray:

@@ -26,10 +26,12 @@ from typing import Any
 import numpy as np
 
 from occbench.datasets.base import DatasetReader, Frame
+from occbench.datasets.cache import empty_frames
 from occbench.datasets.nyuv2 import read_png_uint16, read_rgb_640x480
 from occbench.errors import DataError, UsageError
-from occbench.protocols import SplitSpec
+from occbench.io.safe_io import read_regular
 from occbench.io.safe_pickle import safe_load
+from occbench.protocols import SplitSpec
 
 TARGET_1_4_SHAPE: tuple[int, int, int] = (60, 60, 36)
 TARGET_1_16_SHAPE: tuple[int, int, int] = (15, 15, 9)
@@ -52,8 +54,6 @@ def parse_list_file(path: Path, head: int | None = None) -> list[str]:
     Raises:
         DataError: missing file, or malformed lines (each named with its line number).
     """
-    from occbench.io.safe_io import read_regular
-
     if not os.path.lexists(path):
         raise DataError(f"{path}: split list file not found")
     # a regular file of bounded size (a FIFO would hang, /dev/zero would be read without end)
@@ -256,8 +256,6 @@ class OccScanNetReader(DatasetReader):
         Such frames make ``geo_scal_loss`` NaN (ISO#10, protocols.md §4.6); training may skip them. Uses the
         ground-truth cache (:func:`occbench.datasets.cache.iter_targets`).
         """
-        from occbench.datasets.cache import empty_frames
-
         return empty_frames(self, list(frame_ids), cache_dir=cache_dir)
 
 

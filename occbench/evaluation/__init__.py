@@ -12,13 +12,27 @@
 
 from __future__ import annotations
 
-from occbench.evaluation.breakdowns import BreakdownAccumulator, merge_breakdowns
-from occbench.evaluation.choose import DatasetChoice, guess_dataset, infer_dataset, open_reader, resolve_protocols
-from occbench.evaluation.diagnostics import AxisOrderCheck
-from occbench.evaluation.merge import merge_results
-from occbench.evaluation.score import evaluate
-from occbench.evaluation.validate import validate
-from occbench.evaluation.verify import load_protocol_for_result, result_ground_truth_problems
+from occbench._lazy import exports_on_first_use
+
+
+#: the public names, each imported from its module on first use (a submodule import stays light)
+_HOMES: dict[str, str] = {
+    "AxisOrderCheck": "occbench.evaluation.diagnostics",
+    "BreakdownAccumulator": "occbench.evaluation.breakdowns",
+    "DatasetChoice": "occbench.evaluation.choose",
+    "evaluate": "occbench.evaluation.score",
+    "guess_dataset": "occbench.evaluation.choose",
+    "infer_dataset": "occbench.evaluation.choose",
+    "load_protocol_for_result": "occbench.evaluation.verify",
+    "merge_breakdowns": "occbench.evaluation.breakdowns",
+    "merge_results": "occbench.evaluation.merge",
+    "open_reader": "occbench.evaluation.choose",
+    "resolve_protocols": "occbench.evaluation.choose",
+    "result_ground_truth_problems": "occbench.evaluation.verify",
+    "validate": "occbench.evaluation.validate",
+}
+
+__getattr__ = exports_on_first_use(__name__, _HOMES)
 
 __all__ = [
     "AxisOrderCheck", "BreakdownAccumulator", "DatasetChoice", "evaluate", "guess_dataset", "infer_dataset",

@@ -41,19 +41,20 @@ from typing import Any
 
 import numpy as np
 
-from occbench.errors import DataError, SubmissionError
+from occbench.errors import DataError, ResultError, SubmissionError
 from occbench.geometry import (
     VISIBILITY_NAMES,
     VOXEL_SIZE,
     WORLD_GRID,
     default_visibility_tolerance,
+    vox2pix,
     voxel_indices,
     voxel_visibility,
-    vox2pix,
     world_to_stored,
 )
 from occbench.protocols import Protocol
-from occbench.results import encode_frame_confusions, scores_dict
+from occbench.result_schema import MAX_MATRIX_TOTAL
+from occbench.results import decode_frame_confusions, encode_frame_confusions, scores_dict
 
 #: visibility groups in print order; ``no_depth`` holds every voxel of frames without a depth map
 VISIBILITY_GROUPS: tuple[str, ...] = ("observed_surface", "occluded", "observed_free", "outside_frustum",
@@ -306,10 +307,6 @@ def merge_breakdowns(parts: Sequence[dict[str, Any]], protocol: Protocol,
     Raises:
         ResultError: the parts use different band edges or tolerances, or are malformed.
     """
-    from occbench.errors import ResultError
-    from occbench.result_schema import MAX_MATRIX_TOTAL
-    from occbench.results import decode_frame_confusions
-
     origins = list(origins) if origins is not None else [f"<breakdowns {i}>" for i in range(len(parts))]
     if not parts:
         raise ResultError("no breakdowns to merge")

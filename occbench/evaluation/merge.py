@@ -4,24 +4,27 @@ digests the shards carry; every inconsistency between the shards is one line.
 """
 
 from __future__ import annotations
-from collections.abc import Sequence
-from occbench._version import __version__
-from occbench.digests import decode_digests
-from occbench.digests import gt_digest
-from occbench.digests import predictions_digest
-from occbench.errors import ResultError
-from occbench.evaluation.verify import load_protocol_for_result
-from occbench.protocols import frame_list_hash
-from occbench.result_schema import result_schema_problems
-from occbench.results import SCHEMA_VERSION
-from occbench.results import decode_frame_confusions
-from occbench.results import encode_frame_confusions
-from occbench.results import scores_dict
-from occbench.results import verify_result
-from typing import Any
+
 import itertools
+from collections.abc import Sequence
+from typing import Any
+
 import numpy as np
 
+from occbench._version import __version__
+from occbench.digests import decode_digests, gt_digest, predictions_digest
+from occbench.errors import ResultError
+from occbench.evaluation.breakdowns import merge_breakdowns
+from occbench.evaluation.verify import load_protocol_for_result
+from occbench.protocols import frame_list_hash, load_protocol
+from occbench.result_schema import result_schema_problems
+from occbench.results import (
+    SCHEMA_VERSION,
+    decode_frame_confusions,
+    encode_frame_confusions,
+    scores_dict,
+    verify_result,
+)
 
 #: top-level fields a shard must carry for merge_results (eval writes them all)
 _MERGED_FIELDS = ("dataset", "split", "n_frames_expected", "checkpoint_selected_on_eval_split", "voxels_masked",
@@ -159,9 +162,6 @@ def merge_results(results: Sequence[dict[str, Any]], origins: Sequence[str] | No
     }
     with_breakdowns = [("breakdowns" in r) for r, _ in shards]
     if all(with_breakdowns):
-        from occbench.evaluation.breakdowns import merge_breakdowns
-        from occbench.protocols import load_protocol
-
         merged["breakdowns"] = merge_breakdowns([r["breakdowns"] for r, _ in shards],
                                                 load_protocol(first["protocol"]["name"]),
                                                 [o for _, o in shards])

@@ -37,20 +37,24 @@ import numpy as np
 
 from occbench._version import __version__
 from occbench.datasets import DatasetReader
+from occbench.datasets.cache import iter_targets_with_digests
+from occbench.digests import encode_digests, frame_digest, gt_digest, predictions_digest
 from occbench.errors import DataError, SubmissionError, UsageError
+from occbench.evaluation.breakdowns import BreakdownAccumulator
+from occbench.evaluation.choose import DatasetChoice, guess_dataset, open_reader, resolve_protocols
+from occbench.evaluation.diagnostics import AxisOrderCheck
 from occbench.metrics import confusion_matrix, confusion_matrix_with_unknown
 from occbench.protocols import Protocol, frame_list_hash
 from occbench.result_schema import MAX_SHARD_COUNT
 from occbench.results import (
-    SCHEMA_VERSION, encode_frame_confusions, scores_dict,
+    SCHEMA_VERSION,
+    encode_frame_confusions,
+    scores_dict,
 )
-from occbench.digests import encode_digests, gt_digest
-from occbench.submissions.submission import Submission, check_coverage
-from occbench.digests import frame_digest, predictions_digest
-from occbench.submissions.scan import open_submission
-from occbench.submissions.hdf5 import close_hdf5_handles
 from occbench.submissions.checks import check_prediction, normalise_prediction
-from occbench.evaluation.choose import DatasetChoice, open_reader, guess_dataset, resolve_protocols
+from occbench.submissions.hdf5 import close_hdf5_handles
+from occbench.submissions.scan import open_submission
+from occbench.submissions.submission import Submission, check_coverage
 
 ProgressFn = Callable[[int, int], None]
 T = TypeVar("T")
@@ -127,8 +131,6 @@ def load_prediction(sub: Submission, frame_id: str, grid: tuple[int, int, int]) 
 
 def _target_iterator(reader: DatasetReader, frame_ids: list[str]) -> Iterator[tuple[str, np.ndarray, bytes]]:
     """``(frame id, stored target, target digest)`` in order, through the ground-truth cache."""
-    from occbench.datasets.cache import iter_targets_with_digests
-
     return iter_targets_with_digests(reader, frame_ids)
 
 
@@ -207,16 +209,8 @@ def evaluate(
                  f"(--partial): {shown}")
 
     if breakdowns:
-        try:
-            from occbench.evaluation.breakdowns import BreakdownAccumulator
-        except ImportError:
-            raise UsageError("breakdowns are unavailable (occbench.evaluation.breakdowns is not installed)") from None
         for run in runs:
             run.breakdown = BreakdownAccumulator(run.protocol, reader)
-    try:
-        from occbench.evaluation.diagnostics import AxisOrderCheck
-    except ImportError:
-        AxisOrderCheck = None  # noqa: N806 - optional hook class
     for run in runs:
         n = run.protocol.n_classes
         run.cms = np.zeros((len(run.ids), n, n), dtype=np.int64)
@@ -224,7 +218,7 @@ def evaluate(
         run.digests = [b""] * len(run.ids)
         run.gt_digests = [b""] * len(run.ids)
         gs = run.protocol.grid_shape
-        if AxisOrderCheck is not None and gs[0] == gs[1]:
+        if gs[0] == gs[1]:
             run.axis_check = AxisOrderCheck(run.protocol)
 
     targets = _target_iterator(reader, present)

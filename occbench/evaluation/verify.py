@@ -6,14 +6,16 @@
 """
 
 from __future__ import annotations
-from occbench.digests import decode_digests
-from occbench.digests import gt_digest
-from occbench.errors import DataError
-from occbench.errors import ResultError
-from occbench.evaluation.choose import open_reader
-from occbench.protocols import load_protocol
+
 from pathlib import Path
 from typing import Any
+
+from occbench.datasets.cache import target_digests
+from occbench.digests import decode_digests, gt_digest
+from occbench.errors import DataError, ResultError
+from occbench.evaluation.choose import open_reader
+from occbench.labels import CLASS_NAMES
+from occbench.protocols import list_protocols, load_protocol
 
 
 def result_ground_truth_problems(result: dict[str, Any], origin: str, data_root: str | Path) -> list[str]:
@@ -24,8 +26,6 @@ def result_ground_truth_problems(result: dict[str, Any], origin: str, data_root:
     shard, frame by frame, naming the frames that differ). A result without a digest (schema 1) is one
     problem line.
     """
-    from occbench.datasets.cache import target_digests
-
     recorded = result.get("gt_digest")
     if not isinstance(recorded, str):
         return [f"{origin}: carries no ground-truth digest (schema {result.get('schema_version')}); "
@@ -58,9 +58,6 @@ def load_protocol_for_result(result: dict[str, Any]) -> dict[str, Any]:
 
     A result read back from JSON has its ``per_class_iou`` keys sorted, so the class order cannot come from it.
     """
-    from occbench.labels import CLASS_NAMES
-    from occbench.protocols import list_protocols
-
     for proto in map(load_protocol, list_protocols()):
         if proto.id == result["protocol"]["id"] and proto.semantics_hash() == result["protocol"]["semantics_hash"]:
             return {"classes": proto.classes, "empty_id": proto.empty_id, "miou_classes": proto.miou_classes,

@@ -39,6 +39,7 @@ from typing import Any
 import numpy as np
 
 from occbench.errors import UnsafePickleError, printable
+from occbench.io.safe_io import read_regular
 
 
 @dataclass(frozen=True)
@@ -476,8 +477,6 @@ def _reason(exc: Exception) -> str:
 def safe_load(path: str | Path, *, budget: PickleBudget = DEFAULT_BUDGET) -> Any:
     """Read and unpickle a file with the restricted loader (see :func:`safe_loads`); the file must be a
     regular file no larger than ``budget.max_bytes`` (checked before it is read)."""
-    from occbench.io.safe_io import read_regular
-
     p = Path(path)
     data = read_regular(p, str(p), UnsafePickleError, max_bytes=budget.max_bytes, what="pickle")
     if not data:

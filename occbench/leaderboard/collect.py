@@ -4,22 +4,20 @@ reproduced results were scored against (:func:`entries_ground_truth_problems`).
 """
 
 from __future__ import annotations
+
 from collections import defaultdict
-from collections.abc import Mapping
-from collections.abc import Sequence
-from dataclasses import dataclass
-from dataclasses import field
-from occbench.errors import OccbenchError
-from occbench.errors import ResultError
-from occbench.leaderboard.comparisons import ComparisonRow, collect_comparisons
-from occbench.leaderboard.entries import SubmissionMeta
-from occbench.leaderboard.entries import list_entries
-from occbench.leaderboard.entries import load_meta
-from occbench.leaderboard.rows import Row
-from occbench.leaderboard.rows import reported_row
-from occbench.leaderboard.rows import reproduced_row
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
+
+from occbench.datasets import ground_truth_dirs, list_datasets, resolve_root
+from occbench.errors import OccbenchError, ResultError
+from occbench.evaluation.verify import result_ground_truth_problems as check_against_data
+from occbench.io.safe_io import read_regular
+from occbench.leaderboard.comparisons import ComparisonRow, collect_comparisons
+from occbench.leaderboard.entries import SubmissionMeta, list_entries, load_meta
+from occbench.leaderboard.rows import Row, reported_row, reproduced_row
 
 
 @dataclass
@@ -62,8 +60,6 @@ def input_dirs(submissions_dir: str | Path, data_roots: Mapping[str, str | Path]
     registered dataset and every dataset of ``data_roots``, its ground-truth root and the ground-truth cache
     (:func:`occbench.datasets.ground_truth_dirs`; which datasets the entries use is only known once they are
     read, and the check comes before that)."""
-    from occbench.datasets import ground_truth_dirs, list_datasets
-
     roots = dict(data_roots or {})
     dirs = [Path(submissions_dir)]
     for name in sorted(set(list_datasets()) | set(roots)):
@@ -83,8 +79,6 @@ def read_leaderboard(path: str | Path, error: type[OccbenchError] = ResultError,
     one line naming it (``label`` before the path, e.g. ``--leaderboard``) when it is not UTF-8 text: such a
     file is not a leaderboard, and it is never overwritten.
     """
-    from occbench.io.safe_io import read_regular
-
     path = Path(path)
     where = f"{label} {path}" if label else str(path)
     if not path.exists():  # absent (or a dangling link, which writing replaces): nothing to read back
@@ -109,9 +103,6 @@ def entries_ground_truth_problems(entries: Sequence[tuple[SubmissionMeta, dict[s
     recomputed from it (:func:`occbench.evaluation.verify.result_ground_truth_problems`, through the cache) and must match.
     Schema-1 results carry no digest and are not checked here (``_synthetic_data_drift`` still applies).
     """
-    from occbench.datasets import resolve_root
-    from occbench.evaluation.verify import result_ground_truth_problems as check_against_data
-
     groups: dict[tuple[str, str, str], list[tuple[SubmissionMeta, dict[str, Any]]]] = defaultdict(list)
     for meta, result in entries:
         if isinstance(result.get("gt_digest"), str):

@@ -42,7 +42,7 @@ from occbench.errors import OccbenchError, ResultError
 from occbench.io.outputs import resolves_below
 from occbench.io.safe_json import load_json_file
 from occbench.leaderboard.rows import Row
-from occbench.reporting.text import pct
+from occbench.reporting.text import escape_markdown_cell, pct
 from occbench.result_schema import MAX_SEED, describe_value, is_integer, is_number
 from occbench.results import load_result
 from occbench.stats import compare_results
@@ -322,8 +322,6 @@ def score_lines(row: ComparisonRow) -> list[tuple[bool, str, list[str]]]:
 
 def render_comparisons(rows: Sequence[ComparisonRow]) -> str:
     """The markdown of one protocol's comparisons: a short explanation and one table row per (claim, score)."""
-    from occbench.reporting.text import escape_markdown_cell
-
     if not rows:
         return ""
     head = comparison_head(rows)

@@ -57,6 +57,7 @@ from typing import Any
 
 from occbench.errors import SubmissionError, printable
 from occbench.io.outputs import resolves_below
+from occbench.io.safe_json import load_json_file
 from occbench.labels import CLASS_NAMES
 from occbench.result_schema import describe_value, is_number
 
@@ -254,8 +255,6 @@ MAX_META_BYTES = 1 << 20
 
 def _read_json(path: Path) -> Any:
     """A bounded JSON read (:mod:`occbench.io.safe_json`: regular file, size and nesting capped, no NaN)."""
-    from occbench.io.safe_json import load_json_file
-
     if not path.exists() and not path.is_symlink():
         raise SubmissionError(f"{path}: file not found")
     return load_json_file(path, SubmissionError, problem="not readable JSON", what="meta file",

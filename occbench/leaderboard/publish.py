@@ -3,7 +3,7 @@
 ``occbench leaderboard render`` and ``occbench submit`` both collect the entries once
 (:func:`occbench.leaderboard.collect.collect_entries`: it runs the paired bootstraps), then render
 ``LEADERBOARD.md`` and, when asked, the static site from them (:func:`render_outputs`: everything rendered before
-anything is written), or compare both with what is on disk (:func:`output_problems`, ``render --check``).
+anything is written), or compare both with what is on disk (:func:`check_board`, ``render --check``).
 """
 
 from __future__ import annotations
@@ -38,7 +38,7 @@ def render_outputs(collected: Collected, *, with_site: bool) -> RenderedBoard:
     return RenderedBoard(render_leaderboard(collected.rows, collected.comparisons), site)
 
 
-def output_problems(collected: Collected, submissions_dir: str | Path, leaderboard: str | Path,
+def check_board(collected: Collected, submissions_dir: str | Path, leaderboard: str | Path,
                     site_dir: str | Path | None = None) -> list[str]:
     """Every problem ``leaderboard render --check`` reports: the entries', a stale or missing ``leaderboard``,
     and (``site_dir``) missing, stale or unexpected pages (empty list = up to date)."""
@@ -48,4 +48,4 @@ def output_problems(collected: Collected, submissions_dir: str | Path, leaderboa
     return problems
 
 
-__all__ = ["RenderedBoard", "output_problems", "render_outputs"]
+__all__ = ["RenderedBoard", "check_board", "render_outputs"]

@@ -5,28 +5,20 @@ result file, which is what ties its confusion matrices to real predictions.
 """
 
 from __future__ import annotations
-from collections.abc import Callable
-from collections.abc import Mapping
-from dataclasses import dataclass
-from dataclasses import field
-from occbench.errors import OccbenchError
-from occbench.errors import ResultError
-from occbench.errors import UsageError
-from occbench.errors import printable
-from occbench.evaluation.score import ProgressFn
-from occbench.leaderboard.entries import META_FILE
-from occbench.leaderboard.entries import SubmissionMeta
-from occbench.leaderboard.entries import list_entries
-from occbench.leaderboard.entries import load_meta
-from occbench.protocols import Protocol
-from occbench.protocols import load_protocol
-from occbench.results import DERIVED_FIELDS
-from occbench.results import PER_CLASS_FIELDS
-from occbench.results import load_result
+
+import functools
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
-import functools
 
+from occbench.datasets import resolve_root
+from occbench.errors import OccbenchError, ResultError, SubmissionError, UsageError, printable
+from occbench.evaluation.score import ProgressFn, evaluate
+from occbench.leaderboard.entries import META_FILE, SubmissionMeta, list_entries, load_meta
+from occbench.protocols import Protocol, load_protocol
+from occbench.result_schema import MAX_SEED, is_integer, is_number
+from occbench.results import DERIVED_FIELDS, PER_CLASS_FIELDS, load_result
 
 #: the entries scripts/reproduce_submissions.sh regenerates, one ``slug|baseline|...`` line each (data the
 #: script reads too)
@@ -62,9 +54,6 @@ def parse_reproduced_entries(text: str, origin: str) -> dict[str, ReproducedEntr
             slug listed twice (one line each, naming ``origin`` and the line number).
     """
     import json
-
-    from occbench.errors import SubmissionError
-    from occbench.result_schema import MAX_SEED, is_integer, is_number
 
     out: dict[str, ReproducedEntry] = {}
     problems: list[str] = []
@@ -193,9 +182,6 @@ def verify_reproduced(submissions_dir: str | Path, runs_dir: str | Path | None =
     are not shipped. Entries without predictions there are listed as not checked. ``progress(slug)`` gives
     the ``progress(done, total)`` callback of each entry's re-scoring (:func:`occbench.evaluation.score.evaluate`).
     """
-    from occbench.datasets import resolve_root
-    from occbench.evaluation.score import evaluate
-
     if (runs_dir is None) == (runs is None):
         raise UsageError("verify needs one of: the folder of the reproduction runs, or the runs of named entries")
     out = Verification()

@@ -5,23 +5,19 @@ data-scaling rows and grouping into tables.
 """
 
 from __future__ import annotations
+
 from collections import defaultdict
-from dataclasses import dataclass
-from dataclasses import field
-from occbench.errors import OccbenchError
-from occbench.leaderboard.entries import ReportedScores
-from occbench.leaderboard.entries import SEMANTIC_CLASSES
-from occbench.leaderboard.entries import SubmissionMeta
-from occbench.leaderboard.entries import load_reported
-from occbench.protocols import Protocol
-from occbench.protocols import load_protocol
-from occbench.reporting.text import escape_markdown_cell
-from occbench.results import load_result
-from occbench.results import verify_result
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
-from occbench.leaderboard.reproduced import reproduced_here
 
+from occbench.errors import OccbenchError
+from occbench.leaderboard.entries import SEMANTIC_CLASSES, ReportedScores, SubmissionMeta, load_reported
+from occbench.leaderboard.reproduced import reproduced_here
+from occbench.protocols import Protocol, load_protocol
+from occbench.reporting.text import escape_markdown_cell
+from occbench.results import load_result, verify_result
+from occbench.synth import DEFAULT_CONFIGS, SYNTH_VERSION
 
 #: column headers of the per-class columns, as the papers abbreviate them
 CLASS_HEADERS: dict[str, str] = {
@@ -147,8 +143,6 @@ def synthetic_data_drift(result: dict[str, Any], origin: str) -> list[str]:
     carry a ground-truth digest as well (:func:`entries_ground_truth_problems`).
     """
     import re
-
-    from occbench.synth import DEFAULT_CONFIGS, SYNTH_VERSION
 
     dataset = result.get("dataset")
     extra = result.get("extra") or {}

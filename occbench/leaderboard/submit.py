@@ -34,9 +34,12 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from occbench.errors import OccbenchError, ResultError, SubmissionError, UsageError
-from occbench.leaderboard.rows import CLASS_HEADERS, check_result
+from occbench.datasets import list_datasets
+from occbench.errors import OccbenchError, SubmissionError, UsageError
+from occbench.io.outputs import atomic_write_text, output_path_problems, replace_dir
 from occbench.io.safe_json import loads_json
+from occbench.leaderboard.collect import collect_entries, read_leaderboard
+from occbench.leaderboard.collect import input_dirs as leaderboard_inputs
 from occbench.leaderboard.entries import (
     META_FILE,
     REPORTED_FILE,
@@ -44,6 +47,12 @@ from occbench.leaderboard.entries import (
     parse_meta,
     parse_reported,
 )
+from occbench.leaderboard.publish import render_outputs
+from occbench.leaderboard.reproduced import REPRODUCED_ENTRIES_FILE, matches_reproduced_entry, reproducible_slugs
+from occbench.leaderboard.rows import CLASS_HEADERS, check_result, consistency_gap
+from occbench.leaderboard.site import site_dir_problems, write_site
+from occbench.protocols import list_protocols, load_protocol
+from occbench.results import dumps_result
 
 #: an entry folder name: lowercase letters and digits in words joined by single '-', '_' or '.'
 SLUG_PATTERN = re.compile(r"^[a-z0-9]+(?:[-_.][a-z0-9]+)*$")
@@ -219,8 +228,6 @@ def protocol_registration_problems(result: Mapping[str, Any], origin: str) -> li
     shipped protocol, or its id / version differ from the shipped file's (the semantics hash is compared by
     :func:`occbench.leaderboard.rows.check_result`).
     """
-    from occbench.protocols import list_protocols, load_protocol
-
     info = result.get("protocol") if isinstance(result.get("protocol"), dict) else {}
     name = info.get("name")
     if info.get("registered") is False:
@@ -241,8 +248,6 @@ def protocol_registration_problems(result: Mapping[str, Any], origin: str) -> li
 
 def _result_disagreements(result: Mapping[str, Any], given: Mapping[str, Any], origin: str) -> list[str]:
     """``--dataset`` / ``--split`` / ``--protocol`` given next to a result must say what the result says."""
-    from occbench.protocols import list_protocols, load_protocol
-
     proto = result.get("protocol") if isinstance(result.get("protocol"), dict) else {}
     problems = []
     if given.get("dataset") is not None and given["dataset"] != result.get("dataset"):
@@ -270,8 +275,6 @@ def prepare_reproduced(result: dict[str, Any], origin: str, given: Mapping[str, 
     Raises:
         SubmissionError: every problem found, one line each.
     """
-    from occbench.results import dumps_result
-
     problems = [f"missing {FIELD_PROMPTS[n][1]}" for n in missing_fields("reproduced", given)]
     meta = _common_meta(given, problems)
     proto = result.get("protocol") if isinstance(result.get("protocol"), dict) else {}
@@ -362,9 +365,6 @@ def prepare_reported(scores: dict[str, Any], given: Mapping[str, Any], *, slug: 
     Raises:
         SubmissionError: every problem found, one line each.
     """
-    from occbench.datasets import list_datasets
-    from occbench.protocols import list_protocols, load_protocol
-
     problems = [f"missing {FIELD_PROMPTS[n][1]}" for n in missing_fields("reported", given)]
     meta = _common_meta(given, problems)
     if given.get("paper") is not None and meta["paper"] is None:
@@ -401,8 +401,6 @@ def prepare_reported(scores: dict[str, Any], given: Mapping[str, Any], *, slug: 
     except SubmissionError as exc:
         problems.extend(exc.problems)
     else:
-        from occbench.leaderboard.rows import consistency_gap
-
         gap = consistency_gap(parsed)
         if gap is not None and abs(gap[0]) > gap[1] + 1e-9:
             warnings.append(f"the printed mIoU {parsed.miou.text} is not the mean of the printed per-class values "
@@ -478,15 +476,9 @@ def output_problems(submissions_dir: str | Path, leaderboard: str | Path, html_d
     (:func:`occbench.io.outputs.output_path_problems`); an existing ``leaderboard`` must be a leaderboard
     (UTF-8 text: it is read back to list the changed rows, and restored on failure).
     """
-    from occbench.io.outputs import output_path_problems
-    from occbench.leaderboard.collect import input_dirs as leaderboard_inputs
-    from occbench.leaderboard.collect import read_leaderboard
-
     dirs = [*leaderboard_inputs(submissions_dir), *input_dirs]
     problems = output_path_problems(leaderboard, inputs=inputs, input_dirs=dirs, label="--leaderboard")
     if html_dir is not None:
-        from occbench.leaderboard.site import site_dir_problems
-
         problems.extend(site_dir_problems(html_dir, inputs=[*dirs, *inputs, leaderboard]))
     if not problems:
         try:
@@ -527,8 +519,6 @@ def _check_reserved_slug(entry: EntryFiles) -> None:
     Raises:
         SubmissionError: the slug is reserved and the entry does not record the listed run.
     """
-    from occbench.leaderboard.reproduced import REPRODUCED_ENTRIES_FILE, matches_reproduced_entry, reproducible_slugs
-
     if entry.slug not in reproducible_slugs():
         return
     data = entry.files.get(str(entry.meta.get("result_file", "results.json")))
@@ -556,19 +546,12 @@ def submit_entry(entry: EntryFiles, submissions_dir: str | Path, leaderboard: st
     Raises:
         SubmissionError / UsageError / ResultError: every problem, one line each; nothing is changed then.
     """
-    from occbench.io.outputs import atomic_write_text, replace_dir
-    from occbench.leaderboard.collect import collect_entries
-    from occbench.leaderboard.markdown import render_leaderboard
-    from occbench.leaderboard.collect import input_dirs as leaderboard_inputs
-
     _check_reserved_slug(entry)
     subs, md = Path(submissions_dir), Path(leaderboard)
     site_dir = Path(html_dir) if html_dir is not None else None
     problems = _disk_problems(entry, subs, md, replace, site_dir, inputs, input_dirs)
     if problems:
         raise UsageError(problems)
-    from occbench.leaderboard.collect import read_leaderboard
-
     old_md = read_leaderboard(md, UsageError, label="--leaderboard")  # before anything is written
     target = subs / entry.slug
     staging = Path(tempfile.mkdtemp(prefix=".occbench-submit-", dir=subs))

@@ -15,6 +15,7 @@ import numpy as np
 from numba import njit
 from PIL import Image, ImageDraw
 
+from occbench.datasets import open_dataset
 from occbench.datasets.base import DatasetReader
 from occbench.errors import DataError
 from occbench.geometry import VOXEL_SIZE, stored_to_world
@@ -148,8 +149,6 @@ def detect_dataset(root: str | Path) -> str:
 
 def preview_frame_png(root: str | Path, frame_id: str, out_png: str | Path) -> Path:
     """Write the side-by-side PNG of ``frame_id`` of the dataset at ``root`` to ``out_png`` (atomically)."""
-    from occbench.datasets import open_dataset
-
     reader = open_dataset(detect_dataset(root), root)
     import io
 

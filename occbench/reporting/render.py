@@ -24,8 +24,14 @@ from typing import Any
 
 import numpy as np
 
+from occbench.datasets import dataset_info, open_dataset, resolve_root
 from occbench.errors import DataError, SubmissionError, UsageError
+from occbench.evaluation.choose import guess_dataset
 from occbench.labels import CLASS_COLORS, CLASS_NAMES
+from occbench.protocols import load_protocol
+from occbench.submissions.hdf5 import close_hdf5_handles
+from occbench.submissions.scan import open_submission
+from occbench.submissions.submission import Submission
 
 #: RGB lookup table (256, 3) uint8; index = class id
 PALETTE = np.zeros((256, 3), dtype=np.uint8)
@@ -236,19 +242,11 @@ def render_frame_png(*, dataset: str | None = None, frame_id: str, pred_dir: Any
         UsageError: unknown dataset/protocol, or no ground-truth root.
         DataError / SubmissionError: unreadable frame or prediction (naming the file).
     """
-    from occbench.datasets import dataset_info, open_dataset, resolve_root
-    from occbench.protocols import load_protocol
-    from occbench.submissions.submission import Submission
-    from occbench.submissions.scan import open_submission
-    from occbench.submissions.hdf5 import close_hdf5_handles
-
     sub = None
     if pred_dir is not None:
         sub = pred_dir if isinstance(pred_dir, Submission) else open_submission(pred_dir)
     if dataset is None:
         if sub is not None:
-            from occbench.evaluation.choose import guess_dataset
-
             dataset = guess_dataset(sub).name
         else:
             dataset = "synth-occscannet"

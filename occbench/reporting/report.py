@@ -26,9 +26,10 @@ from typing import Any
 
 from occbench.errors import ResultError
 from occbench.io.outputs import atomic_write_bytes
+from occbench.io.safe_json import load_json_file
 from occbench.labels import CLASS_COLORS, CLASS_NAMES
-from occbench.results import comparison_key, load_result, verify_result
 from occbench.reporting.text import escape_markdown_cell
+from occbench.results import comparison_key, load_result, verify_result
 
 SEMANTIC = CLASS_NAMES[1:]
 #: (key, header) of the numeric columns, in table order
@@ -101,8 +102,6 @@ def _describe(path: Path, result: dict[str, Any]) -> tuple[str, float]:
     fraction = extra.get("train_fraction", run.get("train_fraction", extra.get("training_data_fraction", 1.0)))
     meta_path = meta_beside(path)
     if meta_path.is_file():
-        from occbench.io.safe_json import load_json_file
-
         try:
             meta = load_json_file(meta_path, ResultError, max_bytes=1 << 20)  # bounded (occbench.io.safe_json)
             if isinstance(meta, dict):

@@ -17,36 +17,40 @@ and, for torch code, :mod:`occbench.integrations` (``tests/test_import_graph.py`
 
 from __future__ import annotations
 
-from occbench.io.outputs import atomic_write_bytes, replace_dir
-from occbench.runs.api import (
-    BASELINES,
-    ENTRY_POINT_GROUP,
-    BaselineSpec,
-    ExtraOption,
-    RunOptions,
-    available_baselines,
-    check_overrides,
-    load_baseline,
-    parse_overrides,
-)
-from occbench.runs.folders import (
-    PARTIAL_PREDICTIONS,
-    RUN_LOCK_FILE,
-    prepare_run_folder,
-    publish_predictions,
-    run_folder_lock,
-)
-from occbench.runs.frames import (
-    FRACTION_UNITS,
-    find_empty_frames,
-    frame_is_empty,
-    open_data,
-    select_fraction,
-    training_data_digest,
-)
-from occbench.runs.scoring import RESULT_FILE, score_run
-from occbench.runs.threads import CpuSampler, ThreadGovernor, explicit_threads
-from occbench.submissions.writer import SubmissionWriter
+from occbench._lazy import exports_on_first_use
+
+
+#: the contract's names, each imported from its module on first use (``occbench run-baseline --help`` stays light)
+__getattr__ = exports_on_first_use(__name__, {
+    "BASELINES": "occbench.runs.api",
+    "BaselineSpec": "occbench.runs.api",
+    "CpuSampler": "occbench.runs.threads",
+    "ENTRY_POINT_GROUP": "occbench.runs.api",
+    "ExtraOption": "occbench.runs.api",
+    "FRACTION_UNITS": "occbench.runs.frames",
+    "PARTIAL_PREDICTIONS": "occbench.runs.folders",
+    "RESULT_FILE": "occbench.runs.scoring",
+    "RUN_LOCK_FILE": "occbench.runs.folders",
+    "RunOptions": "occbench.runs.api",
+    "SubmissionWriter": "occbench.submissions.writer",
+    "ThreadGovernor": "occbench.runs.threads",
+    "atomic_write_bytes": "occbench.io.outputs",
+    "available_baselines": "occbench.runs.api",
+    "check_overrides": "occbench.runs.api",
+    "explicit_threads": "occbench.runs.threads",
+    "find_empty_frames": "occbench.runs.frames",
+    "frame_is_empty": "occbench.runs.frames",
+    "load_baseline": "occbench.runs.api",
+    "open_data": "occbench.runs.frames",
+    "parse_overrides": "occbench.runs.api",
+    "prepare_run_folder": "occbench.runs.folders",
+    "publish_predictions": "occbench.runs.folders",
+    "replace_dir": "occbench.io.outputs",
+    "run_folder_lock": "occbench.runs.folders",
+    "score_run": "occbench.runs.scoring",
+    "select_fraction": "occbench.runs.frames",
+    "training_data_digest": "occbench.runs.frames",
+})
 
 __all__ = [
     "BASELINES", "ENTRY_POINT_GROUP", "FRACTION_UNITS", "PARTIAL_PREDICTIONS", "RESULT_FILE", "RUN_LOCK_FILE",

@@ -5,17 +5,18 @@ scenes or frames, :func:`select_fraction`), and the digest of the ground truth a
 """
 
 from __future__ import annotations
+
 from collections.abc import Callable
-from occbench.datasets import dataset_info
-from occbench.datasets import open_dataset
-from occbench.datasets import resolve_root
-from occbench.errors import DataError
-from occbench.errors import UsageError
-from occbench.protocols import Protocol
-from occbench.protocols import load_protocol
 from pathlib import Path
 from typing import Any
+
 import numpy as np
+
+from occbench.datasets import dataset_info, open_dataset, resolve_root
+from occbench.datasets.cache import target_digests
+from occbench.digests import gt_digest
+from occbench.errors import DataError, UsageError
+from occbench.protocols import Protocol, load_protocol
 
 
 def open_data(dataset: str, data_root: Path | None) -> tuple[Any, Path, Protocol]:
@@ -36,8 +37,6 @@ def find_empty_frames(reader: Any, frame_ids: list[str], cache_dir: Path | None)
         return list(method(frame_ids, cache_dir=cache_dir))
     if isinstance(method, (set, frozenset, list, tuple)):
         return [f for f in frame_ids if f in method]
-    from occbench.runs.frames import frame_is_empty
-
     return [f for f in frame_ids if frame_is_empty(np.asarray(reader.load_target(f)))]
 
 
@@ -48,9 +47,6 @@ def training_data_digest(reader: Any, all_train: list[str], chosen: list[str], c
     The per-frame digests come from the ground-truth cache entry of ``all_train`` (built by
     :func:`find_empty_frames` just before), so this reads no target again.
     """
-    from occbench.datasets.cache import target_digests
-    from occbench.digests import gt_digest
-
     by_frame = dict(zip(all_train, target_digests(reader, all_train, cache_dir=cache_dir), strict=True))
     return gt_digest([by_frame[f] for f in chosen])
 

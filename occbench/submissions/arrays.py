@@ -13,7 +13,15 @@ import numpy as np
 
 from occbench.errors import SubmissionError, UnsafePickleError, printable
 from occbench.io.safe_io import open_regular, read_fd
-from occbench.submissions.declared import body_limit, brief, checked_layout, element_count, element_type_problem, grid_voxels
+from occbench.io.safe_pickle import PickleBudget, safe_loads
+from occbench.submissions.declared import (
+    body_limit,
+    brief,
+    checked_layout,
+    element_count,
+    element_type_problem,
+    grid_voxels,
+)
 from occbench.submissions.hdf5 import load_hdf5_dataset
 from occbench.submissions.sources import MAX_ITEMSIZE, MAX_NDIM, MAX_NPY_HEADER, NPZ_OVERHEAD, FrameSource
 
@@ -200,8 +208,6 @@ def _load_npz(fd: int, size: int, where: str, grid: tuple[int, ...] | None) -> n
 def _load_official_pkl(fd: int, size: int, where: str, grid: tuple[int, ...] | None) -> np.ndarray:
     """``y_pred`` of an official MonoScene/ISO output pickle, through the restricted unpickler with a budget
     sized to the grid (no array larger than the grid is ever built)."""
-    from occbench.io.safe_pickle import PickleBudget, safe_loads
-
     budget = PickleBudget.for_prediction(grid_voxels(grid), MAX_ITEMSIZE)
     if size > budget.max_bytes:
         raise SubmissionError(f"{where}: {size} bytes, more than an official output pickle can need "

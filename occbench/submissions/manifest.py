@@ -11,8 +11,9 @@ from typing import Any
 
 import numpy as np
 
-from occbench.errors import SubmissionError, printable
+from occbench.errors import OccbenchError, SubmissionError, printable
 from occbench.io.safe_json import load_json_file, loads_json
+from occbench.protocols import list_protocols, load_protocol
 from occbench.submissions.hdf5_extent import ExtentUnknown, FileLayout, vlen_attribute_extent
 from occbench.submissions.sources import MANIFEST_FILE, MAX_MANIFEST_BYTES, MAX_NPY_HEADER
 
@@ -109,9 +110,6 @@ def check_manifest(data: Any, where: str, problems: list[str]) -> dict[str, Any]
 
 
 def _manifest_protocol_problem(value: Any) -> str | None:
-    from occbench.errors import OccbenchError
-    from occbench.protocols import list_protocols, load_protocol
-
     names = value if isinstance(value, list) else [p.strip() for p in value.split(",") if p.strip()]
     if not names:
         return "names no protocol"

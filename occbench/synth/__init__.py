@@ -17,6 +17,7 @@ import shutil
 from dataclasses import asdict
 from pathlib import Path
 
+from occbench._lazy import forward_to
 from occbench.errors import DataError, UsageError
 from occbench.paths import default_cache_root
 from occbench.synth.generator import (
@@ -104,3 +105,10 @@ def _checked(root: Path, config: SynthConfig) -> Path:
 
 __all__ = ["DEFAULT_CONFIGS", "FORMATS", "SYNTH_VERSION", "SynthConfig", "SynthSummary", "cache_dir",
            "default_root", "default_root_path", "generate_dataset", "read_info"]
+
+
+# names that moved out of this module in occbench 0.2: still importable from here, with a
+# DeprecationWarning naming the new home, until occbench 0.3
+__getattr__ = forward_to(__name__, {
+    "render_frame_png": "occbench.reporting.preview:preview_frame_png",
+})

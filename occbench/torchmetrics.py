@@ -1,0 +1,20 @@
+"""Deprecated since occbench 0.2 (removed in 0.3): this module's names moved to
+:mod:`occbench.integrations.torchmetrics`.
+
+Every name still works from here, with a :class:`DeprecationWarning` naming its new home
+(:func:`occbench._lazy.forward_to`).
+"""
+
+from __future__ import annotations
+
+from occbench._lazy import forward_to
+
+__getattr__ = forward_to(__name__, {
+    "Histogram": "occbench.integrations.torchmetrics",
+    "MetricInputError": "occbench.integrations.torchmetrics",
+    "SSCMetric": "occbench.integrations.torchmetrics",
+    "SSCMetrics": "occbench.integrations.torchmetrics",
+    "TargetGrid": "occbench.integrations.torchmetrics",
+    "confusion_counts": "occbench.integrations.torchmetrics",
+    "to_protocol_grid": "occbench.integrations.torchmetrics",
+})
