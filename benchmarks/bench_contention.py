@@ -86,10 +86,11 @@ def train_steps(steps: int, warmup: int, preset_name: str, rule: str, n_frames: 
     import torch
 
     from occbench_baselines.common import trainer as T
+    from occbench_baselines.common.distributed import init_distributed
     from occbench_baselines.common.ranks import rank_thread_sampler
     from occbench_baselines.iso import SPEC
 
-    dist_info = T.init_distributed("cpu")
+    dist_info = init_distributed("cpu")
     share = 1
     if dist_info.world > 1:  # as run-baseline: the sibling ranks are the run's own load and split the cores
         sampler, share = rank_thread_sampler()

@@ -7,7 +7,8 @@
 ISO is built from ``occbench_baselines.iso.paper_preset("nyuv2")``, i.e. the release's configuration and
 training semantics: EfficientNet-B7 2D UNet, 200 features, the 3D UNet + CRP on (60, 36, 60),
 DepthNet(201, 256, 200, 64) called once per frame (``depthnet_batching=per_sample``), official D-FLoSP
-fusion, and the official prior (:mod:`occbench_baselines.iso.official_prior.architecture`: Depth-Anything V1 ViT-L/14 with
+fusion, and the official prior (:mod:`occbench_baselines.iso.official_prior.architecture`: Depth-Anything V1 ViT-L/14
+with
 the DPT head on the last four blocks, DINOv2's position-embedding interpolation, the ZoeDepth metric head and
 ``infer_pil``'s preprocessing) frozen and run without gradients. ``--prior-weights FILE`` loads the
 metric-indoor checkpoint; by default the weights are PyTorch's initialisation (the step time does not depend

@@ -51,7 +51,7 @@ def step_times(repeats: int) -> dict[str, float]:
     """Median s of one ISO cpu-preset training step on one frame, OneDNNConv3d on and off (alternating)."""
     from bench_contention import train_dataset
     from occbench_baselines.common import unet3d
-    from occbench_baselines.common.trainer import collate
+    from occbench_baselines.common.data import collate
     from occbench_baselines.iso import SPEC
 
     reader, preset, dataset = train_dataset(4)

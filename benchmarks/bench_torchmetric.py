@@ -1,4 +1,5 @@
-"""Update throughput of occbench.integrations.torchmetrics against the official SSCMetrics.add_batch and the numba kernel.
+"""Update throughput of occbench.integrations.torchmetrics against the official SSCMetrics.add_batch and the numba
+kernel.
 
 Run: ``nice python benchmarks/bench_torchmetric.py [--frames 64] [--batch 4] [--device cpu|cuda]``
 

@@ -2,7 +2,8 @@
 
 Run: ``nice python benchmarks/verify_iso_prior_golden.py [--threads 2] [--device cpu] [--golden DIR]``
 
-Builds :class:`occbench_baselines.iso.official_prior.architecture.OfficialDepthPrior` (Depth-Anything V1 ViT-L/14 + DPT +
+Builds :class:`occbench_baselines.iso.official_prior.architecture.OfficialDepthPrior` (Depth-Anything V1 ViT-L/14 + DPT
++
 ZoeDepth metric head, 335.8 M parameters) with the golden weights regenerated from the key names
 (``seeded_state_dict``, the rule of ``shared/reference/golden/iso/README.md``), runs it on the golden
 480x640 image and prints, for every stored stage, ``max|ours - golden|``, that over ``max|golden|`` and

@@ -4,8 +4,9 @@
 """
 
 from __future__ import annotations
-from pathlib import Path
+
 import os
+from pathlib import Path
 
 
 def default_cache_root() -> Path:

@@ -22,7 +22,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
-from typing import Any
+from typing import Any, TypedDict
 
 #: most frames one result may hold: four times the largest split (Occ-ScanNet train, 45,755 frames)
 MAX_RESULT_FRAMES = 200_000
@@ -47,6 +47,100 @@ MAX_RESAMPLES = 1_000_000
 _N_CLASSES = 12
 
 _SCALAR_SCORES = ("iou", "precision", "recall", "miou")
+
+
+class ProtocolRecord(TypedDict, total=False):
+    """``result["protocol"]``: what identifies the protocol a result was scored under."""
+
+    name: str
+    version: int
+    id: str
+    semantics_hash: str
+    frames_hash: str
+    fingerprint: str
+    #: present (false) only for a protocol file given on the command line
+    registered: bool
+
+
+class ShardRecord(TypedDict):
+    """``result["shard"]`` of ``eval --shard index/count``."""
+
+    index: int
+    count: int
+
+
+class PerFrameRecord(TypedDict, total=False):
+    """``result["per_frame"]``: the per-frame confusion matrices (base64 of zlib of int64) and ids."""
+
+    frame_ids: list[str]
+    scene_ids: list[str]
+    confusion: str
+    frame_digests: str
+    gt_frame_digests: str
+
+
+class IntervalRecord(TypedDict, total=False):
+    """``result["ci"]``: percentile bootstrap intervals ``[lower, upper]`` over scenes."""
+
+    iou: list[float]
+    precision: list[float]
+    recall: list[float]
+    miou: list[float]
+    per_class_iou: dict[str, list[float]]
+    level: float
+    n_resamples: int
+    n_scenes: int
+    n_frames: int
+    seed: int
+    unit: str
+    method: str
+
+
+class AxisCheckRecord(TypedDict, total=False):
+    """``result["axis_check"]`` (:class:`occbench.evaluation.diagnostics.AxisOrderCheck`)."""
+
+    n_frames: int
+    miou_as_given: float | None
+    miou_axes_swapped: float | None
+    iou_as_given: float | None
+    iou_axes_swapped: float | None
+    warning: str | None
+
+
+class Result(TypedDict, total=False):
+    """A result as the functions that pass it between modules type it: the fields :func:`result_schema_problems`
+    checks, with the types it accepts (``tests/test_result_schema.py`` holds the two to each other). A result
+    file is the JSON of this dict (:func:`occbench.results.dumps_result`)."""
+
+    schema_version: int
+    occbench_version: str
+    dataset: str
+    split: str
+    protocol: ProtocolRecord
+    complete: bool
+    n_frames: int
+    n_frames_expected: int
+    shard: ShardRecord | None
+    iou: float
+    precision: float
+    recall: float
+    miou: float
+    per_class_iou: dict[str, float]
+    per_class_precision: dict[str, float]
+    per_class_recall: dict[str, float]
+    confusion_matrix: list[list[int]]
+    voxels_scored: int
+    voxels_masked: int
+    predictions_digest: str
+    gt_digest: str
+    per_frame: PerFrameRecord | None
+    checkpoint_selected_on_eval_split: bool
+    ci: IntervalRecord | None
+    axis_check: AxisCheckRecord | None
+    #: the breakdown tables (:meth:`occbench.evaluation.breakdowns.BreakdownAccumulator.to_dict`)
+    breakdowns: dict[str, Any] | None
+    #: free-form, not scored (a run's settings)
+    extra: dict[str, Any] | None
 
 
 def describe_value(value: Any) -> str:
@@ -363,6 +457,8 @@ def result_schema_problems(result: Any, origin: str = "<result>") -> list[str]:
     return c.problems
 
 
-__all__ = ["MAX_BAND_EDGES", "MAX_FRAME_VOXELS", "MAX_MATRIX_TOTAL", "MAX_RESULT_FRAMES", "MAX_SHARD_COUNT",
-           "describe_value", "is_integer", "is_number",
-           "result_schema_problems"]
+__all__ = [
+    "MAX_BAND_EDGES", "MAX_FRAME_VOXELS", "MAX_MATRIX_TOTAL", "MAX_RESAMPLES", "MAX_RESULT_FRAMES", "MAX_SEED",
+    "MAX_SHARD_COUNT", "AxisCheckRecord", "IntervalRecord", "PerFrameRecord", "ProtocolRecord", "Result",
+    "ShardRecord", "describe_value", "is_integer", "is_number", "result_schema_problems",
+]

@@ -32,7 +32,8 @@ A result is a plain JSON object. Schema version 2 fields (version 1: the same wi
                               re-derives the unsharded ``predictions_digest`` and ``gt_digest``
 ``checkpoint_selected_on_eval_split``  from the protocol (NYUv2: the val loader is the test set)
 ``ci``, ``breakdowns``        optional (``--ci``, breakdown options)
-``axis_check``                optional: the axis-order check on square grids (``occbench.evaluation.diagnostics.AxisOrderCheck``)
+``axis_check``                optional: the axis-order check on square grids
+(``occbench.evaluation.diagnostics.AxisOrderCheck``)
 ``extra``                     optional free-form, not scored (e.g. the method's run settings)
 ============================  ====================================================================
 
@@ -72,7 +73,7 @@ from occbench.io.safe_json import load_json_file
 from occbench.labels import CLASS_NAMES
 from occbench.metrics import scores_from_confusion
 from occbench.protocols import fingerprint_from_fields, fingerprint_v1, frame_list_hash
-from occbench.result_schema import MAX_FRAME_VOXELS, MAX_RESULT_FRAMES, result_schema_problems
+from occbench.result_schema import MAX_FRAME_VOXELS, MAX_RESULT_FRAMES, Result, result_schema_problems
 
 SCHEMA_VERSION = 2
 
@@ -136,12 +137,12 @@ def scores_dict(cm: np.ndarray, class_names: Sequence[str] = CLASS_NAMES, *, emp
     }
 
 
-def dumps_result(result: dict[str, Any]) -> str:
+def dumps_result(result: Result) -> str:
     """Canonical JSON text of a result (sorted keys, 2-space indent, trailing newline)."""
     return json.dumps(result, indent=2, sort_keys=True, allow_nan=False) + "\n"
 
 
-def write_result(result: dict[str, Any], path: str | Path) -> None:
+def write_result(result: Result, path: str | Path) -> None:
     """Write a result atomically (temporary file in the same folder, then rename)."""
     atomic_write_text(Path(path), dumps_result(result))
 
@@ -150,7 +151,7 @@ def write_result(result: dict[str, Any], path: str | Path) -> None:
 _UPGRADERS: dict[int, Callable[[dict[str, Any]], dict[str, Any]]] = {}
 
 
-def load_result(path: str | Path) -> dict[str, Any]:
+def load_result(path: str | Path) -> Result:
     """Load a result file of any known schema version.
 
     Versions in :data:`READABLE_VERSIONS` are returned as written (their ``schema_version`` tells
@@ -180,14 +181,14 @@ def load_result(path: str | Path) -> dict[str, Any]:
     return data
 
 
-def comparison_key(result: dict[str, Any]) -> tuple[Any, Any, Any, Any]:
+def comparison_key(result: Result) -> tuple[Any, Any, Any, Any]:
     """What makes two results comparable, the same for every schema version: ``(protocol id, dataset,
     semantics hash, frames hash)`` (the inputs of the version-2 fingerprint)."""
     proto = result.get("protocol") if isinstance(result.get("protocol"), dict) else {}
     return proto.get("id"), result.get("dataset"), proto.get("semantics_hash"), proto.get("frames_hash")
 
 
-def expected_fingerprint(result: dict[str, Any]) -> str | None:
+def expected_fingerprint(result: Result) -> str | None:
     """The fingerprint a result's recorded protocol fields give under its schema version's rule."""
     proto = result.get("protocol")
     if not isinstance(proto, dict):
@@ -203,7 +204,7 @@ def expected_fingerprint(result: dict[str, Any]) -> str | None:
     return fingerprint_from_fields(pid, dataset, sem, frames)
 
 
-def verify_result(result: dict[str, Any], origin: str = "<result>", tol: float = 1e-12) -> list[str]:
+def verify_result(result: Result, origin: str = "<result>", tol: float = 1e-12) -> list[str]:
     """Problems with a result (empty list = fine): numbers that do not follow from its confusion matrix (the
     scores of :data:`DERIVED_FIELDS` and :data:`PER_CLASS_FIELDS`, ``voxels_scored`` = the matrix total,
     per-frame matrices summing to it; ``ci`` intervals ordered), and a
@@ -260,7 +261,7 @@ def _per_class_problems(recorded: Any, expected: dict[str, float], key: str, ori
     return problems
 
 
-def _ci_problems(result: dict[str, Any], origin: str) -> list[str]:
+def _ci_problems(result: Result, origin: str) -> list[str]:
     """Every interval of ``ci`` is ``lower <= upper`` (the schema has checked both are in [0, 1]). A bootstrap
     interval need not contain the point estimate, so nothing more follows from the matrices."""
     ci = result.get("ci") if isinstance(result.get("ci"), dict) else {}
@@ -283,7 +284,7 @@ def _shown(value: Any) -> str:
     return repr(value) if value is None or _number(value) is not None else f"a {type(value).__name__}"
 
 
-def _identity_problems(result: dict[str, Any], origin: str) -> list[str]:
+def _identity_problems(result: Result, origin: str) -> list[str]:
     """The fingerprint follows from the recorded protocol fields (rule of the schema version); an unsharded
     result's ``frames_hash`` is the hash of its frame ids; a v2 result's ``gt_digest`` is there and, for a
     shard, follows from ``per_frame.gt_frame_digests``."""

@@ -41,7 +41,7 @@ from occbench._lazy import forward_to
 from occbench.errors import ResultError, UsageError
 from occbench.labels import CLASS_NAMES
 from occbench.metrics import scores_from_confusion
-from occbench.result_schema import MAX_RESAMPLES
+from occbench.result_schema import MAX_RESAMPLES, Result
 from occbench.results import decode_frame_confusions
 
 #: cap on the number of float64 entries of one (chunk, scenes) count block (~64 MB), to bound memory
@@ -245,7 +245,7 @@ def frame_bootstrap_ci(frame_cms: np.ndarray, **kwargs: Any) -> dict[str, Any]:
 # paired comparison of two results
 # --------------------------------------------------------------------------------------------------------
 
-def result_frames(result: dict[str, Any], name: str) -> tuple[list[str], list[str], np.ndarray]:
+def result_frames(result: Result, name: str) -> tuple[list[str], list[str], np.ndarray]:
     """(frame_ids, scene_ids, (n, 12, 12) matrices) of a result, checked against its confusion_matrix."""
     per_frame = result.get("per_frame")
     if not isinstance(per_frame, dict) or not {"frame_ids", "confusion"} <= set(per_frame):
@@ -266,7 +266,7 @@ def result_frames(result: dict[str, Any], name: str) -> tuple[list[str], list[st
     return frame_ids, scene_ids, cms
 
 
-def _protocol_key(result: dict[str, Any]) -> tuple[Any, Any, Any]:
+def _protocol_key(result: Result) -> tuple[Any, Any, Any]:
     proto = result.get("protocol") or {}
     return proto.get("id"), proto.get("version"), proto.get("semantics_hash")
 
@@ -389,8 +389,8 @@ def compare_results(a: dict[str, Any], b: dict[str, Any], *, n_resamples: int = 
 # --------------------------------------------------------------------------------------------------------
 
 
-def add_confidence_intervals(result: dict[str, Any], *, n_resamples: int = 10000, seed: int = 0,
-                             level: float = 0.95) -> dict[str, Any]:
+def add_confidence_intervals(result: Result, *, n_resamples: int = 10000, seed: int = 0,
+                             level: float = 0.95) -> Result:
     """Add ``result["ci"]``: :func:`bootstrap_ci` over the result's stored per-frame matrices, resampling its
     scenes (``per_frame.scene_ids``)."""
     per_frame = result["per_frame"]

@@ -18,7 +18,8 @@ from occbench_baselines.common import losses as L  # noqa: E402
 from occbench_baselines.common import pipeline as P  # noqa: E402
 from occbench_baselines.common.presets import apply_overrides  # noqa: E402
 from occbench.runs.frames import select_fraction  # noqa: E402
-from occbench_baselines.common.trainer import DistInfo, epoch_order, rank_batches  # noqa: E402
+from occbench_baselines.common.distributed import DistInfo, rank_batches  # noqa: E402
+from occbench_baselines.common.trainer import epoch_order  # noqa: E402
 from occbench_baselines.common.unet3d import flosp  # noqa: E402
 
 GOLDEN = Path("/work/shared/reference/golden")

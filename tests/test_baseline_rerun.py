@@ -134,6 +134,8 @@ def test_resumed_run_keeps_best_ckpt_the_best_of_the_whole_run(tmp_path):
     """Old code forgot the validations before an interruption: after a resume the first validation, however
     bad, replaced best.ckpt (here epoch 2's mIoU 0.2 replaced epoch 1's 0.5) and predictions used it."""
     from occbench_baselines.common import trainer as T
+    from occbench_baselines.common.checkpoint_io import load_checkpoint
+    from occbench_baselines.common.distributed import DistInfo
 
     config = T.TrainConfig(epochs=3, batch_size=2, milestones=(10,), validate_every=1)
     scores = iter([0.5, "stop", 0.2, 0.3])
@@ -146,12 +148,12 @@ def test_resumed_run_keeps_best_ckpt_the_best_of_the_whole_run(tmp_path):
 
     def run() -> T.TrainReport:
         return T.train(_Linear(), _TwoFrames(), config, tmp_path, device=torch.device("cpu"), seed=0,
-                       dist_info=T.DistInfo(), meta={"config_hash": "h"}, show_progress=False, validator=validator)
+                       dist_info=DistInfo(), meta={"config_hash": "h"}, show_progress=False, validator=validator)
 
     with pytest.raises(KeyboardInterrupt):
         run()
     report = run()
-    best = T.load_checkpoint(tmp_path / "checkpoints" / "best.ckpt")
+    best = load_checkpoint(tmp_path / "checkpoints" / "best.ckpt")
     assert best["meta"]["val_miou"] == 0.5 and best["position"]["epoch"] == 1
     assert [v["epoch"] for v in report.validation] == [1, 2, 3] and report.resumed_from_step == 1
 

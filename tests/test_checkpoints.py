@@ -17,7 +17,7 @@ torch = pytest.importorskip("torch")
 from occbench.errors import UsageError  # noqa: E402
 from occbench_baselines.common.checkpoints import (is_opaque, layout_problem, read_checkpoint,  # noqa: E402
                                                    read_state_dict)
-from occbench_baselines.common.trainer import load_weights  # noqa: E402
+from occbench_baselines.common.checkpoint_io import load_weights  # noqa: E402
 from lightning_layout import CALLS, fake_lightning, lightning_149_blob  # noqa: E402
 
 def _tiny_model() -> torch.nn.Module:

@@ -37,7 +37,7 @@ MOVED: list[tuple[str, str, str, str]] = [
     ("occbench.submit", "submit_entry", "occbench.leaderboard.submit", "submit_entry"),
     ("occbench.hdf5_extent", "read_layout", "occbench.submissions.hdf5_extent", "read_layout"),
     ("occbench.leaderboard_html", "render_site", "occbench.leaderboard.site", "render_site"),
-    ("occbench.leaderboard_svg", "per_class_bars_svg", "occbench.leaderboard.svg", "per_class_bars_svg"),
+    ("occbench.leaderboard_svg", "per_class_bars_svg", "occbench.reporting.svg", "per_class_bars_svg"),
     ("occbench.stats", "AxisOrderCheck", "occbench.evaluation.diagnostics", "AxisOrderCheck"),
     ("occbench.stats", "format_ci", "occbench.reporting.text", "format_ci"),
     ("occbench.datasets", "default_cache_root", "occbench.paths", "default_cache_root"),

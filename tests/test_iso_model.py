@@ -273,7 +273,7 @@ def test_release_layout_file_passes_the_strict_check_and_a_damaged_one_is_named(
     strict check against the paper model; a damaged one is refused in one line naming the keys."""
     from occbench.errors import UsageError
     from occbench_baselines.common.checkpoints import layout_problem, read_state_dict
-    from occbench_baselines.common.trainer import load_weights
+    from occbench_baselines.common.checkpoint_io import load_weights
     from occbench_baselines.iso import paper_preset
 
     entries = json.loads(REF.read_text())

@@ -1,4 +1,4 @@
-"""The static leaderboard site (occbench.leaderboard.site, occbench.leaderboard.svg) and `leaderboard render --html`.
+"""The static leaderboard site (occbench.leaderboard.site, occbench.reporting.svg) and `leaderboard render --html`.
 
 The browser checks (rows in the DOM, sorting by a real click, screenshots) are in
 tests/test_leaderboard_html_browser.py; these tests read the HTML as text.
@@ -30,7 +30,7 @@ from occbench.leaderboard.site import (
     site_dir_problems,
     write_site,
 )
-from occbench.leaderboard.svg import confusion_heatmap_svg, data_scaling_svg, per_class_bars_svg
+from occbench.reporting.svg import confusion_heatmap_svg, data_scaling_svg, per_class_bars_svg
 from occbench.results import write_result
 from historic import make_historic
 
@@ -95,7 +95,8 @@ def _markdown_tables(text: str) -> list[list[list[str]]]:
             for body in lines[i + 1:]:
                 if not body.startswith("|"):
                     break
-                # split on unescaped pipes, then undo the markdown cell escaping (occbench.reporting.text.escape_markdown_cell)
+                # split on unescaped pipes, then undo the markdown cell escaping
+                # (occbench.reporting.text.escape_markdown_cell)
                 cells = re.split(r"(?<!\\) \| ", body[2:-2])
                 rows.append([unescape(c.strip().replace("\\|", "|").replace("\\\\", "\\")) for c in cells])
             tables.append(rows)

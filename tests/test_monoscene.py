@@ -81,7 +81,7 @@ def test_released_lightning_149_checkpoint_loads_strictly_executing_nothing(tmp_
     its Counter, AttributeDict hparams), written here without Lightning, loads all 1,825 entries strictly."""
     from lightning_layout import CALLS, fake_lightning, lightning_149_blob
 
-    from occbench_baselines.common.trainer import load_weights
+    from occbench_baselines.common.checkpoint_io import load_weights
 
     manifest = json.loads(MANIFEST.read_text())
     path = tmp_path / "monoscene_nyu.ckpt"
@@ -113,7 +113,7 @@ def test_released_lightning_149_checkpoint_loads_strictly_executing_nothing(tmp_
 @needs_manifest
 def test_official_style_checkpoint_loads_strictly(tmp_path: Path) -> None:
     """A plain ``{"state_dict": ...}`` with every manifest key loads strictly (and with torch's weights_only)."""
-    from occbench_baselines.common.trainer import load_weights
+    from occbench_baselines.common.checkpoint_io import load_weights
 
     manifest = json.loads(MANIFEST.read_text())
     path = tmp_path / "monoscene_nyu.ckpt"

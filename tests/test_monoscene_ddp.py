@@ -34,7 +34,8 @@ def test_torchrun_two_processes_cpu(tmp_path: Path) -> None:
     assert result["extra"]["world_size"] == 2
     assert result["n_frames"] == 2  # both eval frames, each predicted by exactly one rank
     assert result["extra"]["training"]["steps"] == 2  # 4 frames / (2 ranks x 1 per rank)
-    # the in-training validation (occbench.integrations.torchmetrics.SSCMetric, one frame per rank, all-reduced) is exact
+    # the in-training validation (occbench.integrations.torchmetrics.SSCMetric, one frame per rank, all-reduced) is
+    # exact
     (val,) = result["extra"]["training"]["validation"]
     assert val["miou"] == result["miou"]
     # only rank 0 reports: one score table and one headline line ("IoU x  mIoU y ...")

@@ -348,3 +348,68 @@ def test_the_largest_seed_eval_takes_is_read_back_and_one_more_is_refused(tmp_pa
     data["ci"]["seed"] = MAX_SEED + 1
     assert result_schema_problems(data, "r.json") == [
         "r.json: ci.seed must be an integer in [0, 2**63 - 1], got 9223372036854775808"]
+
+
+# ------------------------------------------------------------------- the typed record and the checker agree
+
+
+def _wrong_value(annotation: Any) -> Any:
+    """A JSON value no field of this annotation accepts (a string for numbers and containers, a number for text)."""
+    import typing
+
+    args = [a for a in typing.get_args(annotation) if a is not type(None)]
+    base = typing.get_origin(annotation) or annotation
+    if base in (typing.Union, __import__("types").UnionType):
+        return _wrong_value(args[0])
+    return 5 if base is str else "not this"
+
+
+def _typed_fields(record: Any) -> dict[str, Any]:
+    import typing
+
+    return typing.get_type_hints(record)
+
+
+def test_every_field_of_the_typed_result_is_checked_with_its_type(files: dict[str, Path]) -> None:
+    """``Result`` (what modules pass around) and ``result_schema_problems`` (what files are checked against)
+    describe the same fields: a value of the wrong JSON type in any declared field, top level or nested record,
+    is one problem naming that field."""
+    import typing
+
+    from occbench.result_schema import Result
+
+    full = json.loads(files["full"].read_text())
+    shard = json.loads(files["s0"].read_text())
+    assert result_schema_problems(full) == [] and result_schema_problems(shard) == []
+    for key, annotation in _typed_fields(Result).items():
+        bad = json.loads(json.dumps(shard if key == "shard" else full))
+        bad[key] = _wrong_value(annotation)
+        problems = result_schema_problems(bad, "r.json")
+        assert any(p.startswith(f"r.json: {key} ") for p in problems), (key, problems)
+        nested = [a for a in typing.get_args(annotation) or (annotation,) if typing.is_typeddict(a)]
+        for record in nested:
+            for sub, sub_annotation in _typed_fields(record).items():
+                bad = json.loads(json.dumps(shard if key == "shard" else full))
+                if bad.get(key) is None:
+                    continue
+                bad[key][sub] = _wrong_value(sub_annotation)
+                problems = result_schema_problems(bad, "r.json")
+                assert any(p.startswith(f"r.json: {key}.{sub}") for p in problems), (key, sub, problems)
+
+
+def test_what_eval_writes_is_declared_in_the_typed_result(files: dict[str, Path]) -> None:
+    import typing
+
+    from occbench.result_schema import Result
+
+    declared = _typed_fields(Result)
+    for name in ("full", "s0"):
+        data = json.loads(files[name].read_text())
+        assert set(data) <= set(declared), set(data) - set(declared)
+        for key, value in data.items():
+            records = [a for a in typing.get_args(declared[key]) or (declared[key],) if typing.is_typeddict(a)]
+            if records and isinstance(value, dict):
+                assert set(value) <= set(_typed_fields(records[0])), (key, set(value) - set(_typed_fields(records[0])))
+    # and every top-level field is written by a full or a shard result (none declared for nothing)
+    written = set(json.loads(files["full"].read_text())) | set(json.loads(files["s0"].read_text()))
+    assert set(declared) - written == {"extra"}  # extra: written by run-baseline, not by eval

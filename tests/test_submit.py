@@ -1,4 +1,5 @@
-"""`occbench submit` (occbench.leaderboard.submit + occbench.cli.submit_cmd): one command per entry, checked as CI checks it.
+"""`occbench submit` (occbench.leaderboard.submit + occbench.cli.submit_cmd): one command per entry, checked as CI
+checks it.
 
 Every test works on a temporary copy of submissions/ and LEADERBOARD.md; the real ones are never touched.
 """

@@ -1,4 +1,5 @@
-"""occbench.integrations.torchmetrics: SSCMetric against `occbench eval` bit for bit, and SSCMetrics against the official
+"""occbench.integrations.torchmetrics: SSCMetric against `occbench eval` bit for bit, and SSCMetrics against the
+official
 class (golden values) and a slow reference written here from its definition (monoscene/loss/sscMetrics.py,
 protocols.md §2).
 

@@ -1,5 +1,5 @@
 """Two processes (gloo, CPU), uneven shards: SSCMetric, the SSCMetrics drop-in and the baselines' validation
-(occbench_baselines.common.trainer.validation_miou, a MonoScene-style loop) reproduce `occbench eval` exactly;
+(occbench_baselines.common.inference.validation_miou, a MonoScene-style loop) reproduce `occbench eval` exactly;
 averaging per-process ratios (ISO's ``self.log(..., sync_dist=True)``) does not."""
 
 from __future__ import annotations
@@ -36,7 +36,8 @@ WORKER = textwrap.dedent(
     from occbench.testing.mocks import MockReader
     from occbench.protocols import load_protocol
     from occbench.integrations.torchmetrics import SSCMetric, SSCMetrics
-    from occbench_baselines.common.trainer import DistInfo, validation_miou
+    from occbench_baselines.common.distributed import DistInfo
+    from occbench_baselines.common.inference import validation_miou
 
     rank, world = int(sys.argv[1]), 2
     init_file, root, preds_file, out = sys.argv[2:6]

@@ -6,7 +6,13 @@
 * :mod:`.unet2d`: ``EncoderConfig``, ``UNet2D`` (``net_rgb``), ``import_timm``;
 * :mod:`.unet3d`: ``flosp`` (one scale), ``UNet3D`` (``net_3d_decoder``) and its blocks;
 * :mod:`.losses`: every MonoScene term and ``monoscene_losses(outputs, batch)``;
-* :mod:`.trainer`: the ``SSCModel`` contract, ``TrainConfig``, ``train``, ``predict``, ``load_weights``;
-* :mod:`.runner`: ``Preset``, ``TorchBaseline`` (a ``BaselineSpec``), ``run_torch_baseline``;
+* :mod:`.trainer`: the ``SSCModel`` contract, ``TrainConfig``, the step budget, ``train``;
+* :mod:`.distributed`: ``DistInfo``, the process group, each rank's share of a step;
+* :mod:`.inference`: ``predict``, ``validation_miou``;
+* :mod:`.checkpoint_io`: the run's checkpoints and ``load_weights`` (``--weights``, official releases too);
+* :mod:`.checkpoints`: the restricted reader of checkpoint files (no pickle payload runs);
+* :mod:`.presets` (torch-free): ``Preset`` and the ``--set`` overrides;
+* :mod:`.ranks`: self-started CPU ranks (``--ranks``, ``--preset cpu-ranks``);
+* :mod:`.runner`: ``TorchBaseline`` (a ``BaselineSpec``), ``run_torch_baseline``;
 * :mod:`.fixture`: tiny in-memory procedural rooms for tests.
 """

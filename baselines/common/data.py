@@ -44,8 +44,7 @@ from PIL import Image, ImageEnhance
 
 from occbench import DatasetReader
 from occbench.errors import DataError, UsageError
-from occbench_baselines.common.pipeline import (FrameCache, compute_frame_tensors, input_digest,
-                                                scale_intrinsics)
+from occbench_baselines.common.pipeline import FrameCache, compute_frame_tensors, input_digest, scale_intrinsics
 
 #: ImageNet channel mean and standard deviation (RGB, of values in [0, 1]): the normalisation of the
 #: EfficientNet encoder's and the DINOv2 depth prior's input (torchvision / timm defaults)

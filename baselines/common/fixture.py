@@ -13,10 +13,9 @@ from functools import lru_cache
 
 import numpy as np
 
-from occbench import DatasetReader, Frame
+from occbench import DatasetReader, Frame, SplitSpec
 from occbench.geometry import WORLD_GRID, vox2pix
 from occbench.labels import CLASS_COLORS
-from occbench import SplitSpec
 
 NYU_K = np.array([[518.8579, 0.0, 320.0], [0.0, 518.8579, 240.0], [0.0, 0.0, 1.0]])
 

@@ -3,15 +3,14 @@
 """
 
 from __future__ import annotations
+
+import dataclasses
 from collections.abc import Mapping
-from dataclasses import dataclass
-from dataclasses import fields
-from dataclasses import replace
-from occbench.errors import UsageError
+from dataclasses import dataclass, fields, replace
 from pathlib import Path
 from typing import Any
-import dataclasses
 
+from occbench.errors import UsageError
 
 GENERIC_PREFIXES = ("model", "data", "train")
 

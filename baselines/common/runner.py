@@ -118,7 +118,10 @@ def _run_torch_baseline(spec: TorchBaseline, options: RunOptions, *, show_progre
     import torch
 
     from occbench_baselines.common import trainer as T
+    from occbench_baselines.common.checkpoint_io import load_checkpoint, load_weights
     from occbench_baselines.common.data import SSCDataset, hash_seed
+    from occbench_baselines.common.distributed import init_distributed, resolve_device
+    from occbench_baselines.common.inference import predict, validation_miou
 
     t_start = time.perf_counter()
     sampler = CpuSampler()  # the load of the other processes is measured over the setup below
@@ -142,8 +145,8 @@ def _run_torch_baseline(spec: TorchBaseline, options: RunOptions, *, show_progre
             if world > 1:
                 return _run_in_ranks(spec, options, world, show_progress)
     out_dir = options.output_dir(spec.name)
-    dist_info = T.init_distributed(options.device)
-    device = T.resolve_device(options.device, dist_info)
+    dist_info = init_distributed(options.device)
+    device = resolve_device(options.device, dist_info)
     share = 1
     if dist_info.world > 1 and device.type == "cpu":
         # the sibling ranks on this machine are the run's own load, and they split the free cores
@@ -180,7 +183,7 @@ def _run_torch_baseline(spec: TorchBaseline, options: RunOptions, *, show_progre
     governor.start()
     t_train = time.perf_counter()
     if options.weights is not None:
-        info = T.load_weights(model, Path(options.weights), spec.weights_key_map)
+        info = load_weights(model, Path(options.weights), spec.weights_key_map)
         report["weights"] = str(options.weights)
         report["checkpoint"] = {"layout": info.layout, **info.metadata}  # e.g. Lightning's epoch, global_step
     elif preset.train.steps is not None or preset.train.epochs > 0:
@@ -206,7 +209,7 @@ def _run_torch_baseline(spec: TorchBaseline, options: RunOptions, *, show_progre
                                 train=False, cache_dir=cache_dir, seed=options.seed)
 
             def validator(m: Any) -> float:
-                return T.validation_miou(m, val_ds, protocol, device=device, batch_size=preset.eval_batch_size,
+                return validation_miou(m, val_ds, protocol, device=device, batch_size=preset.eval_batch_size,
                                          dist_info=dist_info)
         rep = T.train(model, train_ds, preset.train, out_dir, device=device, seed=options.seed,
                       dist_info=dist_info, meta=meta, show_progress=show_progress, validator=validator,
@@ -214,8 +217,8 @@ def _run_torch_baseline(spec: TorchBaseline, options: RunOptions, *, show_progre
         best = out_dir / "checkpoints" / "best.ckpt"
         if rep.validation and best.is_file():
             # as the official ModelCheckpoint(monitor="val/mIoU"): predict with the best validated epoch
-            T.load_weights(model, best)
-            report["predicted_with"] = {"checkpoint": "best.ckpt", **T.load_checkpoint(best)["position"]}
+            load_weights(model, best)
+            report["predicted_with"] = {"checkpoint": "best.ckpt", **load_checkpoint(best)["position"]}
         report.update({"epochs": rep.epochs, "steps": rep.steps, "resumed_from_step": rep.resumed_from_step,
                        "final_losses": rep.final_losses, "n_train_frames": rep.n_train_frames,
                        "n_train_frames_available": len(all_train),
@@ -246,7 +249,7 @@ def _run_torch_baseline(spec: TorchBaseline, options: RunOptions, *, show_progre
     def sink(frame_id: str, pred: np.ndarray) -> None:
         writer.add(frame_id, to_eval_grid(pred))
 
-    T.predict(model, eval_ds, device=device, batch_size=preset.eval_batch_size, dist_info=dist_info,
+    predict(model, eval_ds, device=device, batch_size=preset.eval_batch_size, dist_info=dist_info,
               show_progress=show_progress, sink=sink, on_batch=governor.tick)
     if dist_info.world > 1:
         import torch.distributed as dist

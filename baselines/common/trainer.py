@@ -29,22 +29,26 @@ prediction and validation shard the frames
 from __future__ import annotations
 
 import contextlib
-import io
 import math
-import os
 import sys
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Protocol
 
-import numpy as np
 import torch
 from torch import nn
 
 from occbench.errors import RunError, UsageError
-from occbench.runs import atomic_write_bytes
+from occbench_baselines.common.checkpoint_io import load_checkpoint, save_checkpoint
 from occbench_baselines.common.data import SSCDataset, collate, hash_seed, to_device
+from occbench_baselines.common.distributed import (
+    DistInfo,
+    _buffer_sync_kwargs,
+    mean_over_ranks,
+    rank_batches,
+    unwrap,
+)
 
 
 class SSCModel(Protocol):
@@ -161,44 +165,6 @@ def plan_budget(config: TrainConfig, n_frames: int, world: int = 1) -> Budget:
     return Budget("epochs", steps, config.epochs, per_epoch, tuple(config.milestones), "epoch")
 
 
-@dataclass
-class DistInfo:
-    """This process's place in a ``torchrun`` job (rank 0 of 1 when not distributed)."""
-
-    rank: int = 0
-    world: int = 1
-    local_rank: int = 0
-
-    @property
-    def is_main(self) -> bool:
-        return self.rank == 0
-
-
-def init_distributed(device: str) -> DistInfo:
-    """Join the ``torchrun`` process group when ``WORLD_SIZE`` > 1 (nccl on CUDA, gloo on CPU)."""
-    world = int(os.environ.get("WORLD_SIZE", "1"))
-    if world <= 1:
-        return DistInfo()
-    import torch.distributed as dist
-
-    if not dist.is_initialized():
-        dist.init_process_group("nccl" if device.startswith("cuda") else "gloo")
-    local = int(os.environ.get("LOCAL_RANK", "0"))
-    if device.startswith("cuda"):
-        torch.cuda.set_device(local)
-    return DistInfo(rank=dist.get_rank(), world=dist.get_world_size(), local_rank=local)
-
-
-def resolve_device(device: str, dist_info: DistInfo) -> torch.device:
-    """``cuda`` -> this rank's GPU; refuses ``cuda`` without one (one-line UsageError)."""
-    if device.startswith("cuda"):
-        if not torch.cuda.is_available():
-            raise UsageError("--device cuda: no CUDA device is available (use --device cpu)")
-        return torch.device("cuda", dist_info.local_rank if dist_info.world > 1 else
-                            (int(device.split(":")[1]) if ":" in device else 0))
-    return torch.device("cpu")
-
-
 def holds_nonfinite(tensors: dict[str, Any]) -> bool:
     """Whether any floating-point tensor among the values of ``tensors`` holds NaN or infinity."""
     return any(isinstance(t, torch.Tensor) and t.is_floating_point() and not bool(torch.isfinite(t).all())
@@ -226,86 +192,6 @@ def epoch_order(n: int, seed: int, epoch: int) -> list[int]:
     """The data order of one epoch: a seeded permutation of ``range(n)``."""
     gen = torch.Generator().manual_seed(hash_seed(seed, 7919, epoch))
     return torch.randperm(n, generator=gen).tolist()
-
-
-def rank_batches(order: Sequence[int], batch_size: int, dist_info: DistInfo) -> list[list[int]]:
-    """The batches of this rank: ``order[rank::world]`` cut to equal lengths, in batches of
-    ``batch_size // world`` with the last incomplete batch dropped (``drop_last``, as the official loader)
-    unless it would leave no batch at all."""
-    per_rank = max(1, batch_size // dist_info.world)
-    n_each = len(order) // dist_info.world
-    mine = list(order[dist_info.rank::dist_info.world])[:n_each]
-    n_full = len(mine) // per_rank
-    if n_full == 0:
-        return [mine] if mine else []
-    return [mine[i * per_rank:(i + 1) * per_rank] for i in range(n_full)]
-
-
-def save_checkpoint(path: Path, model: nn.Module, optimizer: torch.optim.Optimizer | None,
-                    scheduler: Any, position: dict[str, int], meta: dict[str, Any]) -> None:
-    """Write a Lightning-style checkpoint (``state_dict`` + training state) atomically.
-
-    Everything stored is a tensor or a plain container, so it loads with ``torch.load(weights_only=True)``.
-    """
-    blob: dict[str, Any] = {"state_dict": unwrap(model).state_dict(), "position": dict(position),
-                            "meta": meta, "rng_cpu": torch.get_rng_state()}
-    if optimizer is not None:
-        blob["optimizer"] = optimizer.state_dict()
-    if scheduler is not None:
-        blob["scheduler"] = scheduler.state_dict()
-    buf = io.BytesIO()
-    torch.save(blob, buf)
-    atomic_write_bytes(path, buf.getvalue())
-
-
-def load_checkpoint(path: Path) -> dict[str, Any]:
-    """Load a checkpoint safely (:func:`occbench_baselines.common.checkpoints.read_checkpoint`: nothing is
-    executed; tensors, plain containers and inert stand-ins for Lightning's training state only).
-
-    Raises:
-        UsageError: unreadable, or without a ``state_dict`` (one line naming the file).
-    """
-    from occbench_baselines.common.checkpoints import read_checkpoint
-
-    blob = read_checkpoint(Path(path))
-    if not isinstance(blob, dict) or "state_dict" not in blob:
-        raise UsageError(f"{path}: not a checkpoint with a 'state_dict' entry")
-    return blob
-
-
-def load_weights(model: nn.Module, path: Path, key_map: Callable[[str], str] | None = None) -> Any:
-    """Load ``path``'s state dict strictly into ``model`` (every key and shape must match); returns its
-    :class:`~occbench_baselines.common.checkpoints.CheckpointInfo`.
-
-    ``path`` is an occbench or Lightning 1.x / 2.x checkpoint (its ``state_dict``) or a bare state dict.
-    A model whose module names differ from the released file's may define ``checkpoint_layout()`` (the
-    file's key -> shape, in order) and ``from_checkpoint_layout(state)`` (file layout -> its own); the file
-    is checked against the former, so errors name the file's keys.
-
-    Raises:
-        UsageError: one line naming the first missing, unexpected and mis-shaped keys, entries whose dtype
-        is of another kind than the model's (integer weights would be truncated into a float model), or
-        entries holding NaN or infinity (a diverged run's checkpoint).
-    """
-    from occbench_baselines.common.checkpoints import dtype_problem, layout_problem, nonfinite_problem, read_state_dict
-
-    state, info = read_state_dict(Path(path))
-    if key_map is not None:
-        state = {key_map(k): v for k, v in state.items()}
-    base = unwrap(model)
-    layout = getattr(base, "checkpoint_layout", None)
-    expected = layout() if callable(layout) else {k: tuple(v.shape) for k, v in base.state_dict().items()}
-    problem = layout_problem(expected, state, path, f"the {type(base).__name__} model (wrong --preset?)")
-    if problem:
-        raise UsageError(problem)
-    convert = getattr(base, "from_checkpoint_layout", None)
-    own_state = convert(state) if callable(convert) else state
-    problem = (dtype_problem(base.state_dict(), own_state, path, f"the {type(base).__name__} model")
-               or nonfinite_problem(own_state, path))
-    if problem:
-        raise UsageError(problem)
-    base.load_state_dict(own_state, strict=True)
-    return info
 
 
 class MicroBatchNormStats:
@@ -360,11 +246,6 @@ class MicroBatchNormStats:
             m.num_batches_tracked.copy_(count + 1)
 
 
-def unwrap(model: nn.Module) -> nn.Module:
-    """The module inside a DistributedDataParallel wrapper."""
-    return model.module if hasattr(model, "module") else model
-
-
 def progress(iterable: Any, total: int, desc: str, enabled: bool) -> Any:
     """A tqdm bar on stderr (disabled on non-main ranks or when asked)."""
     from tqdm import tqdm
@@ -384,30 +265,6 @@ class TrainReport:
     n_train_frames: int
     validation: list[dict[str, float]]
     budget: dict[str, Any] = field(default_factory=dict)
-
-
-def mean_over_ranks(values: dict[str, float], device: torch.device, dist_info: DistInfo) -> dict[str, float]:
-    """``values`` (a step's logged loss terms, each rank's over its own frames) averaged over the ranks, so the
-    progress bar and ``final_losses`` describe the whole step: one small all-reduce, after the gradients'.
-    Every rank has the same keys (one model and one data configuration)."""
-    if dist_info.world == 1:
-        return values
-    import torch.distributed as dist
-
-    keys = sorted(values)
-    total = torch.tensor([values[k] for k in keys], dtype=torch.float64, device=device)
-    dist.all_reduce(total)
-    return {k: float(v) / dist_info.world for k, v in zip(keys, total.tolist(), strict=True)}
-
-
-def _buffer_sync_kwargs(sync: bool) -> dict[str, bool]:
-    """DDP's per-forward buffer broadcast switch: ``forward_sync_buffers`` where torch has it (it deprecates
-    ``broadcast_buffers``, and still syncs once at start, harmless here: every rank builds the same model),
-    ``broadcast_buffers`` before."""
-    import inspect
-
-    params = inspect.signature(nn.parallel.DistributedDataParallel.__init__).parameters
-    return {"forward_sync_buffers" if "forward_sync_buffers" in params else "broadcast_buffers": sync}
 
 
 def train(model: nn.Module, dataset: SSCDataset, config: TrainConfig, out_dir: Path, *, device: torch.device,
@@ -560,71 +417,6 @@ def train(model: nn.Module, dataset: SSCDataset, config: TrainConfig, out_dir: P
                        budget=budget.as_dict())
 
 
-@torch.no_grad()
-def predict(model: nn.Module, dataset: SSCDataset, *, device: torch.device, batch_size: int,
-            dist_info: DistInfo, show_progress: bool = True,
-            sink: Callable[[str, np.ndarray], None] | None = None,
-            on_batch: Callable[[], None] | None = None) -> dict[str, np.ndarray]:
-    """Predictions (stored grid, uint8) of this rank's shard ``range(rank, n, world)`` of ``dataset``.
-
-    With ``sink``, each prediction is handed to ``sink(frame_id, pred)`` and not kept in memory;
-    ``on_batch()`` is called after each batch (the runner's thread governor).
-    """
-    base = unwrap(model)
-    base.eval()
-    mine = list(range(dist_info.rank, len(dataset), dist_info.world))
-    out: dict[str, np.ndarray] = {}
-    n_batches = math.ceil(len(mine) / max(1, batch_size))
-    for bi in progress(range(n_batches), n_batches, "predict", show_progress and dist_info.is_main):
-        idx = mine[bi * batch_size:(bi + 1) * batch_size]
-        batch = to_device(collate([dataset[i] for i in idx]), device)
-        pred = base.predict(base(batch)).cpu().numpy()
-        for fid, p in zip(batch["frame_id"], pred, strict=True):
-            if sink is not None:
-                sink(fid, p)
-            else:
-                out[fid] = p
-        if on_batch is not None:
-            on_batch()
-    return out
-
-
-@torch.no_grad()
-def validation_miou(model: nn.Module, dataset: SSCDataset, protocol: Any, *, device: torch.device,
-                    batch_size: int, dist_info: DistInfo) -> float:
-    """mIoU of ``dataset`` under ``protocol`` with :class:`occbench.integrations.torchmetrics.SSCMetric`: the number
-    ``occbench eval`` gives on the same predictions.
-
-    Each rank counts its shard ``range(rank, n, world)`` (no padding duplicates) on ``device``: predictions
-    (stored grid, as the models make them) go into the protocol's grid with
-    :func:`occbench.integrations.torchmetrics.to_protocol_grid`, targets go in as stored (read with the dataset's reader);
-    ``compute()`` sums the int64 confusion matrices over ranks, a collective, so every rank calls this.
-    ``protocol`` is a :class:`occbench.protocols.spec.Protocol` or a protocol name.
-    """
-    from occbench.integrations.torchmetrics import SSCMetric, to_protocol_grid
-
-    metric = SSCMetric(protocol).to(device)
-    base = unwrap(model)
-    if dist_info.world > 1:
-        # calling the unwrapped module skips DDP's buffer broadcast, and each rank's BatchNorm running stats
-        # moved with its own last batch: score every shard with rank 0's buffers, as DDP's next forward and
-        # the checkpoints (written by rank 0) would
-        import torch.distributed as dist
-
-        for buffer in base.buffers():
-            dist.broadcast(buffer, src=0)
-    base.eval()
-    mine = list(range(dist_info.rank, len(dataset), dist_info.world))
-    step = max(1, batch_size)
-    for start in range(0, len(mine), step):
-        batch = to_device(collate([dataset[i] for i in mine[start:start + step]]), device)
-        labels = base.predict(base(batch))
-        stored = np.stack([np.asarray(dataset.reader.load_target(fid)) for fid in batch["frame_id"]])
-        metric.update(to_protocol_grid(labels, metric.protocol), torch.from_numpy(stored).to(device))
-    base.train()
-    return float(metric.compute()["miou"])
-
-
 def config_hash(settings: dict[str, Any]) -> str:
     """A short hash of the run settings that determine the training trajectory."""
     import hashlib
@@ -633,6 +425,6 @@ def config_hash(settings: dict[str, Any]) -> str:
     return hashlib.sha256(json.dumps(settings, sort_keys=True, default=str).encode()).hexdigest()[:16]
 
 
-__all__ = ["Budget", "DistInfo", "SSCModel", "TrainConfig", "TrainReport", "config_hash",
-           "epoch_order", "init_distributed", "load_checkpoint", "load_weights", "plan_budget", "predict",
-           "rank_batches", "resolve_device", "save_checkpoint", "train", "unwrap", "validation_miou"]
+__all__ = [
+    "Budget", "SSCModel", "TrainConfig", "TrainReport", "config_hash", "epoch_order", "plan_budget", "train",
+]

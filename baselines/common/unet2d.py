@@ -24,7 +24,8 @@ from occbench.integrations.torch_compat import import_beside_cpu_torch
 
 
 def import_timm():  # noqa: ANN201 - returns the timm module
-    """Import timm, which imports torchvision, beside the CPU torch (:mod:`occbench.integrations.torch_compat` says why)."""
+    """Import timm, which imports torchvision, beside the CPU torch (:mod:`occbench.integrations.torch_compat`
+    says why)."""
     return import_beside_cpu_torch("timm")
 
 

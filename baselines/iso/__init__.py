@@ -7,7 +7,8 @@ Presets (each built from MonoScene's preset of the same name, so the two baselin
 network):
 
 * ``cpu`` (default): MonoScene's cpu preset, every field copied (timm ``tinynet_e``, 160x120, 16 features,
-  batch 2, AdamW 1e-3, its fixed budget of optimisation steps) + the simulated metric prior (:class:`.depth_prior.SimulatedPrior`),
+  batch 2, AdamW 1e-3, its fixed budget of optimisation steps) + the simulated metric prior
+  (:class:`.depth_prior.SimulatedPrior`),
   DepthNet(17, 32, 16, 64),
   official fusion, DepthNet at the base lr (x 1.0, not the paper's x 0.05: see docs/iso.md) and once per
   batch; the encoder trains in train mode;

@@ -13,8 +13,8 @@ import sys
 import click
 
 from occbench._version import __version__
-from occbench.errors import OccbenchError
 from occbench.cli._shared import OccbenchGroup, Terminated, report_error
+from occbench.errors import OccbenchError
 
 #: modules that add commands; each defines ``register(cli: click.Group, data: click.Group) -> None``
 COMMAND_MODULES: tuple[str, ...] = (

@@ -4,18 +4,20 @@ progress bar, and the result tables ``eval``, ``merge`` and ``run-baseline`` pri
 """
 
 from __future__ import annotations
-from collections.abc import Callable
-from occbench.errors import DataError
-from occbench.errors import printable
-from occbench.labels import CLASS_NAMES
-from occbench.reporting.text import pct
-from occbench.submissions.submission import Submission
-from pathlib import Path
-from typing import Any
+
 import json
 import sys
-from occbench.errors import OccbenchError
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
 import click
+
+from occbench.errors import DataError, OccbenchError, printable
+from occbench.labels import CLASS_NAMES
+from occbench.reporting.text import pct
+from occbench.result_schema import Result
+from occbench.submissions.submission import Submission
 
 
 def resolve_data_root(dataset: str, data_root: str | Path | None) -> Path:
@@ -47,7 +49,7 @@ def protocol_files(protocol_option: str | None) -> list[Path]:
     return [Path(name) for name in names if name.endswith(".json") and Path(name).exists()]
 
 
-def score_rows(result: dict[str, Any], label: str) -> tuple[list[str], list[list[str]]]:
+def score_rows(result: Result, label: str) -> tuple[list[str], list[list[str]]]:
     """Headers and the one row of the ISO-paper table: IoU, Prec, Rec, the 11 classes, mIoU (x100)."""
     classes = [c for c in CLASS_NAMES[1:] if c in result["per_class_iou"]]
     headers = ["method", "IoU", "Prec", "Rec", *classes, "mIoU"]
@@ -56,7 +58,7 @@ def score_rows(result: dict[str, Any], label: str) -> tuple[list[str], list[list
     return headers, [row]
 
 
-def describe(result: dict[str, Any]) -> str:
+def describe(result: Result) -> str:
     """One header line: protocol, split, frames, completeness."""
     proto = result["protocol"]
     shard = result.get("shard")
@@ -73,7 +75,7 @@ def describe(result: dict[str, Any]) -> str:
     return ", ".join(parts) + "; scores x100"
 
 
-def render_results(results: list[dict[str, Any]], fmt: str, label: str) -> str:
+def render_results(results: list[Result], fmt: str, label: str) -> str:
     """Text of the results in ``fmt`` (table / markdown / csv / json)."""
     from tabulate import tabulate
 

@@ -7,15 +7,15 @@ module never imports one by name, and imports torch only through the baseline it
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Any
 
 import click
 
-from occbench.runs.api import RunOptions, available_baselines, load_baseline, parse_overrides
 from occbench.errors import UsageError
+from occbench.result_schema import Result
+from occbench.runs.api import RunOptions, available_baselines, load_baseline, parse_overrides
 
 
-def format_result_table(result: dict[str, Any], label: str = "result") -> str:
+def format_result_table(result: Result, label: str = "result") -> str:
     """The per-class table like the ISO paper's (the same one ``occbench eval`` prints) and the headline."""
     from occbench.cli._shared import render_results
 
@@ -27,7 +27,7 @@ def format_result_table(result: dict[str, Any], label: str = "result") -> str:
     return f"{table}\n{head}"
 
 
-def training_warnings(result: dict[str, Any]) -> list[str]:
+def training_warnings(result: Result) -> list[str]:
     """Warning lines about what a run trained on: a training split with fewer frames than its protocol expects
     (an interrupted copy or download) is trained on as it is, so the user must hear of it."""
     extra = result.get("extra") or {}

@@ -12,7 +12,6 @@ import click
 from occbench.cli._shared import resolve_data_root
 
 
-
 def _frame_bar(desc: str) -> Any:
     """A frame-counting progress bar on stderr (shown only on a terminal)."""
     from tqdm import tqdm

@@ -18,13 +18,13 @@ what its ``submission.json`` declares is checked against them (:mod:`occbench.ev
 from __future__ import annotations
 
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING
 
 import click
 
+from occbench.cli._shared import protocol_files, render_results, resolve_data_root, submission_inputs, with_progress
 from occbench.errors import UsageError, printable
-from occbench.result_schema import MAX_RESAMPLES, MAX_SEED, MAX_SHARD_COUNT
-from occbench.cli._shared import with_progress, protocol_files, render_results, resolve_data_root, submission_inputs
+from occbench.result_schema import MAX_RESAMPLES, MAX_SEED, MAX_SHARD_COUNT, Result
 
 if TYPE_CHECKING:
     from occbench.submissions.submission import Submission
@@ -72,7 +72,7 @@ def out_paths(out: Path, protocol_names: list[str]) -> list[Path]:
     return [out.with_name(f"{out.stem}.{name}{out.suffix or '.json'}") for name in protocol_names]
 
 
-def warnings_of(results: list[dict[str, Any]]) -> list[str]:
+def warnings_of(results: list[Result]) -> list[str]:
     """Warning lines about results (incomplete, axis order, checkpoint selection)."""
     lines: list[str] = []
     for result in results:
@@ -122,10 +122,10 @@ def register(cli: click.Group, data: click.Group) -> None:
                      partial: bool, out: Path | None, fmt: str, workers: int, shard: str | None, ci: bool,
                      n_resamples: int, seed: int, breakdowns: bool) -> None:
         """Score a submission against the ground truth of a split; prints the per-class table."""
-        from occbench.stats import add_confidence_intervals
-        from occbench.evaluation.score import evaluate
         from occbench.evaluation.choose import guess_dataset, resolve_protocols
+        from occbench.evaluation.score import evaluate
         from occbench.results import write_result
+        from occbench.stats import add_confidence_intervals
         from occbench.submissions.scan import open_submission
 
         shard_spec = parse_shard(shard)
@@ -207,12 +207,12 @@ def register(cli: click.Group, data: click.Group) -> None:
         checked against the data when it is there (each shard's per-frame ground-truth digests are
         recomputed); otherwise a note says it was not checked.
         """
-        from occbench.paths import ground_truth_cache_dir
         from occbench.datasets import ground_truth_dirs, resolve_root
         from occbench.errors import OccbenchError, ResultError
-        from occbench.evaluation.verify import result_ground_truth_problems
         from occbench.evaluation.merge import merge_results
+        from occbench.evaluation.verify import result_ground_truth_problems
         from occbench.io.outputs import check_output_path
+        from occbench.paths import ground_truth_cache_dir
         from occbench.results import load_result, write_result
 
         given_root = [data_root] if data_root is not None else []

@@ -48,8 +48,8 @@ def register(cli: click.Group, data: click.Group) -> None:
         import json
 
         from occbench.io.outputs import atomic_write_text, check_output_path
-        from occbench.stats import compare_results
         from occbench.reporting.text import format_comparison
+        from occbench.stats import compare_results
 
         if out is not None:
             check_output_path(out, inputs=[result_a, result_b])
@@ -71,10 +71,8 @@ def register(cli: click.Group, data: click.Group) -> None:
                   show_default=True)
     def breakdown_cmd(result: str, compute_ci: bool, n_resamples: int, seed: int, level: float) -> None:
         """Print the axis-order check, confidence-interval and breakdown tables of RESULT (x100, 2 decimals)."""
-        from occbench.reporting.text import format_breakdowns
+        from occbench.reporting.text import format_axis_check, format_breakdowns, format_ci
         from occbench.stats import bootstrap_ci, result_frames
-        from occbench.reporting.text import format_ci
-        from occbench.reporting.text import format_axis_check
 
         res = _load_checked(result)
         if compute_ci and not res.get("ci"):

@@ -87,7 +87,7 @@ def _score_predictions(sub: Submission, name: str, split: str, data_root: str | 
                        workers: int) -> dict[str, Any]:
     """Score ``sub`` against dataset ``name`` exactly as ``occbench eval`` does (same functions, no --partial,
     no --shard)."""
-    from occbench.cli._shared import with_progress, resolve_data_root
+    from occbench.cli._shared import resolve_data_root, with_progress
     from occbench.evaluation.score import evaluate
 
     root = resolve_data_root(name, data_root)

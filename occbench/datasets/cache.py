@@ -15,7 +15,8 @@ with the index. The packed file's blocks are allocated before it is written (``p
 folder without room for it serves the targets uncached instead of dying of SIGBUS mid-build. A build holds an
 ``flock`` on its temporary file; one left by a killed build (unlocked, a minute old) is deleted by the next
 build in that folder (:func:`remove_abandoned_builds`). The JSON index is written last, and both files
-atomically: an interrupted build leaves no index and is simply rebuilt. A cache whose index or array does not match (truncated, wrong shape,
+atomically: an interrupted build leaves no index and is simply rebuilt. A cache whose index or array does not match
+(truncated, wrong shape,
 bad JSON) is rebuilt; each yielded frame's checksum is checked, and on a mismatch the frame comes from its
 source instead, the cache files are deleted and the next pass rebuilds them: a corrupt cache is never
 trusted. A directory (or anything but a file) where a cache file belongs is an error, not silently skipped.

@@ -14,7 +14,6 @@ from __future__ import annotations
 
 from occbench._lazy import exports_on_first_use
 
-
 #: the public names, each imported from its module on first use (a submodule import stays light)
 _HOMES: dict[str, str] = {
     "AxisOrderCheck": "occbench.evaluation.diagnostics",

@@ -7,25 +7,24 @@ generating anything); without ``--protocol`` it is the dataset's default (:func:
 """
 
 from __future__ import annotations
+
+import os
 from collections.abc import Sequence
 from dataclasses import dataclass
-from occbench.datasets import DatasetReader
-from occbench.datasets import dataset_info
-from occbench.datasets import default_data_exists
-from occbench.datasets import list_datasets
-from occbench.datasets import open_dataset
-from occbench.datasets import resolve_root
-from occbench.errors import DataError
-from occbench.errors import OccbenchError
-from occbench.errors import SubmissionError
-from occbench.errors import UsageError
-from occbench.errors import printable
-from occbench.protocols import Protocol
-from occbench.protocols import load_protocol
+from pathlib import Path
+
+from occbench.datasets import (
+    DatasetReader,
+    dataset_info,
+    default_data_exists,
+    list_datasets,
+    open_dataset,
+    resolve_root,
+)
+from occbench.errors import DataError, OccbenchError, SubmissionError, UsageError, printable
+from occbench.protocols import Protocol, load_protocol
 from occbench.submissions.sources import MANIFEST_FILE
 from occbench.submissions.submission import Submission
-from pathlib import Path
-import os
 
 
 @dataclass(frozen=True)

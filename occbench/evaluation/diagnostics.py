@@ -7,13 +7,13 @@ EmbodiedOcc family swaps those axes, ISO does not).
 """
 
 from __future__ import annotations
-from occbench.metrics import confusion_matrix
-from occbench.metrics import scores_from_confusion
-from occbench.protocols import Protocol
-from occbench.protocols import protocols_for_dataset
+
 from typing import Any
+
 import numpy as np
 
+from occbench.metrics import confusion_matrix, scores_from_confusion
+from occbench.protocols import Protocol, protocols_for_dataset
 
 #: "far better": swapped mIoU > FAR_RATIO x given AND > given + FAR_MARGIN (fractions)
 FAR_RATIO = 1.5

@@ -17,7 +17,7 @@ from occbench.errors import ResultError
 from occbench.evaluation.breakdowns import merge_breakdowns
 from occbench.evaluation.verify import load_protocol_for_result
 from occbench.protocols import frame_list_hash, load_protocol
-from occbench.result_schema import result_schema_problems
+from occbench.result_schema import Result, result_schema_problems
 from occbench.results import (
     SCHEMA_VERSION,
     decode_frame_confusions,
@@ -33,7 +33,7 @@ _MERGED_FIELDS = ("dataset", "split", "n_frames_expected", "checkpoint_selected_
 _MISSING_SHOWN = 10
 
 
-def merge_results(results: Sequence[dict[str, Any]], origins: Sequence[str] | None = None) -> dict[str, Any]:
+def merge_results(results: Sequence[Result], origins: Sequence[str] | None = None) -> Result:
     """Merge the shard results of one evaluation into the result an unsharded run gives.
 
     Checks: all are shards of the same count, of the same dataset, split, protocol and fingerprint; every
@@ -141,7 +141,7 @@ def merge_results(results: Sequence[dict[str, Any]], origins: Sequence[str] | No
                           "from (frames_hash differs)")
     proto = load_protocol_for_result(first)
     cm = cms.sum(axis=0)
-    merged: dict[str, Any] = {
+    merged: Result = {
         "schema_version": SCHEMA_VERSION,
         "occbench_version": __version__,
         "dataset": first["dataset"],

@@ -13,13 +13,15 @@ summed over frames, ratios taken once.
 Every problem of the submission (layout, coverage, each frame's array) is collected and raised together as
 one :class:`SubmissionError`; no result is returned for an invalid submission.
 
-Sharding: ``shard=(i, n)`` scores frames ``i::n`` of each protocol's frame list; :func:`occbench.evaluation.merge.merge_results`
+Sharding: ``shard=(i, n)`` scores frames ``i::n`` of each protocol's frame list;
+:func:`occbench.evaluation.merge.merge_results`
 re-assembles the shards into the result an unsharded run gives, byte for byte (per-frame digests travel in
 shard results as ``per_frame.frame_digests`` and ``per_frame.gt_frame_digests`` for that purpose).
 
 The dataset, when not given, is guessed from the frame ids (:func:`occbench.evaluation.choose.guess_dataset`); a
 guess says why, and a guessed dataset holding none of the submission's frames is one "pass --dataset" error. The
-protocol is the one given, else the dataset's default (:func:`occbench.evaluation.choose.resolve_protocols`). What a submission's ``submission.json``
+protocol is the one given, else the dataset's default (:func:`occbench.evaluation.choose.resolve_protocols`). What a
+submission's ``submission.json``
 declares (dataset, protocol, split) is checked against these, never used to choose them: the scoring rules
 come from the person running the evaluation.
 """
@@ -45,7 +47,7 @@ from occbench.evaluation.choose import DatasetChoice, guess_dataset, open_reader
 from occbench.evaluation.diagnostics import AxisOrderCheck
 from occbench.metrics import confusion_matrix, confusion_matrix_with_unknown
 from occbench.protocols import Protocol, frame_list_hash
-from occbench.result_schema import MAX_SHARD_COUNT
+from occbench.result_schema import MAX_SHARD_COUNT, Result
 from occbench.results import (
     SCHEMA_VERSION,
     encode_frame_confusions,
@@ -147,7 +149,7 @@ def evaluate(
     progress: ProgressFn | None = None,
     breakdowns: bool = False,
     warn: Callable[[str], None] | None = None,
-) -> list[dict[str, Any]]:
+) -> list[Result]:
     """Score a submission; one result dict per protocol (schema: :mod:`occbench.results`).
 
     Args:
@@ -358,13 +360,13 @@ def _score_frame(runs: list[_ProtocolRun], item: _Loaded, target: np.ndarray, ta
             run.axis_frames += 1
 
 
-def _build_result(run: _ProtocolRun, dataset: str, shard: tuple[int, int] | None) -> dict[str, Any]:
+def _build_result(run: _ProtocolRun, dataset: str, shard: tuple[int, int] | None) -> Result:
     proto = run.protocol
     assert run.cms is not None  # noqa: S101
     cm = run.cms.sum(axis=0)
     expected = proto.splits[run.split].expected_frames
     n_expected = expected if expected is not None else len(run.full_ids)
-    result: dict[str, Any] = {
+    result: Result = {
         "schema_version": SCHEMA_VERSION,
         "occbench_version": __version__,
         "dataset": dataset,

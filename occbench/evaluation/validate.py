@@ -3,19 +3,24 @@ a split when one is given, each frame's array), without scoring; one line per pr
 """
 
 from __future__ import annotations
+
 from collections.abc import Sequence
-from occbench.errors import SubmissionError
-from occbench.evaluation.choose import DatasetChoice
-from occbench.evaluation.choose import open_reader
-from occbench.evaluation.choose import guess_dataset
-from occbench.evaluation.choose import resolve_protocols
-from occbench.submissions.hdf5 import close_hdf5_handles
-from occbench.submissions.scan import open_submission
-from occbench.submissions.submission import Submission
-from occbench.submissions.submission import check_coverage
 from pathlib import Path
 from typing import Any
-from occbench.evaluation.score import ProgressFn, check_manifest_split, load_prediction, plan_runs, refuse_wrong_guess, ordered_map
+
+from occbench.errors import SubmissionError
+from occbench.evaluation.choose import DatasetChoice, guess_dataset, open_reader, resolve_protocols
+from occbench.evaluation.score import (
+    ProgressFn,
+    check_manifest_split,
+    load_prediction,
+    ordered_map,
+    plan_runs,
+    refuse_wrong_guess,
+)
+from occbench.submissions.hdf5 import close_hdf5_handles
+from occbench.submissions.scan import open_submission
+from occbench.submissions.submission import Submission, check_coverage
 
 
 def validate(

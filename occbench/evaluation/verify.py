@@ -16,9 +16,10 @@ from occbench.errors import DataError, ResultError
 from occbench.evaluation.choose import open_reader
 from occbench.labels import CLASS_NAMES
 from occbench.protocols import list_protocols, load_protocol
+from occbench.result_schema import Result
 
 
-def result_ground_truth_problems(result: dict[str, Any], origin: str, data_root: str | Path) -> list[str]:
+def result_ground_truth_problems(result: Result, origin: str, data_root: str | Path) -> list[str]:
     """Whether a result was scored against the ground truth at ``data_root`` as it is now (empty list: yes).
 
     Recomputes the per-frame target digests of the result's frames (through the ground-truth cache, so a
@@ -52,7 +53,7 @@ def result_ground_truth_problems(result: dict[str, Any], origin: str, data_root:
             f"{where}; re-evaluate it"]
 
 
-def load_protocol_for_result(result: dict[str, Any]) -> dict[str, Any]:
+def load_protocol_for_result(result: Result) -> dict[str, Any]:
     """Scoring constants of a result's protocol: the shipped protocol with the same id and semantics hash,
     else MonoScene's (class-id order of the canonical names, empty 0, mIoU over 1..11, eps 1e-5).
 

@@ -54,13 +54,13 @@ import numpy as np
 import torch
 
 from occbench.errors import OccbenchError
-from occbench.metrics import scores_from_confusion
-from occbench.protocols import Protocol
-from occbench.protocols import load_protocol
-from occbench.results import scores_dict
 from occbench.integrations.torch_compat import import_beside_cpu_torch
+from occbench.metrics import scores_from_confusion
+from occbench.protocols import Protocol, load_protocol
+from occbench.results import scores_dict
 
-# torchmetrics imports torchvision when installed; see occbench.integrations.torch_compat for why this is not a plain import
+# torchmetrics imports torchvision when installed; see occbench.integrations.torch_compat for why this is not a plain
+# import
 _torchmetrics = import_beside_cpu_torch("torchmetrics")
 
 TargetGrid = Literal["stored", "protocol"]

@@ -100,7 +100,8 @@ def entries_ground_truth_problems(entries: Sequence[tuple[SubmissionMeta, dict[s
     so results carry a ``gt_digest`` (schema 2). Here: (1) every result of one dataset, protocol and frame
     list must carry the same digest; (2) when that dataset's ground truth is here (``data_roots[dataset]``,
     else its root variable, else the generated synthetic default, never generated for this), the digest is
-    recomputed from it (:func:`occbench.evaluation.verify.result_ground_truth_problems`, through the cache) and must match.
+    recomputed from it (:func:`occbench.evaluation.verify.result_ground_truth_problems`, through the cache) and must
+    match.
     Schema-1 results carry no digest and are not checked here (``_synthetic_data_drift`` still applies).
     """
     groups: dict[tuple[str, str, str], list[tuple[SubmissionMeta, dict[str, Any]]]] = defaultdict(list)

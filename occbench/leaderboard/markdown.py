@@ -34,16 +34,24 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 from occbench.errors import OccbenchError, ResultError
-from occbench.reporting.text import escape_markdown_cell
+from occbench.leaderboard.collect import Collected, collect_entries, read_leaderboard
+from occbench.leaderboard.comparisons import ComparisonRow, render_comparisons
 from occbench.leaderboard.entries import (
     SEMANTIC_CLASSES,
 )
 from occbench.leaderboard.rows import (
-    CLASS_HEADERS, DATASET_TITLES, Row, Notes, ranked, row_notes, scaling_rows,
-    source_cell, grouped_rows, protocol_footnote,
+    CLASS_HEADERS,
+    DATASET_TITLES,
+    Notes,
+    Row,
+    grouped_rows,
+    protocol_footnote,
+    ranked,
+    row_notes,
+    scaling_rows,
+    source_cell,
 )
-from occbench.leaderboard.collect import Collected, collect_entries, read_leaderboard
-from occbench.leaderboard.comparisons import ComparisonRow, render_comparisons
+from occbench.reporting.text import escape_markdown_cell
 
 if TYPE_CHECKING:  # only for annotations: occbench.evaluation.score is loaded lazily (verify)
     pass

@@ -17,7 +17,7 @@ from occbench.errors import OccbenchError, ResultError, SubmissionError, UsageEr
 from occbench.evaluation.score import ProgressFn, evaluate
 from occbench.leaderboard.entries import META_FILE, SubmissionMeta, list_entries, load_meta
 from occbench.protocols import Protocol, load_protocol
-from occbench.result_schema import MAX_SEED, is_integer, is_number
+from occbench.result_schema import MAX_SEED, Result, is_integer, is_number
 from occbench.results import DERIVED_FIELDS, PER_CLASS_FIELDS, load_result
 
 #: the entries scripts/reproduce_submissions.sh regenerates, one ``slug|baseline|...`` line each (data the
@@ -98,7 +98,7 @@ def reproducible_slugs() -> frozenset[str]:
     return frozenset(reproduced_entries())
 
 
-def matches_reproduced_entry(slug: str, result: Mapping[str, Any] | None, *, method: Any, floor: Any) -> bool:
+def matches_reproduced_entry(slug: str, result: Result | None, *, method: Any, floor: Any) -> bool:
     """True when the entry is the one the entries table lists for ``slug``: the result's ``extra.run``
     (written by ``run-baseline``) has its baseline, train fraction and seed, and the meta.json its method shown
     and floor flag (as the script writes them: a listed run under another name is not that entry)."""
@@ -112,7 +112,7 @@ def matches_reproduced_entry(slug: str, result: Mapping[str, Any] | None, *, met
     return all(run.get(key) == value and type(run.get(key)) is type(value) for key, value in entry.run.items())
 
 
-def reproduced_here(meta: SubmissionMeta, result: Mapping[str, Any] | None) -> bool:
+def reproduced_here(meta: SubmissionMeta, result: Result | None) -> bool:
     """True for an entry the project itself regenerates: ``source`` "reproduced", listed in
     :data:`REPRODUCED_ENTRIES_FILE`, and its result and meta are that line's run (a result file sent in under a
     listed slug is not). A result file anyone else sends in proves only that its numbers follow from the
@@ -173,7 +173,8 @@ def verify_reproduced(submissions_dir: str | Path, runs_dir: str | Path | None =
     ``runs_dir/<slug>/predictions`` (where ``scripts/reproduce_submissions.sh`` leaves them, ``RUNS``); with
     ``runs`` (slug -> the ``--out`` folder of one ``occbench run-baseline`` run) only those entries are
     checked, in ``<folder>/predictions``, and a slug that is no such entry, or a folder without predictions,
-    is a problem. They are scored as ``occbench eval`` scores them, under the result's dataset and split and the registered
+    is a problem. They are scored as ``occbench eval`` scores them, under the result's dataset and split and the
+    registered
     protocol meta.json names (never a path, comma list or ``all``; the result must name the same one), on the
     ground truth of ``data_roots[dataset]`` (else the dataset's root variable, else the synthetic default),
     and the result must equal the re-scoring in :data:`VERIFIED_FIELDS`, :data:`RESCORED_FIELDS` (where it

@@ -9,13 +9,13 @@ from __future__ import annotations
 from collections import defaultdict
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
 
 from occbench.errors import OccbenchError
 from occbench.leaderboard.entries import SEMANTIC_CLASSES, ReportedScores, SubmissionMeta, load_reported
 from occbench.leaderboard.reproduced import reproduced_here
 from occbench.protocols import Protocol, load_protocol
 from occbench.reporting.text import escape_markdown_cell
+from occbench.result_schema import Result
 from occbench.results import load_result, verify_result
 from occbench.synth import DEFAULT_CONFIGS, SYNTH_VERSION
 
@@ -45,7 +45,7 @@ class Row:
     inconsistency: str | None = None
     frames: int | None = None
     #: the loaded, checked result of a reproduced row (read once by collect_entries)
-    result: dict[str, Any] | None = field(default=None, compare=False, repr=False)
+    result: Result | None = field(default=None, compare=False, repr=False)
 
 
 def consistency_gap(reported: ReportedScores) -> tuple[float, float] | None:
@@ -81,7 +81,7 @@ def reported_row(meta: SubmissionMeta, problems: list[str]) -> Row | None:
                miou_value=rep.miou.value, inconsistency=flag)
 
 
-def check_result(result: dict[str, Any], meta: SubmissionMeta, origin: str) -> list[str]:
+def check_result(result: Result, meta: SubmissionMeta, origin: str) -> list[str]:
     """Problems that keep a reproduced result off the leaderboard (empty list = fine).
 
     Checks: numbers follow from the confusion matrix; the protocol is a registered one (not a
@@ -119,7 +119,7 @@ def check_result(result: dict[str, Any], meta: SubmissionMeta, origin: str) -> l
     return problems
 
 
-def split_problems(result: dict[str, Any], meta: SubmissionMeta, protocol: Protocol, origin: str) -> list[str]:
+def split_problems(result: Result, meta: SubmissionMeta, protocol: Protocol, origin: str) -> list[str]:
     """A ranked result is scored on its protocol's evaluation split (:attr:`Protocol.evaluation_split`), the split
     its meta.json names: a table ranks one split, and a result on the training frames must not enter it."""
     split = str(result.get("split"))
@@ -133,7 +133,7 @@ def split_problems(result: dict[str, Any], meta: SubmissionMeta, protocol: Proto
     return problems
 
 
-def synthetic_data_drift(result: dict[str, Any], origin: str) -> list[str]:
+def synthetic_data_drift(result: Result, origin: str) -> list[str]:
     """A problem when a result was scored on an older version of the default synthetic data.
 
     The protocol fingerprint covers the protocol and the frame ids, not the ground-truth content, and a new

@@ -11,7 +11,7 @@ plot per table and one page per reproduced entry with its per-class IoU bars and
 
 Pages (``index.html``, ``entries/<slug>.html``) are self-contained: inline CSS, inline JavaScript (click a
 column header to sort: numeric for scores, stable, toggling descending/ascending, ▲/▼ and ``aria-sort``;
-missing values always last), inline SVG charts (:mod:`occbench.leaderboard.svg`), no fonts, scripts, images
+missing values always last), inline SVG charts (:mod:`occbench.reporting.svg`), no fonts, scripts, images
 or styles from anywhere else, so they open from the file system with no server. Every text that comes from a
 submission is HTML-escaped; links are written only for ``http(s)`` code URLs. Output is deterministic (no
 dates, sorted iteration), so ``--check`` compares byte for byte.
@@ -37,8 +37,9 @@ from occbench.leaderboard import rows as lb
 from occbench.leaderboard.collect import Collected, collect_entries
 from occbench.leaderboard.entries import SEMANTIC_CLASSES
 from occbench.leaderboard.rows import CLASS_HEADERS, DATASET_TITLES, Row, grouped_rows, source_kind
-from occbench.leaderboard.svg import confusion_heatmap_svg, data_scaling_svg, per_class_bars_svg
+from occbench.reporting.svg import confusion_heatmap_svg, data_scaling_svg, per_class_bars_svg
 from occbench.reporting.text import pct
+from occbench.result_schema import Result
 from occbench.results import load_result
 
 #: first comment of every page; write_site only replaces a directory whose index.html carries it
@@ -355,7 +356,7 @@ def _entry_intro(row: Row) -> str:
             "shipped, so nothing here ties its confusion matrices to them.")
 
 
-def _entry_html(row: Row, result: dict[str, Any]) -> bytes:
+def _entry_html(row: Row, result: Result) -> bytes:
     meta = row.meta
     none = "-"
     fields = [

@@ -52,6 +52,7 @@ from occbench.leaderboard.reproduced import REPRODUCED_ENTRIES_FILE, matches_rep
 from occbench.leaderboard.rows import CLASS_HEADERS, check_result, consistency_gap
 from occbench.leaderboard.site import site_dir_problems, write_site
 from occbench.protocols import list_protocols, load_protocol
+from occbench.result_schema import Result
 from occbench.results import dumps_result
 
 #: an entry folder name: lowercase letters and digits in words joined by single '-', '_' or '.'
@@ -212,7 +213,7 @@ def _check_meta(meta: dict[str, Any], slug: str, problems: list[str]) -> Any:
 # ------------------------------------------------------------------------------------ reproduced
 
 
-def recorded_training_fraction(result: Mapping[str, Any]) -> float | None:
+def recorded_training_fraction(result: Result) -> float | None:
     """The training fraction a result records (``extra.run.train_fraction`` from ``run-baseline``, or
     ``extra.train_fraction``), or None."""
     extra = result.get("extra") if isinstance(result.get("extra"), dict) else {}
@@ -221,7 +222,7 @@ def recorded_training_fraction(result: Mapping[str, Any]) -> float | None:
     return float(value) if isinstance(value, (int, float)) and not isinstance(value, bool) else None
 
 
-def protocol_registration_problems(result: Mapping[str, Any], origin: str) -> list[str]:
+def protocol_registration_problems(result: Result, origin: str) -> list[str]:
     """Problems when a result was not scored under a protocol shipped with this occbench.
 
     Unregistered: ``protocol.registered`` is false (``occbench eval --protocol path.json``), the name is not a
@@ -246,7 +247,7 @@ def protocol_registration_problems(result: Mapping[str, Any], origin: str) -> li
     return problems
 
 
-def _result_disagreements(result: Mapping[str, Any], given: Mapping[str, Any], origin: str) -> list[str]:
+def _result_disagreements(result: Result, given: Mapping[str, Any], origin: str) -> list[str]:
     """``--dataset`` / ``--split`` / ``--protocol`` given next to a result must say what the result says."""
     proto = result.get("protocol") if isinstance(result.get("protocol"), dict) else {}
     problems = []
@@ -263,7 +264,7 @@ def _result_disagreements(result: Mapping[str, Any], given: Mapping[str, Any], o
     return problems
 
 
-def prepare_reproduced(result: dict[str, Any], origin: str, given: Mapping[str, Any], *,
+def prepare_reproduced(result: Result, origin: str, given: Mapping[str, Any], *,
                        slug: str | None = None) -> EntryFiles:
     """Validate a reproduced entry: the result (complete, unsharded, registered protocol, numbers following
     from its confusion matrix) and the submitter's fields; return its files (meta.json + results.json).

@@ -27,8 +27,10 @@ from typing import Any
 from occbench.errors import ResultError
 from occbench.io.outputs import atomic_write_bytes
 from occbench.io.safe_json import load_json_file
-from occbench.labels import CLASS_COLORS, CLASS_NAMES
+from occbench.labels import CLASS_NAMES
+from occbench.reporting.charts import ClassBarsChart, ScalingChart, to_png
 from occbench.reporting.text import escape_markdown_cell
+from occbench.result_schema import Result
 from occbench.results import comparison_key, load_result, verify_result
 
 SEMANTIC = CLASS_NAMES[1:]
@@ -49,7 +51,7 @@ class ReportEntry:
     """
 
     path: Path
-    result: dict[str, Any]
+    result: Result
     label: str
     training_fraction: float
 
@@ -92,7 +94,7 @@ def report_inputs(paths: Sequence[str | Path]) -> list[Path]:
     return files + list(dict.fromkeys(meta_beside(p) for p in files))
 
 
-def _describe(path: Path, result: dict[str, Any]) -> tuple[str, float]:
+def _describe(path: Path, result: Result) -> tuple[str, float]:
     # ``extra`` is free-form (an object or null, result_schema): only a string names the row
     extra = result.get("extra") if isinstance(result.get("extra"), dict) else {}
     run = extra.get("run") if isinstance(extra.get("run"), dict) else {}  # what run-baseline records
@@ -278,51 +280,18 @@ def _csv(entries: Sequence[ReportEntry]) -> str:
 # ------------------------------------------------------------------------------------------------ plots
 
 
-def _figure(width: float, height: float) -> Any:
-    # the object-oriented API with an Agg canvas: no pyplot, no display, no global state
-    from matplotlib.backends.backend_agg import FigureCanvasAgg
-    from matplotlib.figure import Figure
-
-    fig = Figure(figsize=(width, height), dpi=110)
-    FigureCanvasAgg(fig)
-    return fig
-
-
-def _png(fig: Any) -> bytes:
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png")
-    return buf.getvalue()
+def class_bars_chart(entries: Sequence[ReportEntry]) -> ClassBarsChart:
+    """Per-class IoU and mIoU of every entry, side by side (``label (protocol)``)."""
+    keys = (*SEMANTIC, "miou")
+    return ClassBarsChart(title="Per-class IoU", categories=keys,
+                          labels=tuple(k if k != "miou" else "mIoU" for k in keys),
+                          entries=tuple((f"{e.label} ({e.protocol_name})", {k: e.percent(k) for k in keys})
+                                        for e in entries))
 
 
 def per_class_bars_png(entries: Sequence[ReportEntry]) -> bytes:
     """Grouped bars: per-class IoU (and mIoU) in %, one bar colour per method; class names in their colour."""
-    import numpy as np
-
-    keys = [*SEMANTIC, "miou"]
-    fig = _figure(max(8.0, 0.9 * len(keys) + 0.25 * len(entries) * len(keys) / 3), 4.6)
-    ax = fig.add_subplot(1, 1, 1)
-    x = np.arange(len(keys))
-    width = 0.8 / max(1, len(entries))
-    cmap = [("#4c72b0"), ("#dd8452"), ("#55a868"), ("#c44e52"), ("#8172b3"), ("#937860"), ("#da8bc3"),
-            ("#8c8c8c")]
-    for i, e in enumerate(entries):
-        vals = [e.percent(k) for k in keys]
-        ax.bar(x - 0.4 + width * (i + 0.5), vals, width, label=f"{e.label} ({e.protocol_name})",
-               color=cmap[i % len(cmap)])
-    ax.set_xticks(x)
-    ax.set_xticklabels([k if k != "miou" else "mIoU" for k in keys], rotation=45, ha="right")
-    for tick, key in zip(ax.get_xticklabels(), keys, strict=True):
-        if key != "miou":
-            rgb = CLASS_COLORS[CLASS_NAMES.index(key)]
-            tick.set_color(tuple(c / 255 * 0.8 for c in rgb))  # darkened: light colours stay readable
-            tick.set_fontweight("bold")
-    ax.set_ylabel("IoU (%)")
-    ax.set_ylim(0, 100)
-    ax.grid(axis="y", alpha=0.3)
-    ax.set_title("Per-class IoU")
-    ax.legend(fontsize=8, loc="upper right")
-    fig.tight_layout()
-    return _png(fig)
+    return to_png(class_bars_chart(entries))
 
 
 def scaling_series(entries: Sequence[ReportEntry]) -> dict[str, list[tuple[float, float, float]]]:
@@ -335,27 +304,7 @@ def scaling_series(entries: Sequence[ReportEntry]) -> dict[str, list[tuple[float
 
 def data_scaling_png(series: dict[str, list[tuple[float, float, float]]]) -> bytes:
     """Training fraction (%) against IoU (dashed) and mIoU (solid), one colour per method."""
-    fig = _figure(6.4, 4.2)
-    ax = fig.add_subplot(1, 1, 1)
-    colours = ["#4c72b0", "#dd8452", "#55a868", "#c44e52", "#8172b3"]
-    for i, (label, points) in enumerate(series.items()):
-        xs = [100 * f for f, _, _ in points]
-        c = colours[i % len(colours)]
-        ax.plot(xs, [m for _, _, m in points], "-o", color=c, label=f"{label} mIoU")
-        ax.plot(xs, [u for _, u, _ in points], "--s", color=c, label=f"{label} IoU")
-    ax.set_xscale("log")
-    ticks = sorted({100 * f for points in series.values() for f, _, _ in points})
-    ax.set_xticks(ticks)
-    ax.set_xticklabels([f"{t:g} %" for t in ticks])
-    ax.minorticks_off()
-    ax.set_xlabel("training data (% of the train split, log scale)")
-    ax.set_ylabel("score (%)")
-    ax.set_ylim(0, 100)
-    ax.grid(alpha=0.3, which="both")
-    ax.set_title("Data scaling")
-    ax.legend(fontsize=8)
-    fig.tight_layout()
-    return _png(fig)
+    return to_png(ScalingChart(title="Data scaling", series=series))
 
 
 def write_plots(entries: Sequence[ReportEntry], plot_dir: str | Path, *, allow_mixed: bool = False) -> list[Path]:

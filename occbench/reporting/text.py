@@ -9,11 +9,14 @@ Pure functions: they return strings and never print.
 """
 
 from __future__ import annotations
-from occbench.labels import CLASS_NAMES
-from typing import Any
-from occbench.stats import SCALAR_SCORES
+
 from collections.abc import Sequence
+from typing import Any
+
 from occbench.evaluation.breakdowns import VISIBILITY_GROUPS, band_names
+from occbench.labels import CLASS_NAMES
+from occbench.result_schema import Result
+from occbench.stats import SCALAR_SCORES
 
 
 def pct(x: float | None) -> str:
@@ -27,7 +30,7 @@ def _class_order(per_class: dict[str, Any]) -> list[tuple[str, Any]]:
     return known + sorted((k, v) for k, v in per_class.items() if k not in CLASS_NAMES)
 
 
-def format_ci(result: dict[str, Any]) -> str:
+def format_ci(result: Result) -> str:
     """Markdown table of a result's point estimates and ``result["ci"]`` intervals (x100, 2 decimals).
 
     Returns an empty string when the result has no ``ci``.
@@ -68,7 +71,7 @@ def format_comparison(comparison: dict[str, Any]) -> str:
     return f"{head}\n\n{table}"
 
 
-def format_axis_check(result: dict[str, Any]) -> str:
+def format_axis_check(result: Result) -> str:
     """One line on ``result["axis_check"]`` (scores x100), with its warning if any; empty when absent."""
     check = result.get("axis_check") or {}
     if not check.get("n_frames"):
@@ -105,7 +108,7 @@ def _group_table(title: str, groups: dict[str, Any], extra: str | None = None,
     return f"### {title}\n\n" + tabulate(rows, headers=headers, tablefmt="pipe", disable_numparse=True)
 
 
-def format_breakdowns(result: dict[str, Any]) -> str:
+def format_breakdowns(result: Result) -> str:
     """Markdown tables of ``result["breakdowns"]`` (scores x100, 2 decimals). Empty string when absent.
 
     "voxels %" is the group's share of the scored voxels; "GT occ %" / "pred occ %" the share of the group's

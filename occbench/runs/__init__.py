@@ -19,7 +19,6 @@ from __future__ import annotations
 
 from occbench._lazy import exports_on_first_use
 
-
 #: the contract's names, each imported from its module on first use (``occbench run-baseline --help`` stays light)
 __getattr__ = exports_on_first_use(__name__, {
     "BASELINES": "occbench.runs.api",

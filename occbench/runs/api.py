@@ -22,6 +22,7 @@ from typing import Any, Protocol, runtime_checkable
 
 from occbench.errors import UsageError
 from occbench.registry import Registry
+from occbench.result_schema import Result
 
 #: the entry-point group baselines register under (pyproject.toml)
 ENTRY_POINT_GROUP = "occbench.baselines"
@@ -130,7 +131,7 @@ class BaselineSpec(Protocol):
     options: Mapping[str, ExtraOption]
     requires_torch: bool
 
-    def run(self, options: RunOptions) -> dict[str, Any]:
+    def run(self, options: RunOptions) -> Result:
         """Train (or load ``options.weights``), predict the eval split, score it, write ``results.json``.
 
         Returns the result dict (schema of :mod:`occbench.results`). Raises :class:`OccbenchError`

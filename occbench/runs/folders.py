@@ -4,15 +4,16 @@
 """
 
 from __future__ import annotations
-from collections.abc import Iterator
-from occbench.errors import UsageError
-from occbench.io.outputs import replace_dir
-from pathlib import Path
+
 import contextlib
 import fcntl
 import os
 import shutil
+from collections.abc import Iterator
+from pathlib import Path
 
+from occbench.errors import UsageError
+from occbench.io.outputs import replace_dir
 
 #: the lock file of a run folder (:func:`run_folder_lock`)
 RUN_LOCK_FILE = ".run-baseline.lock"

@@ -17,6 +17,7 @@ from typing import Any
 
 from occbench.evaluation.score import evaluate
 from occbench.protocols import Protocol
+from occbench.result_schema import Result
 from occbench.results import write_result
 from occbench.runs.folders import publish_predictions
 from occbench.stats import add_confidence_intervals
@@ -26,7 +27,7 @@ RESULT_FILE = "results.json"
 
 
 def score_run(out_dir: Path, *, dataset: str, split: str, data_root: Path, protocol: Protocol,
-              extra: Callable[[], Mapping[str, Any]]) -> dict[str, Any]:
+              extra: Callable[[], Mapping[str, Any]]) -> Result:
     """Publish, score and record the predictions of one run (module docstring); returns the result.
 
     ``extra()`` gives the result's ``extra`` field (the run's settings, training report, timings), called once

@@ -191,7 +191,8 @@ def seeded_state_dict(entries: Iterable[Mapping[str, Any]], prefix: str = "") ->
 
 
 __all__ = [
-    "KEY_MAP_PATH", "check_state_dict", "load_torch_file", "load_metric_indoor_checkpoint", "load_release_prior", "metric_indoor_state",
+    "KEY_MAP_PATH", "check_state_dict", "load_torch_file", "load_metric_indoor_checkpoint", "load_release_prior",
+    "metric_indoor_state",
     "module_to_official", "official_to_module", "read_metric_indoor_checkpoint", "release_prior_entries",
     "seeded_state_dict",
 ]

@@ -1,4 +1,5 @@
-"""Inline SVG charts of the leaderboard site: per-class IoU bars, a confusion-matrix heatmap, data scaling.
+"""The SVG drawings of the charts (:mod:`occbench.reporting.charts`) and the confusion-matrix heatmap, inline in
+the leaderboard site's pages.
 
 Drawn as SVG text by hand rather than with matplotlib: the output is a pure function of the numbers (no ids,
 dates or font metrics that change between matplotlib versions), so ``occbench leaderboard render --html
@@ -14,11 +15,7 @@ from html import escape
 
 import numpy as np
 
-from occbench.labels import CLASS_COLORS, CLASS_NAMES
-
-#: line colours of the data-scaling plot, one per method (colour-blind-safe, as report.py's plots)
-SERIES_COLOURS: tuple[str, ...] = ("#4c72b0", "#dd8452", "#55a868", "#c44e52", "#8172b3", "#937860")
-
+from occbench.reporting.charts import ClassBarsChart, ScalingChart, class_rgb, series_colour
 
 def _f(x: float) -> str:
     """A coordinate with one decimal, without a trailing ``.0`` (smaller, still deterministic)."""
@@ -32,8 +29,9 @@ def hex_colour(rgb: tuple[int, int, int]) -> str:
 
 
 def class_colour(name: str) -> str:
-    """The ISO paper's colour of a class (``occbench.labels.CLASS_COLORS``)."""
-    return hex_colour(CLASS_COLORS[CLASS_NAMES.index(name)])
+    """The ISO paper's colour of a class (``occbench.labels.CLASS_COLORS``); grey for a name that is no class."""
+    rgb = class_rgb(name)
+    return hex_colour(rgb) if rgb is not None else "#888888"
 
 
 def _text(x: float, y: float, text: str, *, size: int = 11, anchor: str = "middle", extra: str = "") -> str:
@@ -41,12 +39,14 @@ def _text(x: float, y: float, text: str, *, size: int = 11, anchor: str = "middl
             f"{escape(text)}</text>")
 
 
-def per_class_bars_svg(values: dict[str, float], *, title: str, miou: float | None = None) -> str:
-    """Bars of per-class IoU in % (0..100), one per class in the class's paper colour, value on top.
-
-    ``values`` maps class name -> IoU in %; ``miou`` (in %) adds a dashed mIoU line across the bars.
-    """
-    names = list(values)
+def class_bars_svg(chart: ClassBarsChart) -> str:
+    """The bars of one entry in the classes' paper colours, the value on top, and the dashed reference (mIoU)
+    line; several entries side by side in the series colours."""
+    if len(chart.entries) != 1:
+        return _grouped_bars_svg(chart)
+    _, entry = chart.entries[0]
+    title, miou = chart.title, chart.reference
+    names = list(chart.labels)
     width, height = 640, 300
     left, right, top, bottom = 44, 12, 28, 72
     plot_w, plot_h = width - left - right, height - top - bottom
@@ -62,14 +62,14 @@ def per_class_bars_svg(values: dict[str, float], *, title: str, miou: float | No
         y = y_of(tick)
         parts.append(f'<line x1="{left}" y1="{_f(y)}" x2="{width - right}" y2="{_f(y)}" stroke="#ddd"/>')
         parts.append(_text(left - 6, y + 4, str(tick), size=10, anchor="end"))
-    parts.append(_text(12, top + plot_h / 2, "IoU (%)", size=11,
+    parts.append(_text(12, top + plot_h / 2, chart.y_label, size=11,
                        extra=f' transform="rotate(-90 12 {_f(top + plot_h / 2)})"'))
-    for i, name in enumerate(names):
-        v = values[name]
+    for i, (key, name) in enumerate(zip(chart.categories, names, strict=True)):
+        v = entry[key]
         x = left + step * i + step * 0.15
         y = y_of(v)
         parts.append(f'<rect x="{_f(x)}" y="{_f(y)}" width="{_f(step * 0.7)}" height="{_f(top + plot_h - y)}" '
-                     f'fill="{class_colour(name) if name in CLASS_NAMES else "#888888"}" stroke="#555" '
+                     f'fill="{class_colour(key)}" stroke="#555" '
                      f'stroke-width="0.5"><title>{escape(name)}: {v:.2f} %</title></rect>')
         parts.append(_text(x + step * 0.35, y - 3, f"{v:.1f}", size=9))
         lx, ly = x + step * 0.35, top + plot_h + 10
@@ -87,6 +87,51 @@ def per_class_bars_svg(values: dict[str, float], *, title: str, miou: float | No
     parts.append(f'<line x1="{left}" y1="{top + plot_h}" x2="{width - right}" y2="{top + plot_h}" stroke="#333"/>')
     parts.append("</svg>")
     return "\n".join(parts)
+
+
+def _grouped_bars_svg(chart: ClassBarsChart) -> str:
+    """Several entries' bars side by side per category, one series colour per entry, a legend on the right."""
+    width, height = 760, 300
+    left, right, top, bottom = 44, 180, 28, 72
+    plot_w, plot_h = width - left - right, height - top - bottom
+    step = plot_w / max(1, len(chart.categories))
+    bar = step * 0.8 / max(1, len(chart.entries))
+
+    def y_of(v: float) -> float:
+        return top + plot_h * (1.0 - max(0.0, min(100.0, v)) / 100.0)
+
+    parts = [f'<svg xmlns="http://www.w3.org/2000/svg" class="chart" viewBox="0 0 {width} {height}" '
+             f'width="{width}" height="{height}" role="img" aria-label="{escape(chart.title)}">',
+             _text(left + plot_w / 2, 16, chart.title, size=13, extra=' font-weight="bold"')]
+    for tick in range(0, 101, 20):
+        y = y_of(tick)
+        parts.append(f'<line x1="{left}" y1="{_f(y)}" x2="{left + plot_w}" y2="{_f(y)}" stroke="#ddd"/>')
+        parts.append(_text(left - 6, y + 4, str(tick), size=10, anchor="end"))
+    parts.append(_text(12, top + plot_h / 2, chart.y_label, size=11,
+                       extra=f' transform="rotate(-90 12 {_f(top + plot_h / 2)})"'))
+    for i, (key, name) in enumerate(zip(chart.categories, chart.labels, strict=True)):
+        for j, (label, values) in enumerate(chart.entries):
+            x, y = left + step * i + step * 0.1 + bar * j, y_of(values[key])
+            parts.append(f'<rect x="{_f(x)}" y="{_f(y)}" width="{_f(bar)}" height="{_f(top + plot_h - y)}" '
+                         f'fill="{series_colour(j)}"><title>{escape(label)}, {escape(name)}: '
+                         f"{values[key]:.2f} %</title></rect>")
+        lx, ly = left + step * i + step * 0.5, top + plot_h + 10
+        parts.append(_text(lx, ly, name, size=10, anchor="end", extra=f' transform="rotate(-40 {_f(lx)} {_f(ly)})"'))
+    for j, (label, _) in enumerate(chart.entries):
+        ly = top + 8 + 16 * j
+        parts.append(f'<rect x="{left + plot_w + 12}" y="{ly - 8}" width="10" height="10" fill="{series_colour(j)}"/>')
+        short = label if len(label) <= 26 else label[:25] + "…"
+        parts.append(_text(left + plot_w + 28, ly + 1, short, size=10, anchor="start"))
+    parts.append(f'<line x1="{left}" y1="{top + plot_h}" x2="{left + plot_w}" y2="{top + plot_h}" stroke="#333"/>')
+    parts.append("</svg>")
+    return "\n".join(parts)
+
+
+def per_class_bars_svg(values: dict[str, float], *, title: str, miou: float | None = None) -> str:
+    """One entry's bars (``values``: class name -> IoU in %) with a dashed mIoU line at ``miou`` (in %)."""
+    names = tuple(values)
+    return class_bars_svg(ClassBarsChart(title=title, categories=names, labels=names, entries=(("", values),),
+                                         reference=miou))
 
 
 def _blue(fraction: float) -> str:
@@ -157,11 +202,10 @@ def confusion_heatmap_svg(cm: np.ndarray | Sequence[Sequence[int]], class_names:
     return "\n".join(parts)
 
 
-def data_scaling_svg(series: dict[str, list[tuple[float, float | None, float]]], *, title: str) -> str:
-    """Training fraction (log scale) against mIoU (solid) and IoU (dashed), one colour per method.
-
-    ``series`` maps a label -> ``[(fraction in (0, 1], IoU % or None, mIoU %), ...]`` sorted by fraction.
-    """
+def scaling_svg(chart: ScalingChart) -> str:
+    """Log-scale training fraction against mIoU (solid, circles) and IoU (dashed, squares), one colour per
+    method, a tooltip on every point; the y axis ends at the next multiple of 10 above the best score."""
+    series, title = chart.series, chart.title
     width, height = 820, 330
     left, right, top, bottom = 48, 330, 28, 48
     plot_w, plot_h = width - left - right, height - top - bottom
@@ -192,13 +236,13 @@ def data_scaling_svg(series: dict[str, list[tuple[float, float | None, float]]],
         x = x_of(f)
         parts.append(f'<line x1="{_f(x)}" y1="{top}" x2="{_f(x)}" y2="{top + plot_h}" stroke="#eee"/>')
         parts.append(_text(x, top + plot_h + 16, f"{100 * f:g} %", size=10))
-    parts.append(_text(left + plot_w / 2, height - 8, "training data (% of the train split, log scale)", size=11))
-    parts.append(_text(12, top + plot_h / 2, "score (%)", size=11,
+    parts.append(_text(left + plot_w / 2, height - 8, chart.x_label, size=11))
+    parts.append(_text(12, top + plot_h / 2, chart.y_label, size=11,
                        extra=f' transform="rotate(-90 12 {_f(top + plot_h / 2)})"'))
     parts.append(f'<rect x="{left}" y="{top}" width="{plot_w}" height="{plot_h}" fill="none" stroke="#333"/>')
     legend_y = top + 6
     for i, (label, points) in enumerate(series.items()):
-        colour = SERIES_COLOURS[i % len(SERIES_COLOURS)]
+        colour = series_colour(i)
         for key, dash, marker in (("miou", "", "circle"), ("iou", ' stroke-dasharray="6 4"', "square")):
             pts = [(x_of(f), y_of(m if key == "miou" else u)) for f, u, m in points
                    if (m if key == "miou" else u) is not None]
@@ -223,3 +267,19 @@ def data_scaling_svg(series: dict[str, list[tuple[float, float | None, float]]],
             legend_y += 16
     parts.append("</svg>")
     return "\n".join(parts)
+
+
+def data_scaling_svg(series: dict[str, list[tuple[float, float | None, float]]], *, title: str) -> str:
+    """:func:`scaling_svg` of ``series`` (label -> ``[(fraction, IoU % or None, mIoU %), ...]``, sorted)."""
+    return scaling_svg(ScalingChart(title=title, series=series))
+
+
+def to_svg(chart: ClassBarsChart | ScalingChart) -> str:
+    """The chart as SVG text."""
+    return class_bars_svg(chart) if isinstance(chart, ClassBarsChart) else scaling_svg(chart)
+
+
+__all__ = [
+    "class_bars_svg", "class_colour", "confusion_heatmap_svg", "data_scaling_svg", "hex_colour",
+    "per_class_bars_svg", "scaling_svg", "to_svg",
+]
