@@ -244,7 +244,9 @@ def test_lone_surrogate_escapes_are_refused(files: dict[str, Path], tmp_path: Pa
 
 
 def test_every_result_eval_writes_and_every_shipped_result_passes(files: dict[str, Path]) -> None:
-    shipped = sorted((REPO / "submissions").glob("*/results.json")) + sorted((REPO / "tests/data").rglob("*.json"))
+    shipped = sorted((REPO / "submissions").glob("*/results.json")) + sorted(
+        p for p in (REPO / "tests/data").rglob("*.json")
+        if not p.is_relative_to(REPO / "tests/data/reference"))  # golden data and manifests, not results
     assert shipped
     for path in [*files.values(), *shipped]:
         data = json.loads(path.read_text())
