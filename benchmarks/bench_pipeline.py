@@ -1,7 +1,7 @@
 """Baseline data pipeline: vectorized derived tensors vs faithful re-implementations of the official loops.
 
 Run: ``nice python benchmarks/bench_pipeline.py [--repeats 5]``. For one NYUv2-shaped frame (the golden
-synthetic frame when the reference files are present, else a random one) it times, in one process:
+synthetic frame of tests/data/reference/golden/ when present, else a random one) it times, in one process:
 
 * vox2pix: the official per-voxel loop (world->camera, then ``round(f*x/z + c)`` per voxel, as the numba
   helpers compute it, here in plain Python over numpy rows) vs :func:`occbench.geometry.vox2pix`;
@@ -28,7 +28,7 @@ import numpy as np
 from occbench.geometry import vox2pix, world_to_camera
 from occbench_baselines.common import pipeline as P
 
-REFERENCE = Path("/work/shared/reference/golden")
+REFERENCE = Path(__file__).resolve().parents[1] / "tests" / "data" / "reference" / "golden"
 OFFICIAL_MS = {"vox2pix": 15.9, "frustums": 38.1, "crp": 54.8}
 
 

@@ -26,6 +26,10 @@ from pathlib import Path
 
 import numpy as np
 
+#: the real NYUv2 frame of the test data (tests/data/reference/real-samples/README.md)
+REAL_NYU_BIN = (Path(__file__).resolve().parents[1] / "tests" / "data" / "reference" / "real-samples" / "nyuv2"
+                / "NYUtest" / "NYU0001_0000.bin")
+
 
 def downsample_labels_reference(labels: np.ndarray, ds: int) -> np.ndarray:
     """MonoScene ``_downsample_label`` as written: one Python iteration per block, flat index with x
@@ -70,7 +74,7 @@ def bench_downsample() -> None:
     from occbench.datasets import formats
     from occbench.labels import nyu36_to_11_table
 
-    real = Path("/work/shared/reference/real-samples/nyuv2/NYUtest/NYU0001_0000.bin")
+    real = REAL_NYU_BIN
     if real.is_file():
         _, _, raw = formats.decode_sscnet_bin(real.read_bytes(), str(real))
         source = "real NYU0001_0000"
@@ -118,7 +122,7 @@ def bench_nyu_cache(n_frames: int) -> None:
     from occbench.datasets.nyuv2 import NYUv2Reader
     from occbench.protocol import SplitSpec
 
-    real = Path("/work/shared/reference/real-samples/nyuv2/NYUtest/NYU0001_0000.bin")
+    real = REAL_NYU_BIN
     if not real.is_file():
         return
     work = Path(tempfile.mkdtemp(prefix="occbench-bench-nyu-"))

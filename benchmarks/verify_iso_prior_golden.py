@@ -4,7 +4,7 @@ Run: ``nice python benchmarks/verify_iso_prior_golden.py [--threads 2] [--device
 
 Builds :class:`occbench_baselines.iso.official_prior.OfficialDepthPrior` (Depth-Anything V1 ViT-L/14 + DPT +
 ZoeDepth metric head, 335.8 M parameters) with the golden weights regenerated from the key names
-(``seeded_state_dict``, the rule of ``shared/reference/golden/iso/README.md``), runs it on the golden
+(``seeded_state_dict``, the rule of ``tests/data/reference/golden/iso/README.md``), runs it on the golden
 480x640 image and prints, for every stored stage, ``max|ours - golden|``, that over ``max|golden|`` and
 whether the arrays are bitwise equal; then the metric head alone (golden file a2). Also prints the time of
 the weight generation and of the forward (wall and CPU) and the peak resident memory. On a CUDA device
@@ -25,7 +25,7 @@ import torch
 
 from occbench_baselines.iso import official_prior as OP
 
-DEFAULT_GOLDEN = Path(__file__).resolve().parents[2] / "shared" / "reference" / "golden" / "iso"
+DEFAULT_GOLDEN = Path(__file__).resolve().parents[1] / "tests" / "data" / "reference" / "golden" / "iso"
 
 
 def compare(name: str, ours: torch.Tensor, golden: np.ndarray) -> tuple[str, float]:

@@ -15,10 +15,11 @@ import numpy as np
 from PIL import Image
 
 from occbench.datasets.formats import SSCNET_GRID, encode_depth_png_values, encode_sscnet_bin
+from reference_data import REFERENCE_DIR
 
 T = TypeVar("T")
 
-REAL_NYU_ROOT = Path("/work/shared/reference/real-samples/nyuv2")
+REAL_NYU_ROOT = REFERENCE_DIR / "real-samples" / "nyuv2"
 REAL_NYU_BIN = REAL_NYU_ROOT / "NYUtest" / "NYU0001_0000.bin"
 
 

@@ -19,19 +19,17 @@ from occbench_baselines.common import pipeline as P  # noqa: E402
 from occbench_baselines.common.runner import apply_overrides, select_fraction  # noqa: E402
 from occbench_baselines.common.trainer import DistInfo, epoch_order, rank_batches  # noqa: E402
 from occbench_baselines.common.unet3d import flosp  # noqa: E402
+from reference_data import REFERENCE_DIR, reference_file  # noqa: E402
 
-GOLDEN = Path("/work/shared/reference/golden")
-if not GOLDEN.is_dir():  # the CI checkout keeps shared/ beside the repo
-    GOLDEN = Path(__file__).resolve().parents[2] / "shared" / "reference" / "golden"
-needs_golden = pytest.mark.skipif(not (GOLDEN / "golden_nyu_synthetic.npz").is_file(),
-                                  reason="golden reference files not available")
+GOLDEN = REFERENCE_DIR / "golden"
+needs_golden = pytest.mark.golden
 
 
 @pytest.fixture(scope="module")
 def golden() -> dict:
-    z = np.load(GOLDEN / "golden_nyu_synthetic.npz")
+    z = np.load(reference_file(GOLDEN / "golden_nyu_synthetic.npz"))
     data = {k: z[k] for k in z.files}
-    data["ref"] = json.loads((GOLDEN / "golden_nyu_synthetic.json").read_text())
+    data["ref"] = json.loads(reference_file(GOLDEN / "golden_nyu_synthetic.json").read_text())
     data["tensors"] = P.compute_frame_tensors(data["cam_pose"], data["cam_k"], data["vox_origin"],
                                               data["target_1_4"], data["target_1_16"], ("x", "z", "y"), (640, 480))
     return data

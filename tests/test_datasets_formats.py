@@ -15,6 +15,7 @@ from occbench.datasets.formats import (SSCNET_GRID, decode_depth_png_values, dec
                                        encode_sscnet_bin)
 from occbench.errors import DataError
 from occbench.labels import nyu36_to_11_table
+from reference_data import reference_file
 
 _BENCH = Path(__file__).resolve().parents[1] / "benchmarks" / "bench_prepare.py"
 _spec = importlib.util.spec_from_file_location("bench_prepare", _BENCH)
@@ -69,9 +70,9 @@ def test_bin_value_over_255_rejected() -> None:
         decode_sscnet_bin(header + runs, "bad.bin")
 
 
-@pytest.mark.skipif(not REAL_NYU_BIN.is_file(), reason="real NYU sample not available")
+@pytest.mark.golden
 def test_real_nyu_bin_facts() -> None:
-    data = REAL_NYU_BIN.read_bytes()
+    data = reference_file(REAL_NYU_BIN).read_bytes()
     assert len(data) == 692_028
     origin, pose, labels = decode_sscnet_bin(data, str(REAL_NYU_BIN))
     assert (len(data) - 76) // 8 == 86_494

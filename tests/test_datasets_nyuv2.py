@@ -16,6 +16,7 @@ from occbench.errors import DataError, UsageError
 from occbench.labels import nyu36_to_11_table
 from occbench.protocol import SplitSpec, load_protocol
 from occbench.safe_pickle import safe_load
+from reference_data import reference_file
 
 TEST = SplitSpec("test", {"kind": "directory", "dir": "NYUtest"}, 654)
 TRAIN = SplitSpec("train", {"kind": "directory", "dir": "NYUtrain"}, 795)
@@ -173,8 +174,10 @@ def test_malformed_files_are_named(tmp_path: Path) -> None:
     assert "NYU0005_0000.pkl: target_1_4 has shape (60, 60, 36)" in text and "target_1_16 has dtype float32" in text
 
 
-@pytest.mark.skipif(not REAL_NYU_BIN.is_file(), reason="real NYU sample not available")
+@pytest.mark.golden
 def test_real_frame_through_reader(tmp_path: Path) -> None:
+    reference_file(REAL_NYU_BIN)
+    reference_file(REAL_NYU_ROOT / "NYUtest" / "NYU0001_0000.png")  # its depth is checked below (no longer optional)
     reader = NYUv2Reader(REAL_NYU_ROOT)
     assert reader.frame_ids(TEST) == ["NYU0001_0000"]
     frame = reader.load_frame("NYU0001_0000")
@@ -183,13 +186,12 @@ def test_real_frame_through_reader(tmp_path: Path) -> None:
     counts = dict(zip(*[c.tolist() for c in np.unique(frame.target, return_counts=True)]))
     assert counts == {0: 21113, 1: 478, 2: 403, 3: 1308, 5: 555, 8: 57, 10: 2329, 11: 1210, 255: 102147}
     assert frame.image is None  # no _color.jpg shipped with the sample
-    if (REAL_NYU_ROOT / "NYUtest" / "NYU0001_0000.png").is_file():
-        depth = frame.depth
-        assert depth is not None and depth.shape == (480, 640)
-        valid = depth[depth > 0]
-        assert round(float(valid.min()), 3) == 1.215 and round(float(valid.max()), 3) == 3.703
-        assert round(float(np.median(valid)), 3) == 3.004
-        assert round(float((depth == 0).mean()) * 100, 1) == 13.7
+    depth = frame.depth
+    assert depth is not None and depth.shape == (480, 640)
+    valid = depth[depth > 0]
+    assert round(float(valid.min()), 3) == 1.215 and round(float(valid.max()), 3) == 3.703
+    assert round(float(np.median(valid)), 3) == 3.004
+    assert round(float((depth == 0).mean()) * 100, 1) == 13.7
     # prepare on the real frame writes the same target into a MonoScene pickle
     prepare_nyuv2(REAL_NYU_ROOT, tmp_path)
     data = safe_load(tmp_path / "base" / "NYUtest" / "NYU0001_0000.pkl")

@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-from pathlib import Path
-
 import numpy as np
 import pytest
 
@@ -23,18 +21,18 @@ from occbench.geometry import (
     voxel_visibility,
     world_to_stored,
 )
+from reference_data import REFERENCE_DIR, reference_file
 
-GOLDEN = Path(__file__).resolve().parents[1].parent / "shared" / "reference" / "golden" / "golden_nyu_synthetic.npz"
+GOLDEN = REFERENCE_DIR / "golden" / "golden_nyu_synthetic.npz"
 
 
 @pytest.fixture(scope="module")
 def golden() -> dict[str, np.ndarray]:
-    if not GOLDEN.is_file():
-        pytest.skip("golden reference file not available")
-    with np.load(GOLDEN) as data:
+    with np.load(reference_file(GOLDEN)) as data:
         return {k: data[k] for k in data.files}
 
 
+@pytest.mark.golden
 def test_vox2pix_matches_official_output_exactly(golden: dict[str, np.ndarray]) -> None:
     proj = vox2pix(golden["cam_pose"], golden["cam_k"], golden["vox_origin"])
     assert proj.projected_pix.dtype == np.int64 and proj.projected_pix.shape == (129_600, 2)

@@ -25,8 +25,9 @@ from occbench_baselines.iso.depth_prior import (  # noqa: E402
     prior_depth_stats,
 )
 from occbench_baselines.iso.depthnet import DepthNet, camera_pixel_size  # noqa: E402
+from reference_data import REFERENCE_DIR, reference_file  # noqa: E402
 
-REF = Path("/work/shared/reference")
+REF = REFERENCE_DIR
 NYU_K = torch.tensor([[[518.8579, 0.0, 320.0], [0.0, 519.4696, 240.0], [0.0, 0.0, 1.0]]])
 
 
@@ -117,11 +118,11 @@ def test_depth_loss_nearest_resize_and_gradient():
 
 # ---------------------------------------------------------------- DepthNet
 def _official_depthnet_entries() -> list[dict]:
-    entries = json.loads((REF / "checkpoints" / "iso_nyu_state_dict.json").read_text())
+    entries = json.loads(reference_file(REF / "checkpoints" / "iso_nyu_state_dict.json").read_text())
     return [e for e in entries if e["key"].startswith("depthnet_1_1.")]
 
 
-@pytest.mark.skipif(not (REF / "checkpoints" / "iso_nyu_state_dict.json").is_file(), reason="reference missing")
+@pytest.mark.golden
 def test_depthnet_state_dict_matches_official_keys_shapes_and_order():
     net = DepthNet(201, 256, 200, 64)
     ours = [(f"depthnet_1_1.{k}", list(v.shape)) for k, v in net.state_dict().items()]

@@ -1,4 +1,4 @@
-"""ISO against the official code's outputs (shared/reference/golden/iso, README there).
+"""ISO against the official code's outputs (tests/data/reference/golden/iso, README there).
 
 The weights are regenerated from the key names (:func:`occbench_baselines.iso.official_prior.seeded_state_dict`,
 the README's ``golden_weights`` rule) and loaded into occbench's modules; every stored array must be
@@ -19,7 +19,6 @@ from __future__ import annotations
 import dataclasses
 import gc
 import json
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -31,12 +30,10 @@ from occbench_baselines.common.unet3d import flosp  # noqa: E402
 from occbench_baselines.iso import official_prior as OP  # noqa: E402
 from occbench_baselines.iso.depthnet import DepthNet, camera_pixel_size  # noqa: E402
 from occbench_baselines.iso.dflosp import fuse, voxel_depth_probability  # noqa: E402
+from reference_data import REFERENCE_DIR, reference_file  # noqa: E402
 
-GOLDEN = Path("/work/shared/reference/golden/iso")
-if not GOLDEN.is_dir():
-    GOLDEN = Path(__file__).resolve().parents[2] / "shared" / "reference" / "golden" / "iso"
-pytestmark = pytest.mark.skipif(not (GOLDEN / "weights_rules.json").is_file(),
-                                reason="ISO golden reference files not available")
+GOLDEN = REFERENCE_DIR / "golden" / "iso"
+pytestmark = pytest.mark.golden
 TOLERANCE = 1e-5
 
 
@@ -49,11 +46,11 @@ def relative_error(ours: torch.Tensor | np.ndarray, golden: np.ndarray) -> float
 
 @pytest.fixture(scope="module")
 def rules() -> list[dict]:
-    return json.loads((GOLDEN / "weights_rules.json").read_text())
+    return json.loads(reference_file(GOLDEN / "weights_rules.json").read_text())
 
 
 def load(name: str) -> dict[str, np.ndarray]:
-    with np.load(GOLDEN / name) as z:
+    with np.load(reference_file(GOLDEN / name)) as z:
         return {k: z[k] for k in z.files}
 
 

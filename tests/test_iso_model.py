@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import json
 from dataclasses import replace
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -13,18 +12,19 @@ torch = pytest.importorskip("torch")
 
 from occbench.geometry import vox2pix  # noqa: E402
 from occbench_baselines.iso.model import ISO, ISOConfig, iso_losses  # noqa: E402
+from reference_data import REFERENCE_DIR, reference_file  # noqa: E402
 
-REF = Path("/work/shared/reference/checkpoints/iso_nyu_state_dict.json")
+REF = REFERENCE_DIR / "checkpoints" / "iso_nyu_state_dict.json"
 W, H = 64, 48
 K_FULL = np.array([[518.8579, 0, 320], [0, 519.4696, 240], [0, 0, 1.0]])
 
 
-@pytest.mark.skipif(not REF.is_file(), reason="reference manifest missing")
+@pytest.mark.golden
 def test_paper_model_is_the_release_layout_key_for_key_in_order():
     """The paper preset's ISO (official prior) = the released state dict: 2,333 keys, shapes, dtypes, order."""
     from occbench_baselines.iso import paper_preset
 
-    entries = json.loads(REF.read_text())
+    entries = json.loads(reference_file(REF).read_text())
     with torch.device("meta"):  # no memory: only names, shapes and dtypes are compared
         model = ISO(paper_preset("nyuv2").model, (60, 36, 60))
     state = model.state_dict()
@@ -233,17 +233,16 @@ def test_depth_learned_deviation_trains_only_the_official_metric_head(monkeypatc
     assert head and any(g is not None and g.abs().sum() > 0 for g in head.values())
 
 
+@pytest.mark.golden
 def test_depthnet_batching_per_sample_is_the_official_train_mode_call():
     """Through ISO.depthnet_logits: per_sample reproduces the official per-frame train-mode logits, batched
     does not; in eval mode both give the official eval logits (golden/iso/depthnet.npz)."""
     golden_dir = REF.parents[1] / "golden" / "iso"
-    if not (golden_dir / "depthnet.npz").is_file():
-        pytest.skip("golden DepthNet outputs missing")
     from occbench_baselines.iso.depthnet import DepthNet
     from occbench_baselines.iso.official_prior import seeded_state_dict
 
-    rules = json.loads((golden_dir / "weights_rules.json").read_text())
-    with np.load(golden_dir / "depthnet.npz") as z:
+    rules = json.loads(reference_file(golden_dir / "weights_rules.json").read_text())
+    with np.load(reference_file(golden_dir / "depthnet.npz")) as z:
         golden = {k: z[k] for k in z.files}
     feats, depth = torch.from_numpy(golden["features"]), torch.from_numpy(golden["metric_depth"])
     cam_k = torch.from_numpy(golden["cam_k"]).float()
@@ -267,7 +266,7 @@ def test_depthnet_batching_per_sample_is_the_official_train_mode_call():
         assert rel(logits(batching, False), golden["logits_eval"]) < 1e-5
 
 
-@pytest.mark.skipif(not REF.is_file(), reason="reference manifest missing")
+@pytest.mark.golden
 def test_release_layout_file_passes_the_strict_check_and_a_damaged_one_is_named(tmp_path):
     """A file with the release's 2,333 entries (zero-stride values, a few hundred kB) passes ``--weights``'
     strict check against the paper model; a damaged one is refused in one line naming the keys."""
@@ -276,7 +275,7 @@ def test_release_layout_file_passes_the_strict_check_and_a_damaged_one_is_named(
     from occbench_baselines.common.trainer import load_weights
     from occbench_baselines.iso import paper_preset
 
-    entries = json.loads(REF.read_text())
+    entries = json.loads(reference_file(REF).read_text())
 
     def release_state() -> dict[str, torch.Tensor]:
         return {e["key"]: torch.tensor(i, dtype=getattr(torch, e["dtype"])).expand(e["shape"])

@@ -20,18 +20,17 @@ torch = pytest.importorskip("torch")
 from occbench.errors import DataError, UsageError  # noqa: E402
 from occbench_baselines.iso import official_prior as OP  # noqa: E402
 from occbench_baselines.iso.depth_prior import DEPTH_SOURCES, DepthPrior, build_depth_prior  # noqa: E402
+from reference_data import REFERENCE_DIR, reference_file  # noqa: E402
 
-MANIFEST = Path("/work/shared/reference/checkpoints/iso_nyu_state_dict.json")
-if not MANIFEST.is_file():
-    MANIFEST = Path(__file__).resolve().parents[2] / "shared" / "reference" / "checkpoints" / MANIFEST.name
-needs_manifest = pytest.mark.skipif(not MANIFEST.is_file(), reason="checkpoint manifests not available")
+MANIFEST = REFERENCE_DIR / "checkpoints" / "iso_nyu_state_dict.json"
+needs_manifest = pytest.mark.golden
 TINY = OP.OfficialPriorConfig.tiny()
 
 
 @pytest.fixture(scope="module")
 def release_prior_entries() -> list[dict]:
     """The 455 ``net_depth.*`` entries of the released ISO NYU checkpoint, in checkpoint order."""
-    return [e for e in json.loads(MANIFEST.read_text()) if e["key"].startswith("net_depth.")]
+    return [e for e in json.loads(reference_file(MANIFEST).read_text()) if e["key"].startswith("net_depth.")]
 
 
 @pytest.fixture(scope="module")

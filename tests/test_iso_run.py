@@ -18,6 +18,7 @@ from click.testing import CliRunner  # noqa: E402
 from baseline_fixtures import TINY_ISO  # noqa: E402
 from occbench.cli import cli  # noqa: E402
 from occbench.synth.generator import SynthConfig, generate_dataset  # noqa: E402
+from reference_data import REFERENCE_DIR, reference_file  # noqa: E402
 
 TINY = TINY_ISO
 
@@ -177,13 +178,11 @@ def test_paper_preset_refuses_to_train_the_official_prior_without_its_weights(ti
     assert optimised == len([k for k in named if not k.startswith("net_depth.")])  # the prior is not optimised
 
 
-RELEASE_RULES = Path("/work/shared/reference/golden/iso/weights_rules.json")
-if not RELEASE_RULES.is_file():
-    RELEASE_RULES = Path(__file__).resolve().parents[2] / "shared" / "reference" / "golden" / "iso" / RELEASE_RULES.name
+RELEASE_RULES = REFERENCE_DIR / "golden" / "iso" / "weights_rules.json"
 
 
 @pytest.mark.slow
-@pytest.mark.skipif(not RELEASE_RULES.is_file(), reason="release key manifest missing")
+@pytest.mark.golden
 def test_release_layout_checkpoint_scores_end_to_end_at_paper_size(tmp_path):
     """``run-baseline iso --preset paper --weights`` on a release-layout random checkpoint (all 2,333 entries,
     official names, shapes and order; weights from the golden rule) and one synthetic NYUv2 test frame.
@@ -195,7 +194,7 @@ def test_release_layout_checkpoint_scores_end_to_end_at_paper_size(tmp_path):
 
     root = tmp_path / "nyu"
     generate_dataset(SynthConfig("nyuv2", scenes=3, views_per_scene=1, seed=0), root)  # 2 train, 1 test frame
-    state = seeded_state_dict(json.loads(RELEASE_RULES.read_text()))
+    state = seeded_state_dict(json.loads(reference_file(RELEASE_RULES).read_text()))
     assert len(state) == 2333
     state["net_3d_decoder.ssc_head_1_4.conv_classes.bias"][7] += 1e4
     ckpt = tmp_path / "iso_nyu_release_layout.ckpt"

@@ -1,7 +1,8 @@
 """The reported entries taken from the ISO paper match the paper source (iso-paper.tex) digit for digit.
 
-An independent re-read of the LaTeX tables: a transcription error in a reported.json fails here. Skipped
-where the reference folder is not available.
+An independent re-read of the LaTeX tables: a transcription error in a reported.json fails here. The tables'
+cells are read from tests/data/reference/paper/iso_paper_tables.json, extracted verbatim from the paper's
+LaTeX source (README.md there).
 """
 
 from __future__ import annotations
@@ -12,27 +13,19 @@ from pathlib import Path
 
 import pytest
 
+from reference_data import REFERENCE_DIR, reference_file
+
 REPO = Path(__file__).resolve().parents[1]
-TEX = Path("/work/shared/reference/iso-paper.tex")
+TABLES = REFERENCE_DIR / "paper" / "iso_paper_tables.json"
 CLASSES = ["ceiling", "floor", "wall", "window", "chair", "bed", "sofa", "table", "tvs", "furniture", "objects"]
 
-pytestmark = pytest.mark.skipif(not TEX.is_file(), reason="reference iso-paper.tex not available")
+pytestmark = pytest.mark.golden
 
 
 def _table_rows(label: str) -> list[list[str]]:
-    """Data rows (cells, LaTeX markup removed) of the tabular whose \\label is ``label``."""
-    text = TEX.read_text()
-    end = text.index(rf"\label{{{label}}}")
-    start = text.rindex(r"\begin{table}", 0, end)
-    body = text[start:end]
-    rows = []
-    for line in body.splitlines():
-        if "&" not in line or "rotatebox" in line or "multicolumn" in line:
-            continue
-        line = re.sub(r"\\textbf\{([^}]*)\}", r"\1", line)
-        cells = [c.strip().rstrip("\\").strip() for c in line.split("&")]
-        rows.append(cells)
-    return rows
+    """Data rows (cells, LaTeX markup removed) of the table whose \\label is ``label``."""
+    (table,) = [t for t in json.loads(reference_file(TABLES).read_text())["tables"] if t["label"] == label]
+    return [[re.sub(r"\\textbf\{([^}]*)\}", r"\1", cell) for cell in row] for row in table["rows"]]
 
 
 def _reported(slug: str) -> dict:

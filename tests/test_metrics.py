@@ -7,7 +7,6 @@ over frames, ratios once at the end); it shares no code with occbench.metrics or
 from __future__ import annotations
 
 import json
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -18,8 +17,9 @@ from hypothesis.extra.numpy import arrays
 from occbench import _kernels
 from occbench.metrics import SSCConfusion, confusion_matrix, scores_from_confusion
 from occbench.protocol import load_protocol
+from reference_data import REFERENCE_DIR, reference_file
 
-GOLDEN = Path("/work/shared/reference/golden")
+GOLDEN = REFERENCE_DIR / "golden"
 N_CLASSES = 12
 TOL = 1e-12
 
@@ -305,12 +305,11 @@ def test_hand_computed_perfect_prediction() -> None:
 
 @pytest.fixture(scope="module")
 def golden() -> tuple[dict, np.lib.npyio.NpzFile]:
-    if not (GOLDEN / "golden_nyu_synthetic.npz").is_file():
-        pytest.skip("reference golden files not available")
-    data = json.loads((GOLDEN / "golden_nyu_synthetic.json").read_text())
-    return data, np.load(GOLDEN / "golden_nyu_synthetic.npz")
+    data = json.loads(reference_file(GOLDEN / "golden_nyu_synthetic.json").read_text())
+    return data, np.load(reference_file(GOLDEN / "golden_nyu_synthetic.npz"))
 
 
+@pytest.mark.golden
 def test_golden_sscmetrics_one_add_batch_of_two_frames(golden: tuple[dict, np.lib.npyio.NpzFile]) -> None:
     """The official SSCMetrics after ONE add_batch of the 2-frame batch metrics_y_pred / metrics_y_true."""
     data, arrays = golden
@@ -339,12 +338,11 @@ def test_golden_sscmetrics_one_add_batch_of_two_frames(golden: tuple[dict, np.li
                 reference_ssc_metrics(list(zip(y_pred, y_true, strict=True))))
 
 
+@pytest.mark.golden
 def test_golden_timing_stats_follow_the_conventions() -> None:
     """timings_data.json's 'get_stats_after_4_add_batch' (its inputs are not stored, so only the conventions
     can be checked): IoU = 1/(1/P + 1/R - 1) without epsilon, and mIoU = mean of classes 1..11 (divisor 11)."""
-    path = GOLDEN / "timings_data.json"
-    if not path.is_file():
-        pytest.skip("reference golden files not available")
+    path = reference_file(GOLDEN / "timings_data.json")
     stats = json.loads(path.read_text())["SSCMetrics.get_stats_after_4_add_batch"]
     p, r = stats["precision"], stats["recall"]
     assert abs(stats["iou"] - 1 / (1 / p + 1 / r - 1)) <= TOL

@@ -19,11 +19,10 @@ torch = pytest.importorskip("torch")
 from occbench_baselines.common.data import DataConfig, SSCDataset, collate  # noqa: E402
 from occbench_baselines.common.fixture import FixtureReader  # noqa: E402
 from occbench_baselines.monoscene.model import MonoScene, MonoSceneConfig  # noqa: E402
+from reference_data import REFERENCE_DIR, reference_file  # noqa: E402
 
-MANIFEST = Path("/work/shared/reference/checkpoints/monoscene_nyu_state_dict.json")
-if not MANIFEST.is_file():
-    MANIFEST = Path(__file__).resolve().parents[2] / "shared" / "reference" / "checkpoints" / MANIFEST.name
-needs_manifest = pytest.mark.skipif(not MANIFEST.is_file(), reason="checkpoint manifest not available")
+MANIFEST = REFERENCE_DIR / "checkpoints" / "monoscene_nyu_state_dict.json"
+needs_manifest = pytest.mark.golden
 
 TINY = MonoSceneConfig(encoder="efficientnet_b0", decoder_features=64, feature=8, head_dilations=(),
                        crp_dilations=(1,), process_dilations=(1,))
@@ -56,7 +55,7 @@ def test_output_shapes_both_grids(grid: tuple[int, int, int]) -> None:
 @needs_manifest
 def test_paper_model_reproduces_the_official_state_dict_layout() -> None:
     """Every key, shape and dtype of the released checkpoint, in the same order (built on the meta device)."""
-    manifest = json.loads(MANIFEST.read_text())
+    manifest = json.loads(reference_file(MANIFEST).read_text())
     with torch.device("meta"):
         model = MonoScene(MonoSceneConfig(), (60, 36, 60))
     state = model.state_dict()
@@ -83,7 +82,7 @@ def test_released_lightning_149_checkpoint_loads_strictly_executing_nothing(tmp_
 
     from occbench_baselines.common.trainer import load_weights
 
-    manifest = json.loads(MANIFEST.read_text())
+    manifest = json.loads(reference_file(MANIFEST).read_text())
     path = tmp_path / "monoscene_nyu.ckpt"
     torch.save(lightning_149_blob(_manifest_state(manifest), fake_lightning(monkeypatch)), path)
     assert path.stat().st_size < 5_000_000
@@ -115,7 +114,7 @@ def test_official_style_checkpoint_loads_strictly(tmp_path: Path) -> None:
     """A plain ``{"state_dict": ...}`` with every manifest key loads strictly (and with torch's weights_only)."""
     from occbench_baselines.common.trainer import load_weights
 
-    manifest = json.loads(MANIFEST.read_text())
+    manifest = json.loads(reference_file(MANIFEST).read_text())
     path = tmp_path / "monoscene_nyu.ckpt"
     torch.save({"state_dict": _manifest_state(manifest), "epoch": 29, "pytorch-lightning_version": "1.4.9"}, path)
     model = MonoScene(MonoSceneConfig(), (60, 36, 60))

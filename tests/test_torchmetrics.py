@@ -9,7 +9,6 @@ boolean counts in numpy.
 from __future__ import annotations
 
 import json
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -33,8 +32,9 @@ from occbench.torchmetrics import (  # noqa: E402
     confusion_counts,
     to_protocol_grid,
 )
+from reference_data import REFERENCE_DIR, reference_file  # noqa: E402
 
-GOLDEN = Path("/work/shared/reference/golden")
+GOLDEN = REFERENCE_DIR / "golden"
 SCORE_FIELDS = ("iou", "precision", "recall", "miou", "per_class_iou", "per_class_precision", "per_class_recall",
                 "confusion_matrix")
 #: mock protocol suffix -> the shipped protocol with the same semantics
@@ -420,13 +420,12 @@ def _assert_stats(stats: dict, ref: dict, tol: float = 1e-12) -> None:
 
 @pytest.fixture(scope="module")
 def golden() -> tuple[dict, dict]:
-    if not (GOLDEN / "golden_nyu_synthetic.npz").is_file():
-        pytest.skip("reference golden files not available")
-    data = json.loads((GOLDEN / "golden_nyu_synthetic.json").read_text())
-    arrays = np.load(GOLDEN / "golden_nyu_synthetic.npz")
+    data = json.loads(reference_file(GOLDEN / "golden_nyu_synthetic.json").read_text())
+    arrays = np.load(reference_file(GOLDEN / "golden_nyu_synthetic.npz"))
     return data, {k: arrays[k] for k in ("metrics_y_pred", "metrics_y_true")}
 
 
+@pytest.mark.golden
 def test_drop_in_reproduces_the_official_golden_values_exactly(golden: tuple[dict, dict]) -> None:
     """One add_batch of the 2-frame batch the official class was run on: every count and score, bit for bit."""
     data, arrays = golden
@@ -451,6 +450,7 @@ def test_drop_in_reproduces_the_official_golden_values_exactly(golden: tuple[dic
     assert m.get_stats()["iou_ssc"].tolist() == data["SSCMetrics_after_one_add_batch"]["iou_ssc"]
 
 
+@pytest.mark.golden
 def test_drop_in_on_golden_arrays_agrees_with_the_slow_reference(golden: tuple[dict, dict]) -> None:
     _, arrays = golden
     y_pred, y_true = arrays["metrics_y_pred"][:, :20, :10, :20], arrays["metrics_y_true"][:, :20, :10, :20]

@@ -4,7 +4,7 @@ This is the network the released ISO builds with ``use_depthanything=True`` (``i
 Depth-Anything ``metric_depth`` code, ZoeDepth config ``zoedepth / infer / nyu``), written here from the
 published definitions (DINOv2, Oquab et al. 2023; DPT, Ranftl et al. 2021; Depth-Anything, Yang et al. 2024;
 ZoeDepth, Bhat et al. 2023) and checked against the official code's outputs
-(``shared/reference/golden/iso``, ``tests/test_iso_golden.py``).
+(``tests/data/reference/golden/iso``, ``tests/test_iso_golden.py``).
 
 Interface (what ISO's ``net_depth`` is; see :class:`OfficialDepthPrior`)::
 
@@ -837,7 +837,7 @@ def build_from_options(*, model_dir: str | Path | None = None, learned: bool = F
 
 
 def seeded_state_dict(entries: Iterable[Mapping[str, Any]], prefix: str = "") -> dict[str, torch.Tensor]:
-    """Deterministic weights from key names: the rule of ``shared/reference/golden/iso/README.md``.
+    """Deterministic weights from key names: the rule of ``tests/data/reference/golden/iso/README.md``.
 
     For each entry ``{key, shape, dtype, rule[, value]}`` whose key starts with ``prefix`` (removed in the
     output): ``r = 0.02 * randn(shape)`` from a generator seeded with ``crc32(key)``, and the value is ``r``
