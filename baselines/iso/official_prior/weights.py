@@ -159,7 +159,7 @@ def load_metric_indoor_checkpoint(prior: nn.Module, path: str | Path) -> None:
 
 
 def seeded_state_dict(entries: Iterable[Mapping[str, Any]], prefix: str = "") -> dict[str, torch.Tensor]:
-    """Deterministic weights from key names: the rule of ``shared/reference/golden/iso/README.md``.
+    """Deterministic weights from key names: the rule of ``tests/data/reference/golden/iso/README.md``.
 
     For each entry ``{key, shape, dtype, rule[, value]}`` whose key starts with ``prefix`` (removed in the
     output): ``r = 0.02 * randn(shape)`` from a generator seeded with ``crc32(key)``, and the value is ``r``
