@@ -162,5 +162,3 @@ def build_leaderboard(submissions_dir: str | Path, *, data_roots: Mapping[str, s
         raise ResultError(collected.problems)
     return render_leaderboard(collected.rows, collected.comparisons)
 
-
-# ----------------------------------------------------------------------------------------------- verify

@@ -10,7 +10,7 @@ written with one decimal, colours as ``#rrggbb``.
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from html import escape
 
 import numpy as np
@@ -39,31 +39,41 @@ def _text(x: float, y: float, text: str, *, size: int = 11, anchor: str = "middl
             f"{escape(text)}</text>")
 
 
-def class_bars_svg(chart: ClassBarsChart) -> str:
-    """The bars of one entry in the classes' paper colours, the value on top, and the dashed reference (mIoU)
-    line; several entries side by side in the series colours."""
-    if len(chart.entries) != 1:
-        return _grouped_bars_svg(chart)
-    _, entry = chart.entries[0]
-    title, miou = chart.title, chart.reference
-    names = list(chart.labels)
-    width, height = 640, 300
-    left, right, top, bottom = 44, 12, 28, 72
+def _percent_axes(width: int, height: int, margins: tuple[int, int, int, int], title: str, title_x: float,
+                  y_label: str) -> tuple[list[str], Callable[[float], float], float, float]:
+    """The frame of a 0..100 % chart: ``<svg>`` with its title, grid lines and tick labels every 20 %, the y label;
+    returns ``(parts, y_of, plot_w, plot_h)`` (``y_of``: a percentage -> its y, clipped to 0..100)."""
+    left, right, top, bottom = margins
     plot_w, plot_h = width - left - right, height - top - bottom
-    step = plot_w / max(1, len(names))
 
     def y_of(v: float) -> float:
         return top + plot_h * (1.0 - max(0.0, min(100.0, v)) / 100.0)
 
     parts = [f'<svg xmlns="http://www.w3.org/2000/svg" class="chart" viewBox="0 0 {width} {height}" '
              f'width="{width}" height="{height}" role="img" aria-label="{escape(title)}">',
-             _text(width / 2, 16, title, size=13, extra=' font-weight="bold"')]
+             _text(title_x, 16, title, size=13, extra=' font-weight="bold"')]
     for tick in range(0, 101, 20):
         y = y_of(tick)
-        parts.append(f'<line x1="{left}" y1="{_f(y)}" x2="{width - right}" y2="{_f(y)}" stroke="#ddd"/>')
+        parts.append(f'<line x1="{left}" y1="{_f(y)}" x2="{left + plot_w}" y2="{_f(y)}" stroke="#ddd"/>')
         parts.append(_text(left - 6, y + 4, str(tick), size=10, anchor="end"))
-    parts.append(_text(12, top + plot_h / 2, chart.y_label, size=11,
+    parts.append(_text(12, top + plot_h / 2, y_label, size=11,
                        extra=f' transform="rotate(-90 12 {_f(top + plot_h / 2)})"'))
+    return parts, y_of, plot_w, plot_h
+
+
+def class_bars_svg(chart: ClassBarsChart) -> str:
+    """The bars of one entry in the classes' paper colours, the value on top, and the dashed reference (mIoU)
+    line; several entries side by side in the series colours."""
+    if len(chart.entries) != 1:
+        return _grouped_bars_svg(chart)
+    _, entry = chart.entries[0]
+    miou = chart.reference
+    names = list(chart.labels)
+    width, height = 640, 300
+    left, right, top, bottom = 44, 12, 28, 72
+    parts, y_of, plot_w, plot_h = _percent_axes(width, height, (left, right, top, bottom), chart.title, width / 2,
+                                                chart.y_label)
+    step = plot_w / max(1, len(names))
     for i, (key, name) in enumerate(zip(chart.categories, names, strict=True)):
         v = entry[key]
         x = left + step * i + step * 0.15
@@ -93,22 +103,10 @@ def _grouped_bars_svg(chart: ClassBarsChart) -> str:
     """Several entries' bars side by side per category, one series colour per entry, a legend on the right."""
     width, height = 760, 300
     left, right, top, bottom = 44, 180, 28, 72
-    plot_w, plot_h = width - left - right, height - top - bottom
+    parts, y_of, plot_w, plot_h = _percent_axes(width, height, (left, right, top, bottom), chart.title,
+                                                left + (width - left - right) / 2, chart.y_label)
     step = plot_w / max(1, len(chart.categories))
     bar = step * 0.8 / max(1, len(chart.entries))
-
-    def y_of(v: float) -> float:
-        return top + plot_h * (1.0 - max(0.0, min(100.0, v)) / 100.0)
-
-    parts = [f'<svg xmlns="http://www.w3.org/2000/svg" class="chart" viewBox="0 0 {width} {height}" '
-             f'width="{width}" height="{height}" role="img" aria-label="{escape(chart.title)}">',
-             _text(left + plot_w / 2, 16, chart.title, size=13, extra=' font-weight="bold"')]
-    for tick in range(0, 101, 20):
-        y = y_of(tick)
-        parts.append(f'<line x1="{left}" y1="{_f(y)}" x2="{left + plot_w}" y2="{_f(y)}" stroke="#ddd"/>')
-        parts.append(_text(left - 6, y + 4, str(tick), size=10, anchor="end"))
-    parts.append(_text(12, top + plot_h / 2, chart.y_label, size=11,
-                       extra=f' transform="rotate(-90 12 {_f(top + plot_h / 2)})"'))
     for i, (key, name) in enumerate(zip(chart.categories, chart.labels, strict=True)):
         for j, (label, values) in enumerate(chart.entries):
             x, y = left + step * i + step * 0.1 + bar * j, y_of(values[key])

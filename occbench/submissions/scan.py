@@ -36,13 +36,6 @@ from occbench.submissions.sources import (
 )
 from occbench.submissions.submission import Submission, add_source, refuse, refuse_frame
 
-# ----------------------------------------------------------------------------------------------- reading
-#
-# Every reader checks what a file *declares* (the .npy header, each .npz member's header and declared
-# size, an HDF5 dataset's shape, dtype, layout and filters, each array a pickle builds) before it reads or
-# allocates the body, so no file can make the evaluator allocate more than a few grids' worth of memory.
-
-
 # ---------------------------------------------------------------------------------------------- scanning
 
 
@@ -324,8 +317,3 @@ def _walk_h5_group(group: Any, prefix: str, path: Path, fd: int, layout: FileLay
                 return False
     return True
 
-
-# -------------------------------------------------------------------------------------------- validation
-
-
-# ----------------------------------------------------------------------------------------------- writing
