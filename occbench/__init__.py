@@ -19,6 +19,7 @@ this module (it is the facade).
 
 from __future__ import annotations
 
+from occbench import _moved
 from occbench._lazy import exports_on_first_use
 from occbench._version import __version__
 from occbench.datasets import DatasetReader, Frame, list_datasets, open_dataset
@@ -37,6 +38,9 @@ from occbench.labels import CLASS_NAMES, N_CLASSES
 from occbench.metrics import SSCConfusion, SSCScores, confusion_matrix, scores_from_confusion
 from occbench.protocols import Protocol, SplitSpec, list_protocols, load_protocol
 from occbench.results import load_result, write_result
+
+# the old module paths of occbench 0.1 (occbench.submission, occbench.evaluate, ...) forward to their new homes
+_moved.install()
 
 #: public names imported on first use: the scorer and the submission reader and writer
 __getattr__ = exports_on_first_use(__name__, {

@@ -92,3 +92,18 @@ def test_unknown_names_of_an_old_path_are_attribute_errors() -> None:
     with warnings.catch_warnings():
         warnings.simplefilter("error")  # names that stayed are plain attributes, no warning
         assert callable(current.bootstrap_ci)
+
+
+def test_every_moved_name_has_a_home_and_no_old_module_is_a_file() -> None:
+    """The table of moved modules is data: each entry names a module and a name that exist, and the old path
+    is answered by the finder, not by a file left behind (the folder tree shows only the new layout)."""
+    from pathlib import Path
+
+    from occbench._moved import MOVED_MODULES
+
+    root = Path(__file__).resolve().parents[1]
+    for old, homes in MOVED_MODULES.items():
+        assert not (root / (old.replace(".", "/") + ".py")).exists(), old
+        for name, home in homes.items():
+            module, _, new_name = home.partition(":")
+            assert hasattr(importlib.import_module(module), new_name or name), (old, name, home)

@@ -1,7 +1,7 @@
 """The architecture as a test: the package's own ``import`` statements (read with ``ast``, function-local ones
 included) form a graph without circles that only points down the layers of docs/DEVELOPING.md; torch is
 imported only in ``occbench/integrations/`` and the baselines; the baselines import only occbench's public
-surface; the deprecated aliases of old module paths import nothing but their forwarding helper."""
+surface."""
 
 from __future__ import annotations
 
@@ -34,16 +34,6 @@ LAYERS: tuple[tuple[str, tuple[str, ...]], ...] = (
     ("cli", ("occbench.cli",)),
     ("facade", ("occbench", "occbench.__main__")),
 )
-
-#: old module paths kept for one release (occbench._lazy.forward_to): module -> nothing but the helper
-DEPRECATED_MODULES: frozenset[str] = frozenset({
-    "occbench.baseline_api", "occbench.breakdowns", "occbench.comparisons", "occbench.evaluate",
-    "occbench.hdf5_extent", "occbench.io_utils", "occbench.leaderboard_html", "occbench.leaderboard_svg",
-    "occbench.mocks", "occbench.protocol", "occbench.render", "occbench.report", "occbench.safe_io",
-    "occbench.safe_json", "occbench.safe_pickle", "occbench.submission", "occbench.submission_meta",
-    "occbench.submit", "occbench.synth.preview", "occbench.threads", "occbench.torch_compat",
-    "occbench.torchmetrics",
-})
 
 TORCH_TOP = ("torch", "torchmetrics", "torchvision", "timm", "transformers")
 
@@ -241,12 +231,3 @@ def test_the_baseline_rule_catches_a_planted_import(source: str, offends: bool) 
              if (t == "occbench" and any(n not in occbench.__all__ for n in names))
              or (t.startswith("occbench.") and not t.startswith(BASELINE_MODULES))]
     assert bool(found) is offends
-
-
-def test_deprecated_modules_import_only_their_forwarding_helper() -> None:
-    graph = occbench_graph()
-    for module in DEPRECATED_MODULES:
-        assert module in graph, f"{module} is listed as deprecated but does not exist"
-        assert set(graph[module]) == {"occbench._lazy"}, (module, graph[module])
-        assert not any(edge in DEPRECATED_MODULES for edges in graph.values() for edge in edges), \
-            "a module imports a deprecated alias"
