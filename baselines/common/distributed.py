@@ -85,7 +85,7 @@ def mean_over_ranks(values: dict[str, float], device: torch.device, dist_info: D
     return {k: float(v) / dist_info.world for k, v in zip(keys, total.tolist(), strict=True)}
 
 
-def _buffer_sync_kwargs(sync: bool) -> dict[str, bool]:
+def buffer_sync_kwargs(sync: bool) -> dict[str, bool]:
     """DDP's per-forward buffer broadcast switch: ``forward_sync_buffers`` where torch has it (it deprecates
     ``broadcast_buffers``, and still syncs once at start, harmless here: every rank builds the same model),
     ``broadcast_buffers`` before."""

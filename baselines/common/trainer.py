@@ -44,7 +44,7 @@ from occbench_baselines.common.checkpoint_io import load_checkpoint, save_checkp
 from occbench_baselines.common.data import SSCDataset, collate, hash_seed, to_device
 from occbench_baselines.common.distributed import (
     DistInfo,
-    _buffer_sync_kwargs,
+    buffer_sync_kwargs,
     mean_over_ranks,
     rank_batches,
     unwrap,
@@ -318,7 +318,7 @@ def train(model: nn.Module, dataset: SSCDataset, config: TrainConfig, out_dir: P
         model = nn.parallel.DistributedDataParallel(
             model, device_ids=[device.index] if device.type == "cuda" else None, find_unused_parameters=True,
             # micro-batches: MicroBatchNormStats averages the buffers instead of rank 0's copy each forward
-            **_buffer_sync_kwargs(config.micro_batch is None))
+            **buffer_sync_kwargs(config.micro_batch is None))
     # the step's running statistics, the same for any split of it into ranks (None: one pass per step, as released)
     bn_stats = MicroBatchNormStats(base, dist_info.world) if config.micro_batch is not None else None
     last_losses: dict[str, float] = {}

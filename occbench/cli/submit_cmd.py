@@ -38,13 +38,13 @@ def _read_scores_file(path: Path) -> dict[str, Any]:
 def _reported_scores(values: dict[str, str | None], classes: tuple[str, ...], scores_file: Path | None,
                      printed_decimals: int | None) -> dict[str, Any]:
     """The reported.json dict from --iou/--miou/... and --class NAME=VALUE options and/or a --scores file."""
-    from occbench.leaderboard.submit import _SCORE_ALIASES, reported_values
+    from occbench.leaderboard.submit import SCORE_ALIASES, reported_values
 
     problems: list[str] = []
     flat: dict[str, str | None] = dict(values)
     for item in classes:
         name, sep, value = item.partition("=")
-        key = _SCORE_ALIASES.get(name.strip().lower())
+        key = SCORE_ALIASES.get(name.strip().lower())
         if not sep or key is None:
             problems.append(f"--class {item!r}: expected CLASS=VALUE with a class name (e.g. ceiling=14.21)")
         elif flat.get(key) is not None:

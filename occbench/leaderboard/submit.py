@@ -84,7 +84,7 @@ FIELD_PROMPTS: dict[str, tuple[str, str]] = {
 }
 
 # a header of a scores CSV -> reported.json key: the keys, the class names, the table's abbreviations
-_SCORE_ALIASES: dict[str, str] = {
+SCORE_ALIASES: dict[str, str] = {
     **{k: k for k in ("iou", "miou", "precision", "recall")}, "prec": "precision", "rec": "recall",
     **{c: c for c in SEMANTIC_CLASSES}, **{h.lower(): c for c, h in CLASS_HEADERS.items()},
 }
@@ -329,7 +329,7 @@ def parse_scores_text(text: str, origin: str) -> dict[str, Any]:
     problems: list[str] = []
     values: dict[str, str] = {}
     for head, cell in zip(rows[0], rows[1], strict=True):
-        key = _SCORE_ALIASES.get(head.strip().lower())
+        key = SCORE_ALIASES.get(head.strip().lower())
         if key is None:
             problems.append(f"{origin}: unknown column {head.strip()!r} (iou, miou, precision, recall, "
                             f"{', '.join(SEMANTIC_CLASSES)})")
