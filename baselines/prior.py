@@ -16,6 +16,7 @@ from typing import Any
 
 import numpy as np
 
+from occbench import data_identity
 from occbench.errors import DataError, UsageError
 from occbench.runs import (
     PARTIAL_PREDICTIONS,
@@ -104,7 +105,7 @@ class PriorBaseline:
                     "training": {"n_train_frames": len(chosen), "n_train_frames_available": len(train_ids),
                                  "n_train_frames_expected": protocol.resolve_split("train").expected_frames,
                                  "empty_frames_skipped": len(empty)},
-                    "data_root": str(root), "timings_s": {"total": round(time.perf_counter() - t0, 1)}}
+                    "data": data_identity(root), "timings_s": {"total": round(time.perf_counter() - t0, 1)}}
 
         return score_run(out_dir, dataset=options.dataset, split=eval_split.name, data_root=root, protocol=protocol,
                          extra=extra)

@@ -4,7 +4,8 @@ Public API (users and baselines import these names; the subpackages hold the res
 
 * protocols: :func:`load_protocol`, :func:`list_protocols`, :class:`Protocol`, :class:`SplitSpec`
 * metric: :func:`confusion_matrix`, :func:`scores_from_confusion`, :class:`SSCConfusion`, :class:`SSCScores`
-* data: :func:`open_dataset`, :func:`list_datasets`, :class:`DatasetReader`, :class:`Frame`
+* data: :func:`open_dataset`, :func:`list_datasets`, :class:`DatasetReader`, :class:`Frame`,
+  :func:`data_identity` (what a result records of its data: never a path)
 * submissions: :func:`write_submission`, :class:`SubmissionWriter`, :func:`open_submission`
 * evaluation: :func:`evaluate`, :func:`validate`
 * geometry: :func:`vox2pix`
@@ -40,6 +41,7 @@ from occbench.results import load_result, write_result
 
 #: public names imported on first use: the scorer and the submission reader and writer
 __getattr__ = exports_on_first_use(__name__, {
+    "data_identity": "occbench.synth",
     "evaluate": "occbench.evaluation.score",
     "validate": "occbench.evaluation.validate",
     "open_submission": "occbench.submissions.scan",
@@ -51,7 +53,7 @@ __getattr__ = exports_on_first_use(__name__, {
 __all__ = [
     "CLASS_NAMES", "N_CLASSES", "DataError", "DatasetReader", "Frame", "OccbenchError", "Protocol",
     "ProtocolError", "ResultError", "SSCConfusion", "SSCScores", "SplitSpec", "SubmissionError",
-    "SubmissionWriter", "UnsafePickleError", "UsageError", "__version__", "confusion_matrix", "evaluate",
-    "list_datasets", "list_protocols", "load_protocol", "load_result", "open_dataset", "open_submission",
-    "safe_load", "scores_from_confusion", "validate", "vox2pix", "write_result", "write_submission",
+    "SubmissionWriter", "UnsafePickleError", "UsageError", "__version__", "confusion_matrix", "data_identity",
+    "evaluate", "list_datasets", "list_protocols", "load_protocol", "load_result", "open_dataset",
+    "open_submission", "safe_load", "scores_from_confusion", "validate", "vox2pix", "write_result", "write_submission",
 ]

@@ -342,20 +342,72 @@ def test_a_reduced_data_row_alone_still_appears(tmp_path: Path) -> None:
     assert "| MonoScene | submitted result file (`submissions/tenth`, 3 frames) | 10 % |" in text
 
 
+def _synthetic_identity(version: int, seed: int = 0) -> dict[str, Any]:
+    """``extra.data`` as run-baseline records it (occbench.synth.data_identity) for the default data."""
+    return {"generator": "occbench.synth", "version": version,
+            "config": {"format": "occscannet", "scenes": 30, "seed": seed, "views_per_scene": 10},
+            "default": f"synth-occscannet-v{version}-seed{seed}"}
+
+
 def test_check_fails_when_synthetic_data_changed_version(tmp_path: Path) -> None:
-    from occbench.synth import DEFAULT_CONFIGS, SYNTH_VERSION
+    from occbench.synth import SYNTH_VERSION
 
     frames = ["scene0000_00/00000", "scene0001_00/00000"]
-    current = f"/cache/synth/synth-occscannet-v{SYNTH_VERSION}-seed{DEFAULT_CONFIGS['synth-occscannet'].seed}"
     subs = tmp_path / "s"
     meta = _meta(protocol="synth-occscannet", dataset="synth-occscannet")
-    for slug, root in (("now", current), ("old", f"/cache/synth/synth-occscannet-v{SYNTH_VERSION + 7}-seed0")):
+    for slug, version in (("now", SYNTH_VERSION), ("old", SYNTH_VERSION + 7)):
         result = make_historic.build_result("synth-occscannet", "synth-occscannet", "val", frames,
-                                            make_historic.frame_confusions(2, 5), extra={"data_root": root})
+                                            make_historic.frame_confusions(2, 5),
+                                            extra={"data": _synthetic_identity(version)})
         _write_entry(subs, slug, meta, result=result)
     problems = collect_entries(subs).problems
-    assert len(problems) == 1
-    assert "old/results.json: scored on the default synthetic data" in problems[0]
+    assert problems == [f"{subs / 'old' / 'results.json'}: scored on the default synthetic data "
+                        f"synth-occscannet-v{SYNTH_VERSION + 7}-seed0, the current generator makes "
+                        f"synth-occscannet-v{SYNTH_VERSION}-seed0; re-run it (scripts/reproduce_submissions.sh)"]
+
+
+def test_the_shipped_synthetic_entries_record_their_data_not_its_path() -> None:
+    """Every reproduced synthetic entry says which generated data it was scored on (generator version and
+    configuration), and none records where that data lay (an absolute path of the machine that ran it)."""
+    from dataclasses import asdict
+
+    from occbench.synth import DEFAULT_CONFIGS, SYNTH_VERSION
+
+    for folder in sorted(SUBMISSIONS.glob("synth-*")):
+        result = json.loads((folder / "results.json").read_text())
+        assert "data_root" not in result["extra"], folder
+        data = result["extra"]["data"]
+        assert data == {"generator": "occbench.synth", "version": SYNTH_VERSION,
+                        "config": asdict(DEFAULT_CONFIGS[result["dataset"]]),
+                        "default": f"{result['dataset']}-v{SYNTH_VERSION}-seed0"}, folder
+
+
+@pytest.mark.parametrize("where, value, field", [
+    ("extra", {"data_root": "/home/someone/data/NYU"}, "extra.data_root"),
+    ("extra", {"run": {"weights": "C:\\Users\\me\\iso.ckpt"}}, "extra.run.weights"),
+    ("extra", {"note": "trained from ~/ckpt/iso.ckpt"}, "extra.note"),
+    ("meta", {"notes": ["weights from /mnt/scratch/me/iso.ckpt"]}, "notes.0"),
+    ("meta", {"code_url": "file:///home/me/repo"}, "code_url"),
+])
+def test_check_refuses_absolute_local_paths_in_an_entry(tmp_path: Path, where: str, value: dict[str, Any],
+                                                        field: str) -> None:
+    subs = tmp_path / "s"
+    meta = _meta(**value) if where == "meta" else _meta()
+    result = _result(extra=value) if where == "extra" else _result()
+    _write_entry(subs, "e", meta, result=result)
+    problems = collect_entries(subs).problems
+    assert len(problems) == 1, problems
+    assert f"field {field} holds an absolute local path" in problems[0]
+    assert problems[0].startswith(str(subs / "e" / ("results.json" if where == "extra" else "meta.json")))
+
+
+@pytest.mark.parametrize("text", ["https://github.com/me/work/repo", "scene0000_00/00000", "1/8 scale",
+                                  "arXiv 2407.11730", "ISO iso/data/OccScanNet/occscannet_dataset.py",
+                                  "255 -> 0 / unknown", "val/mIoU"])
+def test_other_strings_are_not_local_paths(text: str) -> None:
+    from occbench.leaderboard.local_paths import is_local_path
+
+    assert not is_local_path(text)
 
 
 # ---------------------------------------------------------- --check reads the leaderboard as any input
@@ -568,6 +620,11 @@ def test_verify_never_opens_a_protocol_path_named_by_the_entry(tmp_path: Path,
                          result={**result, "protocol": {**result["protocol"], "name": bad}})
             res = _verify(subs, runs, bench)
             assert res.exit_code == 2 and "Traceback" not in res.output, res.output
+            if bad == str(secret):  # refused as a local path before anything looks the name up
+                [line] = res.stderr.splitlines()
+                assert line.startswith(f"error: {subs / 'honest' / 'meta.json'}: field protocol holds an absolute "
+                                       "local path (")
+                continue
             assert res.stderr.splitlines() == [
                 f"error: {subs / 'honest' / 'meta.json'}: protocol {bad!r} is not a registered protocol; "
                 "an entry is re-scored under one registered protocol only"]

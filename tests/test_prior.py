@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import subprocess
 import sys
 from pathlib import Path
@@ -72,7 +73,7 @@ def test_prior_rerun_replaces_old_predictions_whole_and_warns_of_a_partial_train
     from click.testing import CliRunner
 
     from occbench.cli import cli
-    from occbench.synth import SynthConfig, generate_dataset
+    from occbench.synth import SYNTH_VERSION, SynthConfig, generate_dataset
 
     root = tmp_path / "tiny"
     generate_dataset(SynthConfig("occscannet", scenes=2, views_per_scene=2, seed=0), root)
@@ -81,8 +82,13 @@ def test_prior_rerun_replaces_old_predictions_whole_and_warns_of_a_partial_train
     first = CliRunner().invoke(cli, args)
     assert first.exit_code == 0
     # trained on 2 of the 210 training frames the protocol expects: said, not silent (old code said nothing)
-    assert (f"warning: {root}: the training split holds 2 of the 210 frames protocol synth-occscannet expects"
-            in first.stderr)
+    assert ("warning: synth-occscannet: the training split holds 2 of the 210 frames protocol synth-occscannet "
+            "expects" in first.stderr)
+    # the result records what identifies the data it was scored on, not where it lay
+    extra = json.loads((out / "results.json").read_text())["extra"]
+    assert "data_root" not in extra and str(tmp_path) not in json.dumps(extra)
+    assert extra["data"] == {"generator": "occbench.synth", "version": SYNTH_VERSION, "default": None,
+                             "config": {"format": "occscannet", "scenes": 2, "views_per_scene": 2, "seed": 0}}
     stale = out / "predictions" / "scene0099_00" / "00000.npy"
     stale.parent.mkdir()
     stale.write_bytes(b"from an earlier run")

@@ -9,9 +9,9 @@ The rule, applied to every git-tracked text file (``git ls-files``), line by lin
 * any path to the old reference folder (``shared`` then ``reference``, as one string or as joined
   ``Path`` parts).
 
-Two exemptions, both explicit: :data:`DOCS_PENDING_REWRITE` (docs that still cite the old folder, to be
-emptied by the docs rewrite) and :data:`RECORDED_DATA_ROOT` (the data root a shipped result recorded).
-An exemption that no longer matches anything fails too, so the lists only shrink.
+One exemption, explicit: :data:`DOCS_PENDING_REWRITE` (docs that still cite the old folder, to be emptied by the
+docs rewrite). An exemption that no longer matches anything fails too, so the list only shrinks. Results
+record what identifies their data (``extra.data``), never its path, so no result is exempt.
 """
 
 from __future__ import annotations
@@ -39,11 +39,6 @@ DOCS_PENDING_REWRITE = (
     "docs/iso.md",
 )
 
-#: shipped results record the absolute data root they were scored on (``extra.data_root``, written by
-#: ``run-baseline``); the leaderboard reads only its last component. Exempt: that one field, in
-#: ``submissions/*/results.json``
-RECORDED_DATA_ROOT = (re.compile(r"submissions/[^/]+/results\.json"), re.compile(r'^\s*"data_root": "'))
-
 
 def machine_path_lines(text: str) -> list[tuple[int, str]]:
     """``(line number, line)`` of every line of ``text`` with a machine-bound path."""
@@ -52,10 +47,8 @@ def machine_path_lines(text: str) -> list[tuple[int, str]]:
 
 
 def violations(rel: str, text: str) -> list[str]:
-    """The machine-bound paths of one tracked file, less :data:`RECORDED_DATA_ROOT`."""
-    files, field = RECORDED_DATA_ROOT
-    return [f"{rel}:{n}: {line.strip()[:160]}" for n, line in machine_path_lines(text)
-            if not (files.fullmatch(rel) and field.match(line))]
+    """The machine-bound paths of one tracked file."""
+    return [f"{rel}:{n}: {line.strip()[:160]}" for n, line in machine_path_lines(text)]
 
 
 def tracked_text_files() -> dict[str, str]:
@@ -92,13 +85,9 @@ def test_no_tracked_file_has_a_machine_path(tracked: dict[str, str]) -> None:
 
 
 def test_exemptions_are_still_needed(tracked: dict[str, str]) -> None:
-    """A pending doc that is clean now, or a data_root field nobody records any more, leaves its list."""
+    """A pending doc that is clean now leaves the list."""
     clean = [rel for rel in DOCS_PENDING_REWRITE if not machine_path_lines(tracked.get(rel, ""))]
     assert not clean, f"no machine paths left in {clean}: remove them from DOCS_PENDING_REWRITE"
-    files, field = RECORDED_DATA_ROOT
-    assert any(files.fullmatch(rel) and field.match(line)
-               for rel, text in tracked.items() for _, line in machine_path_lines(text)), \
-        "no shipped result records a machine data root: remove RECORDED_DATA_ROOT"
 
 
 @pytest.mark.parametrize("line", [
@@ -126,9 +115,6 @@ def test_the_scan_leaves_other_paths_alone(line: str) -> None:
     assert violations("tests/x.py", line) == []
 
 
-def test_only_the_recorded_data_root_of_a_result_is_exempt() -> None:
+def test_a_recorded_data_root_of_a_result_is_found() -> None:
     root = '    "data_root": "/' + 'work/' + 'cache/synth/synth-occscannet-v3-seed0",'
-    assert violations("submissions/synth-iso/results.json", root) == []
-    assert violations("tests/data/x/results.json", root)  # not a shipped result
-    other = '    "weights": "/' + 'work/' + 'runs/iso.ckpt",'
-    assert violations("submissions/synth-iso/results.json", other)  # another field of a shipped result
+    assert violations("submissions/synth-iso/results.json", root)

@@ -265,6 +265,36 @@ def test_submit_adds_a_reproduced_entry_and_ci_check_passes(board: tuple[Path, P
     assert not [p for p in subs.iterdir() if p.name.startswith(".")]  # no staging left behind
 
 
+def test_submit_strips_absolute_local_paths_from_the_results_extra(board: tuple[Path, Path], tmp_path: Path) -> None:
+    """A result's free-form extra may record paths of the machine that made it (older run-baseline versions
+    wrote the data root, a --weights path is recorded as given): the entry would publish them, so submit removes
+    them, one warning line each, and changes nothing else."""
+    extra = {"data_root": "/home/someone/cache/synth/synth-occscannet-v3-seed0",
+             "run": {"baseline": "mine", "weights": "/home/someone/runs/best.ckpt", "seed": 0},
+             "logs": ["relative/log.txt", "C:\\Users\\someone\\log.txt"]}
+    result = _synth_result(extra=extra)
+    write_result(result, tmp_path / "r.json")
+    res = _submit(board, "--result", str(tmp_path / "r.json"), *FIELDS, "--slug", "synth-my-method")
+    assert res.exit_code == 0, res.output
+    warnings = [ln for ln in res.stderr.splitlines() if ln.startswith("warning: ")]
+    assert [w.split(": removed ")[1].split(" (")[0] for w in warnings] == ["extra.data_root", "extra.logs.1",
+                                                                         "extra.run.weights"]
+    written = json.loads((board[0] / "synth-my-method" / "results.json").read_text())
+    assert written["extra"] == {"run": {"baseline": "mine", "seed": 0}, "logs": ["relative/log.txt"]}
+    assert {k: v for k, v in written.items() if k != "extra"} == {k: v for k, v in result.items() if k != "extra"}
+    assert _ci_check(board).exit_code == 0
+
+
+def test_submit_refuses_an_absolute_local_path_in_a_field_it_writes(board: tuple[Path, Path], tmp_path: Path) -> None:
+    write_result(_synth_result(), tmp_path / "r.json")
+    before = _snapshot(board[0])
+    res = _submit(board, "--result", str(tmp_path / "r.json"), *FIELDS, "--slug", "synth-my-method",
+                  "--note", "weights in /home/someone/runs")
+    assert res.exit_code == 2
+    assert "field notes.0 holds an absolute local path" in res.stderr and "Traceback" not in res.output
+    assert _snapshot(board[0]) == before
+
+
 def test_submit_adds_a_reported_entry_from_a_scores_csv(board: tuple[Path, Path], tmp_path: Path) -> None:
     scores = tmp_path / "scores.csv"
     scores.write_text(",".join(CLASS_VALUES) + "\n" + ",".join(CLASS_VALUES.values()) + "\n")

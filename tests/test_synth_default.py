@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -32,3 +34,21 @@ def test_default_dataset_matches_its_protocol_and_covers_every_class(name: str) 
         assert scenes["train"] == scenes["val"] and len(scenes["train"]) == 30
     report = check_dataset(name, root, name, media=True)
     assert report.ok, report.lines()
+
+
+def test_data_identity_names_the_default_data_and_not_its_folder(tmp_path: Path) -> None:
+    """What a result records of its data: generator version and configuration, the default data's name when
+    the configuration is a registered default's; None for a folder without synth.json (real data)."""
+    from dataclasses import asdict
+
+    from occbench import data_identity
+    from occbench.synth import DEFAULT_CONFIGS, SYNTH_VERSION
+
+    root = default_root("synth-occscannet")
+    assert data_identity(root) == {"generator": "occbench.synth", "version": SYNTH_VERSION,
+                                   "config": asdict(DEFAULT_CONFIGS["synth-occscannet"]),
+                                   "default": f"synth-occscannet-v{SYNTH_VERSION}-seed0"}
+    assert str(root) not in repr(data_identity(root))
+    assert data_identity(tmp_path) is None
+    (tmp_path / "synth.json").write_text("{not json")
+    assert data_identity(tmp_path) is None

@@ -32,7 +32,7 @@ from typing import Any
 
 import numpy as np
 
-from occbench import Protocol, load_result
+from occbench import Protocol, data_identity, load_result
 from occbench.errors import DataError, UsageError
 from occbench.runs import (
     PARTIAL_PREDICTIONS,
@@ -261,7 +261,7 @@ def _run_torch_baseline(spec: TorchBaseline, options: RunOptions, *, show_progre
         return {}
 
     def extra() -> dict[str, Any]:
-        return _jsonable({"run": settings, "training": report, "data_root": str(root),
+        return _jsonable({"run": settings, "training": report, "data": data_identity(root),
                           "device": str(device), "world_size": dist_info.world,
                           "ranks_started_by": ("run-baseline" if os.environ.get("OCCBENCH_RANKS_SPAWNED")
                                                else "torchrun" if dist_info.world > 1 else None),

@@ -34,7 +34,7 @@ def training_warnings(result: Result) -> list[str]:
     training = extra.get("training") or {}
     available, expected = training.get("n_train_frames_available"), training.get("n_train_frames_expected")
     if isinstance(available, int) and isinstance(expected, int) and available < expected:
-        return [f"warning: {extra.get('data_root')}: the training split holds {available} of the {expected} frames "
+        return [f"warning: {result.get('dataset')}: the training split holds {available} of the {expected} frames "
                 f"protocol {result['protocol']['name']} expects (an incomplete copy?); trained on those"]
     return []
 

@@ -40,6 +40,9 @@ check), each a percentage in [0, 100] (at most 3 integer digits and 6 decimals, 
 states that the original source printed fewer per-class decimals than the transcription shows (a table printing
 ``40.9`` copied as ``40.90``); the consistency check then allows that coarser rounding.
 
+No string of a ``meta.json`` (nor of a result file, :func:`occbench.leaderboard.rows.check_result`) may hold an
+absolute local path (:mod:`occbench.leaderboard.local_paths`).
+
 Nothing outside an entry is read: :func:`load_meta` refuses, with one line naming the ``meta.json``, an entry
 folder that resolves outside the submissions folder, and a ``meta.json``, ``reported.json`` or result file that
 resolves (symlinks followed) outside its entry folder; the readers accept regular files only
@@ -59,6 +62,7 @@ from occbench.errors import SubmissionError, printable
 from occbench.io.outputs import resolves_below
 from occbench.io.safe_json import load_json_file
 from occbench.labels import CLASS_NAMES
+from occbench.leaderboard.local_paths import local_path_problems
 from occbench.result_schema import describe_value, is_number
 
 META_FILE = "meta.json"
@@ -94,6 +98,9 @@ _META_FIELDS: dict[str, tuple[tuple[type, ...], bool]] = {
     "flags": ((list,), False),
     "notes": ((list, str), False),
 }
+
+#: meta.json fields the local-path scan leaves to their own, more precise check (an absolute result_file)
+_OWN_RULES = frozenset({"result_file"})
 
 _REPORTED_FIELDS = ("iou", "miou", "per_class_iou", "precision", "recall", "per_class_printed_decimals")
 
@@ -176,6 +183,8 @@ def parse_meta(data: Any, origin: Path) -> SubmissionMeta:
     problems: list[str] = []
     for key in sorted(set(data) - set(_META_FIELDS)):
         problems.append(f"{origin}: unknown field {key!r} (known: {', '.join(sorted(_META_FIELDS))})")
+    # an entry is published: no machine's paths in its free text (the named fields have their own rules)
+    problems.extend(local_path_problems({k: v for k, v in data.items() if k not in _OWN_RULES}, str(origin)))
     for key, (types, required) in _META_FIELDS.items():
         if key not in data:
             if required:

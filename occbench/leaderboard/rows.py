@@ -8,16 +8,16 @@ from __future__ import annotations
 
 from collections import defaultdict
 from dataclasses import dataclass, field
-from pathlib import Path
 
 from occbench.errors import OccbenchError
 from occbench.leaderboard.entries import SEMANTIC_CLASSES, ReportedScores, SubmissionMeta, load_reported
+from occbench.leaderboard.local_paths import local_path_problems
 from occbench.leaderboard.reproduced import reproduced_here
 from occbench.protocols import Protocol, load_protocol
 from occbench.reporting.text import escape_markdown_cell
 from occbench.result_schema import Result
 from occbench.results import load_result, verify_result
-from occbench.synth import DEFAULT_CONFIGS, SYNTH_VERSION
+from occbench.synth import DEFAULT_CONFIGS, SYNTH_VERSION, default_data_name
 
 #: column headers of the per-class columns, as the papers abbreviate them
 CLASS_HEADERS: dict[str, str] = {
@@ -87,9 +87,11 @@ def check_result(result: Result, meta: SubmissionMeta, origin: str) -> list[str]
     Checks: numbers follow from the confusion matrix; the protocol is a registered one (not a
     ``--protocol path.json`` file: ``protocol.registered`` is absent or true); protocol and dataset match the
     meta; the protocol semantics hash equals the current protocol file's; the result is scored on the
-    protocol's evaluation split, the one meta.json names; the result is complete and not a shard.
+    protocol's evaluation split, the one meta.json names; the result is complete and not a shard; no string
+    of it holds an absolute local path (:mod:`occbench.leaderboard.local_paths`).
     """
     problems = list(verify_result(result, origin))
+    problems.extend(local_path_problems(result, origin))
     proto_info = result.get("protocol") if isinstance(result.get("protocol"), dict) else {}
     name = proto_info.get("name")
     if proto_info.get("registered", True) is not True:
@@ -134,29 +136,26 @@ def split_problems(result: Result, meta: SubmissionMeta, protocol: Protocol, ori
 
 
 def synthetic_data_drift(result: Result, origin: str) -> list[str]:
-    """A problem when a result was scored on an older version of the default synthetic data.
+    """A problem when a result was scored on synthetic data of another generator version than the current one.
 
     The protocol fingerprint covers the protocol and the frame ids, not the ground-truth content, and a new
-    synthetic generator version keeps the frame ids. ``run-baseline`` records the data root it used
-    (``extra.data_root``, ``<name>-v<version>-seed<seed>`` for the default data); it must be the directory
-    name the current generator uses. Results without that record are not checked here; schema-2 results
-    carry a ground-truth digest as well (:func:`entries_ground_truth_problems`).
+    synthetic generator version keeps the frame ids. ``run-baseline`` records what identifies the data it
+    scored on (``extra.data``, :func:`occbench.synth.data_identity`: generator version and configuration, never
+    a path); its version must be the current generator's. Results without that record are not checked here;
+    schema-2 results carry a ground-truth digest as well (:func:`entries_ground_truth_problems`).
     """
-    import re
-
     dataset = result.get("dataset")
     extra = result.get("extra") or {}
-    root = extra.get("data_root") if isinstance(extra, dict) else None
-    if dataset not in DEFAULT_CONFIGS or not isinstance(root, str):
+    data = extra.get("data") if isinstance(extra, dict) else None
+    if dataset not in DEFAULT_CONFIGS or not isinstance(data, dict) or data.get("generator") != "occbench.synth":
         return []
-    used = Path(root).name
-    if not re.fullmatch(rf"{re.escape(str(dataset))}-v\d+-seed\d+", used):
+    version = data.get("version")
+    if version == SYNTH_VERSION:
         return []
-    expected = f"{dataset}-v{SYNTH_VERSION}-seed{DEFAULT_CONFIGS[str(dataset)].seed}"
-    if used != expected:
-        return [f"{origin}: scored on the default synthetic data {used}, the current generator makes {expected}; "
-                f"re-run it (scripts/reproduce_submissions.sh)"]
-    return []
+    used = (f"the default synthetic data {data['default']}" if isinstance(data.get("default"), str)
+            else f"synthetic data of generator v{version}")
+    return [f"{origin}: scored on {used}, the current generator makes {default_data_name(str(dataset))}; "
+            "re-run it (scripts/reproduce_submissions.sh)"]
 
 
 def reproduced_row(meta: SubmissionMeta, problems: list[str]) -> Row | None:

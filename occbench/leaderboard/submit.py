@@ -8,7 +8,9 @@ Two kinds of entry (fields: :mod:`occbench.leaderboard.entries`):
   there is one. Refused: an incomplete or sharded result, a protocol that is not one of the shipped
   protocols (a result marked ``protocol.registered: false``, an unknown name, or an id / version / semantics
   hash other than the shipped file's), numbers that do not follow from the confusion matrix
-  (:func:`occbench.leaderboard.rows.check_result`, the same checks as ``leaderboard render --check``);
+  (:func:`occbench.leaderboard.rows.check_result`, the same checks as ``leaderboard render --check``). Absolute
+  local paths in the result's free-form ``extra`` (a ``--weights`` path, the data root of older versions) are
+  removed, each with a warning line; anywhere else, in the result or the meta fields, they are refused;
 * **reported** — the numbers a paper printed, kept as the decimal strings printed (``reported.json``);
   paper and table reference are required, the protocol is a shipped name or none ("not stated").
 
@@ -47,6 +49,7 @@ from occbench.leaderboard.entries import (
     parse_meta,
     parse_reported,
 )
+from occbench.leaderboard.local_paths import strip_local_paths
 from occbench.leaderboard.publish import render_outputs
 from occbench.leaderboard.reproduced import REPRODUCED_ENTRIES_FILE, matches_reproduced_entry, reproducible_slugs
 from occbench.leaderboard.rows import CLASS_HEADERS, check_result, consistency_gap
@@ -264,6 +267,24 @@ def _result_disagreements(result: Result, given: Mapping[str, Any], origin: str)
     return problems
 
 
+def _without_local_paths(result: Result) -> tuple[Result, list[str]]:
+    """The result with the absolute local paths of its ``extra`` removed, and the fields removed.
+
+    ``extra`` is free-form run metadata (``run-baseline`` settings, a ``--weights`` path as given, the data root
+    older versions recorded); nothing in it is scored or checked, so removing a path changes no number, and the
+    submitter need not edit the file by hand. A local path anywhere else (not a free-form field) is refused by
+    :func:`occbench.leaderboard.rows.check_result`.
+    """
+    if not result.get("extra"):
+        return result, []
+    extra, stripped = strip_local_paths(result["extra"])
+    if not stripped:
+        return result, []
+    cleaned = dict(result)
+    cleaned["extra"] = extra
+    return cleaned, stripped  # type: ignore[return-value]
+
+
 def prepare_reproduced(result: Result, origin: str, given: Mapping[str, Any], *,
                        slug: str | None = None) -> EntryFiles:
     """Validate a reproduced entry: the result (complete, unsharded, registered protocol, numbers following
@@ -277,6 +298,7 @@ def prepare_reproduced(result: Result, origin: str, given: Mapping[str, Any], *,
         SubmissionError: every problem found, one line each.
     """
     problems = [f"missing {FIELD_PROMPTS[n][1]}" for n in missing_fields("reproduced", given)]
+    result, stripped = _without_local_paths(result)
     meta = _common_meta(given, problems)
     proto = result.get("protocol") if isinstance(result.get("protocol"), dict) else {}
     problems.extend(_result_disagreements(result, given, origin))
@@ -299,8 +321,11 @@ def prepare_reproduced(result: Result, origin: str, given: Mapping[str, Any], *,
         problems.extend(check_result(result, parsed, origin))
     if problems:
         raise SubmissionError(problems)
+    warnings = tuple(f"{origin}: removed {field}: an absolute local path, which the entry would publish and "
+                     "which identifies nothing elsewhere" for field in stripped)
     return EntryFiles(slug=slug, source="reproduced", meta=meta,
-                      files={META_FILE: _dump_json(meta), "results.json": dumps_result(result).encode("utf-8")})
+                      files={META_FILE: _dump_json(meta), "results.json": dumps_result(result).encode("utf-8")},
+                      warnings=warnings)
 
 
 # -------------------------------------------------------------------------------------- reported

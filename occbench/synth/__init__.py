@@ -8,6 +8,8 @@ baseline runs on a fresh machine without a download.
 * :func:`generate_dataset` / :class:`SynthConfig`: write a dataset (``occbench data synth``).
 * :func:`default_root`: the default dataset of a registered synthetic name, generated on first use into
   ``$OCCBENCH_CACHE`` (default ``~/.cache/occbench``) ``/synth/<name>-v<version>-seed<seed>/``.
+* :func:`data_identity`: what identifies generated data (generator version and configuration), not where it
+  lies; ``run-baseline`` records it in a result's ``extra.data``.
 """
 
 from __future__ import annotations
@@ -16,6 +18,7 @@ import fcntl
 import shutil
 from dataclasses import asdict
 from pathlib import Path
+from typing import Any
 
 from occbench._lazy import forward_to
 from occbench.errors import DataError, UsageError
@@ -53,7 +56,7 @@ def default_root_path(name: str) -> Path:
     """
     if name not in DEFAULT_CONFIGS:
         raise UsageError(f"no default synthetic dataset {name!r}; known: {', '.join(DEFAULT_CONFIGS)}")
-    return cache_dir() / "synth" / f"{name}-v{SYNTH_VERSION}-seed{DEFAULT_CONFIGS[name].seed}"
+    return cache_dir() / "synth" / default_data_name(name)
 
 
 def default_root(name: str, *, generate: bool = True) -> Path:
@@ -103,8 +106,38 @@ def _checked(root: Path, config: SynthConfig) -> Path:
     return root
 
 
+def default_data_name(name: str, version: int = SYNTH_VERSION) -> str:
+    """``<name>-v<version>-seed<seed>``: the name of the default data of synthetic dataset ``name`` made by
+    generator ``version`` (its folder name under the cache, and what results record of it)."""
+    return f"{name}-v{version}-seed{DEFAULT_CONFIGS[name].seed}"
+
+
+def data_identity(root: str | Path) -> dict[str, Any] | None:
+    """What identifies the synthetic data generated into ``root``, without saying where it lies.
+
+    ``{"generator": "occbench.synth", "version": v, "config": {...}, "default": "<name>-v<v>-seed<s>" | None}``
+    from the folder's ``synth.json``; ``default`` names the registered dataset whose default configuration
+    made it (None for other configurations). None when ``root`` holds no readable ``synth.json`` (real data,
+    whose ground truth the result's dataset, protocol and ``gt_digest`` identify). A result records this, not
+    the absolute path of the root, which would publish its author's directory layout and means nothing on
+    another machine.
+    """
+    try:
+        info = read_info(root)
+    except (OSError, ValueError):
+        return None
+    if not isinstance(info, dict) or not isinstance(info.get("config"), dict):
+        return None
+    config, version = info["config"], info.get("version")
+    default = next((name for name, c in DEFAULT_CONFIGS.items() if config == asdict(c)), None)
+    return {"generator": "occbench.synth", "version": version, "config": config,
+            "default": default_data_name(default, version) if default is not None and isinstance(version, int)
+            else None}
+
+
 __all__ = ["DEFAULT_CONFIGS", "FORMATS", "SYNTH_VERSION", "SynthConfig", "SynthSummary", "cache_dir",
-           "default_root", "default_root_path", "generate_dataset", "read_info"]
+           "data_identity", "default_data_name", "default_root", "default_root_path", "generate_dataset",
+           "read_info"]
 
 
 # names that moved out of this module in occbench 0.2: still importable from here, with a
