@@ -686,6 +686,35 @@ def test_partial_says_which_predictions_were_not_scored(tmp_path: Path) -> None:
     assert "1 predicted frame in no test frame list" in result.stderr and "NYU0999_0000" in result.stderr
 
 
+@pytest.mark.parametrize("layout", ["folders", "hdf5"])
+def test_a_submission_over_the_entry_bound_gets_that_one_line_from_every_command(
+        nyu: tuple[MockBenchmark, Path], tmp_path: Path, monkeypatch: pytest.MonkeyPatch, layout: str) -> None:
+    """The scan stops at the bound: eval said "no prediction files found" (its dataset guess saw no frames),
+    or listed every frame as missing; validate named the bound. All of them say the bound, and only that."""
+    import occbench.submissions.scan as scan
+
+    bench, pred = nyu
+    monkeypatch.setattr(scan, "MAX_SUBMISSION_ENTRIES", 4)
+    if layout == "folders":
+        for i in range(5):
+            (pred / f"extra{i}").mkdir()
+        where, what = pred, "more than 4 files and folders"
+    else:
+        where, what = tmp_path / "sub.h5", "more than 4 HDF5 objects"
+        with h5py.File(where, "w") as fh:
+            for i in range(5):
+                fh[f"NYU{i:04d}_0000"] = np.zeros(NYU, np.uint8)
+    with mock_dataset_registered(bench):
+        for args in (["eval", "--pred", where, "--split", "test", "--data-root", bench.root],
+                     eval_args(bench, where, tmp_path / "r.json"),
+                     ["validate", "--pred", where],
+                     ["validate", "--pred", where, "--dataset", bench.name, "--split", "test",
+                      "--data-root", bench.root]):
+            result = run(*args)
+            assert_refused(result, f"error: {where}: {what}", lines=1)
+    assert not (tmp_path / "r.json").exists()
+
+
 def test_control_characters_never_start_a_line(nyu: tuple[MockBenchmark, Path], tmp_path: Path) -> None:
     bench, pred = nyu
     (pred / "submission.json").write_text(json.dumps({"dataset": bench.name, "method": "x\nerror: injected\x1b[2J"}))

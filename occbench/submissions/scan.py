@@ -53,7 +53,9 @@ def open_submission(path: str | Path) -> Submission:
     is, never opened.
 
     Raises:
-        SubmissionError: the path does not exist, or is neither a directory nor an HDF5 file.
+        SubmissionError: the path does not exist, or is neither a directory nor an HDF5 file; it holds more
+            than :data:`MAX_SUBMISSION_ENTRIES` entries (the scan stops there, so nothing else can be said of
+            it); its manifest is unreadable or invalid.
     """
     root = Path(path)
     try:
@@ -139,9 +141,11 @@ def _scan_directory(root: Path, sub: Submission) -> tuple[list[tuple[Path, str, 
                 for entry in it:
                     seen += 1
                     if seen > MAX_SUBMISSION_ENTRIES:
+                        # the scan stops here: the frames it did not list would read as missing, and with none
+                        # listed as "no prediction files"; the bound is the one thing to say
                         problems.append(f"{root}: more than {MAX_SUBMISSION_ENTRIES} files and folders; a "
                                         "submission holds one file per frame")
-                        return [], None
+                        raise SubmissionError(problems)
                     entries.append(entry)
         except OSError as exc:
             problems.append(f"{directory}: cannot list the folder ({os_reason(exc)})")
@@ -237,6 +241,7 @@ def _scan_hdf5(path: Path, sub: Submission) -> None:
         sub.problems.extend(exc.problems)
         return
     names: list[str] = []  # datasets
+    within_bound = True
     bad_manifest = False
     try:
         if st.st_size == 0:
@@ -260,12 +265,14 @@ def _scan_hdf5(path: Path, sub: Submission) -> None:
                 sub.manifest_where = f"{path}:@{MANIFEST_FILE}"
                 sub.manifest = read_hdf5_manifest(fh, fd, layout, sub.manifest_where, sub.problems)
                 bad_manifest = len(sub.problems) > before
-            _walk_h5_group(fh, "", path, fd, layout, sub, names, {"objects": 0}, set())
+            within_bound = _walk_h5_group(fh, "", path, fd, layout, sub, names, {"objects": 0}, set())
     except (OSError, RuntimeError, ValueError, KeyError, TypeError) as exc:
         sub.problems.append(f"{path}: not a readable HDF5 file, truncated or corrupt ({str(exc)[:120]})")
         return
     finally:
         os.close(fd)
+    if not within_bound:  # the walk stopped: the datasets it did not list would read as missing frames
+        raise SubmissionError(sub.problems)
     for name in sorted(names):
         add_source(sub, FrameSource(frame_id=name, kind="hdf5", path=path, dataset=name))
     if bad_manifest:
