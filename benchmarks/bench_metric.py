@@ -8,7 +8,7 @@ All three are measured in ONE run on the SAME uint8 arrays (structured mock fram
 * ``occbench``: :func:`occbench.metrics.confusion_matrix` per frame (the numba kernel);
 * ``numpy bincount``: one ``np.bincount(gt*12 + pred)`` over the kept voxels per frame;
 * ``official loop``: a re-implementation of MonoScene's ``SSCMetrics.add_batch`` per frame as
-  protocols.md §2 describes it: completion counts with ``np.where`` on binarised grids, then one
+  ``monoscene/loss/sscMetrics.py`` computes it: completion counts with ``np.where`` on binarised grids, then one
   ``np.where`` per class for TP/FP/FN (12 classes), pred set to 0 where gt == 255.
 
 The three are checked to give the same counts before timing. Target: >= 1.5 G voxels/s for the kernel.

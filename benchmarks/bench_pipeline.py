@@ -11,7 +11,7 @@ synthetic frame of tests/data/reference/golden/ when present, else a random one)
   class-wise vectorized build;
 
 checks that both give identical outputs, and prints the medians, the speed-ups, and the official timings
-of timings_data.json (2-core CPU; 15.9 / 38.1 / 54.8 ms) for comparison.
+of tests/data/reference/golden/timings_data.json (2-core CPU; 15.9 / 38.1 / 54.8 ms) for comparison.
 """
 
 from __future__ import annotations
@@ -33,7 +33,8 @@ OFFICIAL_MS = {"vox2pix": 15.9, "frustums": 38.1, "crp": 54.8}
 
 
 # ---------------------------------------------------------------- faithful per-frame loops (written from
-# formats.md §4 and models.md §5; the official code runs these loops per voxel / frustum / super-voxel)
+# MonoScene's monoscene/data/utils/helpers.py: vox2pix, compute_local_frustums, compute_CP_mega_matrix; the
+# official code runs these loops per voxel / frustum / super-voxel)
 
 def loop_vox2pix(cam_pose: np.ndarray, cam_k: np.ndarray, origin: np.ndarray, width: int = 640,
                  height: int = 480) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

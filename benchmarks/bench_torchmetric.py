@@ -11,9 +11,9 @@ unknown, predictions near the ground truth), on CPU pinned to one core with one 
   logits ``(B, 12, 60, 36, 60)`` (``argmax`` included), in batches of ``--batch`` frames;
 * ``argmax`` of those logits alone (what any metric fed logits pays first);
 * the drop-in ``SSCMetrics.add_batch`` on numpy arrays (as MonoScene / ISO call it), batches of 2;
-* a faithful re-implementation of the official ``SSCMetrics.add_batch`` (MonoScene ``sscMetrics.py``,
-  protocols.md §2): copies, 255 -> 0, float binarised grids and ``np.where`` counts for completion, then
-  three ``np.where`` per class over the valid voxels, batches of 2 as MonoScene's NYU eval;
+* a faithful re-implementation of the official ``SSCMetrics.add_batch`` (MonoScene
+  ``monoscene/loss/sscMetrics.py``): copies, 255 -> 0, float binarised grids and ``np.where`` counts for
+  completion, then three ``np.where`` per class over the valid voxels, batches of 2 as MonoScene's NYU eval;
 * :func:`occbench.metrics.confusion_matrix` per frame (the numba kernel ``occbench eval`` uses).
 
 All give the same counts (checked before timing). ``--device cuda`` times the SSCMetric rows on the GPU

@@ -2,7 +2,7 @@
 
 ``confusion(pred, gt, n_classes, ignore_id) -> (n_classes, n_classes) int64`` counts, over the voxels with
 ``gt != ignore_id``, ``cm[g, p]`` = number of voxels with ground truth g and prediction p (rows = GT), the
-confusion-matrix form of MonoScene's ``SSCMetrics`` (protocols.md §2.8).
+confusion-matrix form of MonoScene's ``SSCMetrics`` (:mod:`occbench.metrics`).
 
 Fast path (uint8 ``pred`` and ``gt``, 12 classes, an ignore id whose codes do not collide with valid ones,
 as 255): the arrays are read as uint64 words of 8 voxels, and each byte lane gets the code

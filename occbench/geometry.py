@@ -1,6 +1,7 @@
 """Voxel and camera geometry shared by the evaluator's breakdowns and both baselines (torch-free).
 
-Conventions (formats.md §4, MonoScene ``helpers.py::vox2pix`` and ``fusion.py``), reproduced bit for bit:
+Conventions (MonoScene ``monoscene/data/utils/helpers.py::vox2pix`` and ``fusion.py``, f52bbb1), reproduced
+bit for bit:
 
 * the grid is enumerated in world order (X, Y, Z-up) = (60, 60, 36) with an ``ij`` meshgrid, flattened in
   C order (``flat = i*2160 + j*36 + k``);
@@ -27,7 +28,7 @@ from occbench.errors import DataError
 
 VOXEL_SIZE: float = 0.08
 SCENE_SIZE: tuple[float, float, float] = (4.8, 4.8, 2.88)
-#: world-order grid (X, Y, Z); hard-coded rather than ceil(scene/voxel), which can give 61 (formats.md §4.1)
+#: world-order grid (X, Y, Z); hard-coded rather than ceil(scene/voxel), which can give 61 (MonoScene ``vox2pix``)
 WORLD_GRID: tuple[int, int, int] = (60, 60, 36)
 IMAGE_SIZE: tuple[int, int] = (640, 480)  # (W, H)
 

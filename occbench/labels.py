@@ -12,7 +12,7 @@ N_CLASSES: int = 12
 EMPTY_ID: int = 0
 UNKNOWN_ID: int = 255
 
-#: canonical class names, index = class id (formats.md §1)
+#: canonical class names, index = class id (``monoscene/data/NYU/params.py``; ISO's ``params.py`` lists the same)
 CLASS_NAMES: tuple[str, ...] = (
     "empty", "ceiling", "floor", "wall", "window", "chair",
     "bed", "sofa", "table", "tvs", "furniture", "objects",
@@ -35,15 +35,16 @@ CLASS_COLORS: dict[int, tuple[int, int, int]] = {
     255: (128, 128, 128),
 }
 
-#: MonoScene's CE class weights: 0.05 for empty, 1 for the 11 semantic classes (models.md §5)
+#: MonoScene's CE class weights: 0.05 for empty, 1 for the 11 semantic classes (``class_weights`` of
+#: ``monoscene/data/NYU/params.py``, which ``train_monoscene.py`` passes to the NYU model)
 CE_CLASS_WEIGHTS: tuple[float, ...] = (0.05,) + (1.0,) * 11
 
 
 def nyu36_to_11_table() -> np.ndarray:
     """The 256-entry lookup table mapping NYU raw 36-class ids (and 255) to the 12 SSC ids.
 
-    As MonoScene's ``seg_class_map`` (37 entries, formats.md §1); 255 stays 255. Raw ids 37..254 are not
-    defined by the source; they map to 255 here so that they are never silently scored.
+    As MonoScene's ``seg_class_map`` (37 entries, ``monoscene/data/NYU/preprocess.py``); 255 stays 255. Raw
+    ids 37..254 are not defined by the source; they map to 255 here so that they are never silently scored.
     """
     seg_class_map = [0, 1, 2, 3, 4, 11, 5, 6, 7, 8, 8, 10, 10, 10, 11, 11, 9, 8, 11, 11, 11,
                      11, 11, 11, 11, 11, 11, 10, 10, 11, 8, 10, 11, 9, 11, 11, 11]

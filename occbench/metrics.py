@@ -1,7 +1,8 @@
 """The SSC metric as one integer confusion matrix (rows = ground truth, columns = prediction).
 
-Every published number is a pure function of the split-level matrix ``cm`` (protocols.md §2, §2.8), as
-MonoScene's ``SSCMetrics`` computes it:
+Every published number is a pure function of the split-level matrix ``cm``, as
+MonoScene's ``SSCMetrics`` (``monoscene/loss/sscMetrics.py``, astra-vision/MonoScene f52bbb1) computes it from
+its per-class counts (``TP_c = cm[c, c]``, ``FP_c`` = column sum - ``TP_c``, ``FN_c`` = row sum - ``TP_c``):
 
 * completion (geometry), occupied = class > 0, no epsilon:
   ``TP = cm[1:,1:].sum()``, ``FP = cm[0,1:].sum()``, ``FN = cm[1:,0].sum()``;

@@ -3,18 +3,19 @@
 Every number here is a function of the per-frame 12x12 confusion matrices a result stores
 (``result["per_frame"]``), so nothing is re-scored.
 
-**Why scenes, not frames.** Occ-ScanNet's val frames are up to 30 views of each of a few hundred rooms, and
-train and val share their rooms (protocols.md §3; real-samples/README.md: test frames per scene min 2,
-median 30, max 30). Frames of one room are strongly correlated, so a frame-level bootstrap treats ~20,000
-correlated frames as independent and gives intervals that are far too narrow. We resample *scenes*
-(clusters) with replacement: each resample draws ``S`` scenes out of ``S`` uniformly with replacement, and
-its confusion matrix is ``sum_s n_s * CM_s`` where ``n_s`` is how often scene ``s`` was drawn. On NYUv2 a
-scene is one frame (its frame id), so the scene bootstrap is the ordinary frame bootstrap there.
+**Why scenes, not frames.** Occ-ScanNet's val frames are up to 30 views of each of a few hundred rooms, and train
+and val share their rooms (the ISO paper, arXiv 2407.11730, splits each ScanNet scene's frames 7/3; EmbodiedOcc's
+test list, ``tests/data/reference/real-samples/README.md``: 2 to 30 frames per scene, median 30). Frames of one room
+are strongly correlated, so a frame-level bootstrap treats ~20,000 correlated frames as independent and gives
+intervals that are far too narrow. We resample *scenes* (clusters) with replacement: each resample draws ``S``
+scenes out of ``S`` uniformly with replacement, and its confusion matrix is ``sum_s n_s * CM_s`` where ``n_s`` is
+how often scene ``s`` was drawn. On NYUv2 a scene is one frame (its frame id), so the scene bootstrap is the
+ordinary frame bootstrap there.
 
-**Scores of a resample** are the split-level formulas of :func:`occbench.metrics.scores_from_confusion`
-(MonoScene's ``SSCMetrics``, protocols.md §2): per-class ``IoU_c = TP_c / (TP_c + FP_c + FN_c + 1e-5)``,
-mIoU = mean over classes 1..11 (absent classes count 0), completion P/R/IoU from the occupied/empty
-collapse with no epsilon (0 when TP = 0). They are evaluated here on a whole stack ``(R, 12, 12)`` at once.
+**Scores of a resample** are the split-level formulas of :func:`occbench.metrics.scores_from_confusion` (MonoScene's
+``SSCMetrics``, ``monoscene/loss/sscMetrics.py``): per-class ``IoU_c = TP_c / (TP_c + FP_c + FN_c + 1e-5)``, mIoU =
+mean over classes 1..11 (absent classes count 0), completion P/R/IoU from the occupied/empty collapse with no
+epsilon (0 when TP = 0). They are evaluated here on a whole stack ``(R, 12, 12)`` at once.
 
 **Intervals** are percentile bootstrap intervals: ``[q(a/2), q(1 - a/2)]`` of the resampled statistic with
 ``a = 1 - level`` and numpy's default (linear) quantile interpolation (Efron & Tibshirani 1993, ch. 13).

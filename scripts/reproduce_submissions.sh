@@ -28,7 +28,7 @@
 # use into $OCCBENCH_CACHE (default ~/.cache/occbench), once: a parallel run waits for the generating one's lock.
 # MonoScene and ISO need the baselines extra (torch).
 # The generated meta.json describes the default settings; if RUN_ARGS changes what a method uses (e.g.
-# --set depth_source=gt), edit the entries table (occbench/reproduced_entries.txt) to say so. Afterwards
+# --set depth_source=gt), edit the entries table (occbench/leaderboard/reproduced_entries.txt) to say so. Afterwards
 # `occbench leaderboard verify --runs "$RUNS"` re-scores the predictions each run left in RUNS/<slug>/predictions
 # and checks them against the entry's results.json.
 set -euo pipefail
@@ -51,7 +51,7 @@ DATASET=synth-occscannet
 PROTOCOL=synth-occscannet
 
 # The entries (slug | baseline | train fraction | seed | method shown | input modality | depth prior (JSON) |
-# extra data (JSON) | floor) are data: occbench/reproduced_entries.txt, which the leaderboard reads as well (an
+# extra data (JSON) | floor) are data: occbench/leaderboard/reproduced_entries.txt, which the leaderboard reads as well (an
 # entry is "reproduced here" only when it is listed there and its result records that line's run). The file is
 # parsed by the leaderboard's own parser (`occbench leaderboard reproduced-entries`: fields trimmed, a line
 # without 9 non-empty fields refused), so the script runs exactly the entries the leaderboard labels.

@@ -1,7 +1,7 @@
 """Writers of tiny official-format datasets for the dataset tests (NYUv2 raw, Occ-ScanNet ISO layout).
 
 Everything is written with occbench's own encoders (occbench.datasets.formats) and plain pickle, exactly as
-the official files are laid out (formats.md §2-3).
+the official files are laid out (SSCNet / MonoScene NYUv2; ISO's Occ-ScanNet loader).
 """
 
 from __future__ import annotations

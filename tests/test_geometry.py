@@ -47,7 +47,7 @@ def test_voxel_centres_order_and_values() -> None:
     centres = voxel_centres(origin)
     assert centres.shape == (129_600, 3) and centres.dtype == np.float32
     i, j, k = 7, 31, 5
-    flat = i * 2160 + j * 36 + k  # X slowest, Z fastest (formats.md §4.1)
+    flat = i * 2160 + j * 36 + k  # X slowest, Z fastest (MonoScene's vox2pix)
     expected = origin.astype(np.float64) + 0.08 * np.array([i, j, k]) + 0.04
     np.testing.assert_allclose(centres[flat], expected, atol=1e-6)
     assert np.all(np.diff(centres[:36, 2]) > 0) and np.all(centres[:36, :2] == centres[0, :2])

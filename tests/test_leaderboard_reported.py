@@ -1,4 +1,5 @@
-"""The reported entries taken from the ISO paper match the paper source (iso-paper.tex) digit for digit.
+"""The reported entries taken from the ISO paper match the paper's LaTeX source (arXiv 2407.11730)
+digit for digit.
 
 An independent re-read of the LaTeX tables: a transcription error in a reported.json fails here. The tables'
 cells are read from tests/data/reference/paper/iso_paper_tables.json, extracted verbatim from the paper's

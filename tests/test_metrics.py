@@ -1,7 +1,8 @@
 """The metric core against a deliberately naive re-implementation of MonoScene's SSCMetrics formulas.
 
-The reference below is written from protocols.md §2.3-2.6 only (per-frame, per-class boolean counts, summed
-over frames, ratios once at the end); it shares no code with occbench.metrics or occbench._kernels.
+The reference below is written from the definitions in MonoScene's ``monoscene/loss/sscMetrics.py`` only
+(per-frame, per-class boolean counts, summed over frames, ratios once at the end); it shares no code with
+occbench.metrics or occbench._kernels.
 """
 
 from __future__ import annotations
@@ -169,7 +170,8 @@ def test_all_unknown_frames_give_zero_everything() -> None:
 
 
 def test_as_empty_protocol_remap_matches_reference_on_remapped_gt() -> None:
-    """ISO's Occ-ScanNet: 255 -> empty before scoring, so every voxel counts (protocols.md §4.3)."""
+    """ISO's Occ-ScanNet: 255 -> empty before scoring, so every voxel counts
+    (``iso/data/OccScanNet/occscannet_dataset.py``)."""
     proto = load_protocol("occscannet")
     rng = np.random.default_rng(5)
     for _ in range(10):

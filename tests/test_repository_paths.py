@@ -1,5 +1,6 @@
 """No tracked file depends on one machine's layout: its absolute paths, or the reference folder that sat
-beside the development checkout (tests and benchmarks read ``tests/data/reference/`` instead).
+beside the development checkout (tests and benchmarks read ``tests/data/reference/`` instead), nor cites that
+folder's documents, which are not in the repository.
 
 The rule, applied to every git-tracked text file (``git ls-files``), line by line (:data:`MACHINE_PATHS`):
 
@@ -9,9 +10,13 @@ The rule, applied to every git-tracked text file (``git ls-files``), line by lin
 * any path to the old reference folder (``shared`` then ``reference``, as one string or as joined
   ``Path`` parts).
 
-One exemption, explicit: :data:`DOCS_PENDING_REWRITE` (docs that still cite the old folder, to be emptied by the
-docs rewrite). An exemption that no longer matches anything fails too, so the list only shrinks. Results
-record what identifies their data (``extra.data``), never its path, so no result is exempt.
+No file is exempt: results record what identifies their data (``extra.data``), never its path, and docs cite
+public sources (papers, upstream repositories with commit and file) and the repository's own files.
+
+Citations (:data:`OUTSIDE_DOCUMENTS`): a reference to one of the old folder's documents by its file name (its
+protocols, formats and models notes, ...) that names no tracked file. One explicit, shrinking
+exemption: :data:`CITATIONS_PENDING`, code docstrings of the baselines, rewritten together with the next change
+of those files; an entry that no longer cites anything fails, so the list only shrinks.
 """
 
 from __future__ import annotations
@@ -31,12 +36,28 @@ MACHINE_PATHS = (
     re.compile(r"""["']shared["']\s*/\s*["']reference["']"""),
 )
 
-#: docs that still cite the old reference folder; the docs rewrite points them at tests/data/reference/
-#: (or drops the citation) and removes them from this list, until it is empty
-DOCS_PENDING_REWRITE = (
-    "docs/benchmarks.md",
-    "docs/datasets.md",
-    "docs/iso.md",
+#: a citation of the old reference folder's documents (by file name; the repository has none of them)
+OUTSIDE_DOCUMENTS = re.compile(r"(?<![\w/.-])((?:protocols|formats|models|published-results|design-notes)\.md)\b")
+
+#: files whose docstrings still cite those documents (the models notes' sections): the baselines, kept out of the docs
+#: rewrite because they were being changed at the same time; each citation is to become the upstream file it
+#: rests on (``iso/models/depthnet.py`` at hongxiaoy/ISO 12d30d2, ...) or the paper's section
+CITATIONS_PENDING = (
+    "baselines/common/data.py",
+    "baselines/common/losses.py",
+    "baselines/common/pipeline.py",
+    "baselines/common/trainer.py",
+    "baselines/common/unet2d.py",
+    "baselines/common/unet3d.py",
+    "baselines/iso/__init__.py",
+    "baselines/iso/bins.py",
+    "baselines/iso/depth_loss.py",
+    "baselines/iso/depth_prior.py",
+    "baselines/iso/depthnet.py",
+    "baselines/iso/dflosp.py",
+    "baselines/iso/model.py",
+    "baselines/monoscene/__init__.py",
+    "baselines/monoscene/model.py",
 )
 
 
@@ -79,15 +100,41 @@ def tracked() -> dict[str, str]:
 
 
 def test_no_tracked_file_has_a_machine_path(tracked: dict[str, str]) -> None:
-    found = [v for rel, text in sorted(tracked.items()) if rel not in DOCS_PENDING_REWRITE
-             for v in violations(rel, text)]
+    found = [v for rel, text in sorted(tracked.items()) for v in violations(rel, text)]
     assert not found, "machine-bound paths (use tests/data/reference/ or a relative path):\n" + "\n".join(found)
 
 
-def test_exemptions_are_still_needed(tracked: dict[str, str]) -> None:
-    """A pending doc that is clean now leaves the list."""
-    clean = [rel for rel in DOCS_PENDING_REWRITE if not machine_path_lines(tracked.get(rel, ""))]
-    assert not clean, f"no machine paths left in {clean}: remove them from DOCS_PENDING_REWRITE"
+def outside_citations(rel: str, text: str, names: set[str]) -> list[str]:
+    """``rel:line: text`` of every line citing an old-folder document that is not a tracked file (``names``:
+    the base names of the tracked files)."""
+    return [f"{rel}:{n}: {line.strip()[:160]}" for n, line in enumerate(text.splitlines(), start=1)
+            if any(m not in names for m in OUTSIDE_DOCUMENTS.findall(line))]
+
+
+def test_no_tracked_file_cites_a_document_outside_the_repository(tracked: dict[str, str]) -> None:
+    names = {Path(rel).name for rel in tracked}
+    found = [v for rel, text in sorted(tracked.items()) if rel not in CITATIONS_PENDING
+             for v in outside_citations(rel, text, names)]
+    assert not found, ("citations of documents that are not in the repository (cite the paper's section or the "
+                       "upstream repository, commit and file instead):\n" + "\n".join(found))
+
+
+def test_the_pending_citations_are_still_there(tracked: dict[str, str]) -> None:
+    """A file of CITATIONS_PENDING that cites nothing any more leaves the list (it only shrinks)."""
+    names = {Path(rel).name for rel in tracked}
+    clean = [rel for rel in CITATIONS_PENDING if not outside_citations(rel, tracked.get(rel, ""), names)]
+    assert not clean, f"no outside citations left in {clean}: remove them from CITATIONS_PENDING"
+
+
+@pytest.mark.parametrize("line, found", [
+    ("(protocols" + ".md §2, formats" + ".md §4.1)", True),
+    ("as models" + ".md §1.2 says", True),
+    ("see docs/evaluator.md and README.md", False),
+    ("CONTRIBUTING.md, docs/baseline-results.md", False),
+])
+def test_the_citation_scan(line: str, found: bool) -> None:
+    names = {"README.md", "evaluator.md", "CONTRIBUTING.md", "baseline-results.md"}
+    assert bool(outside_citations("docs/x.md", line, names)) is found
 
 
 @pytest.mark.parametrize("line", [
@@ -100,7 +147,6 @@ def test_exemptions_are_still_needed(tracked: dict[str, str]) -> None:
 def test_the_scan_finds_a_planted_machine_path(line: str) -> None:
     text = f"first line\n{line}\nlast line\n"
     assert violations("tests/test_planted.py", text) == [f"tests/test_planted.py:2: {line}"]
-    # the docs exemption is by file, not by kind of line: the same line in code is found
     assert violations("docs/planted.md", text)
 
 

@@ -1,7 +1,6 @@
 """occbench.integrations.torchmetrics: SSCMetric against `occbench eval` bit for bit, and SSCMetrics against the
 official
-class (golden values) and a slow reference written here from its definition (monoscene/loss/sscMetrics.py,
-protocols.md §2).
+class (golden values) and a slow reference written here from its definition (monoscene/loss/sscMetrics.py).
 
 The slow references share no code with occbench: per-voxel Python loops over small arrays, or per-class
 boolean counts in numpy.

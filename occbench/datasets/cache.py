@@ -448,7 +448,7 @@ def empty_frames(reader: DatasetReader, frame_ids: Sequence[str], *,
     """Frames whose stored target has no voxel of a class 1..254 (0 = empty and 255 = unknown do not count),
     in order; read through :func:`iter_targets`.
 
-    Under ISO's 255 -> 0 such a frame is all empty and makes ``geo_scal_loss`` NaN (ISO#10, protocols.md §4.6).
+    Under ISO's 255 -> 0 such a frame is all empty and makes ``geo_scal_loss`` NaN (ISO issue #10).
     """
     out = []
     for fid, target in iter_targets(reader, frame_ids, cache_dir=cache_dir):

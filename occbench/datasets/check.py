@@ -3,7 +3,7 @@
 Per split of the protocol: the frame count against ``expected_frames``, duplicate ids, each frame's
 ``target_1_4`` and ``target_1_16`` (readable, shape, dtype uint8, labels in the protocol's classes or its
 ignore id), missing images or depth files, and the frames whose target has no occupied voxel (listed; they
-are valid for the metric, see protocols.md §4.6, so they are not problems).
+are valid for the metric, which only sums counts, so they are not problems; ISO issue #10).
 
 ``--deep`` (:func:`deep_check`) also re-reads every frame that a ground-truth cache entry of this root holds
 and compares its content digest with the one recorded when the entry was built: the cache trusts a source

@@ -1,10 +1,10 @@
 """Low-level codecs of the official on-disk formats, shared by the readers and the synthetic writer.
 
-- SSCNet ``.bin`` (formats.md §2.2): float32[3] voxel origin, float32[16] row-major camera->world pose,
-  then little-endian uint32 ``(value, count)`` runs expanding to 240*144*240 labels in C order
-  (axes: world X, world Z (height), world Y).
-- Block downsampling (formats.md §2.3): MonoScene ``_downsample_label`` / SSCNet ``downSample.m`` rule.
-- Bit-rotated NYU depth PNG values (formats.md §2.4, SSCNet ``readDepth.m``).
+- SSCNet ``.bin`` (writer ``matlab_code/perpareNYUdata.m``, reader ``readRLEfile.m``): float32[3] voxel origin,
+  float32[16] row-major camera->world pose, then little-endian uint32 ``(value, count)`` runs expanding to
+  240*144*240 labels in C order (axes: world X, world Z (height), world Y).
+- Block downsampling: MonoScene ``_downsample_label`` / SSCNet ``downSample.m`` rule.
+- Bit-rotated NYU depth PNG values (SSCNet ``matlab_code/utils/readDepth.m``).
 
 All functions are pure numpy and vectorised; errors are :class:`occbench.errors.DataError` with one line
 naming the source.

@@ -1,6 +1,7 @@
 """NYUv2 reader for the two official layouts, and the MonoScene preprocessing (``occbench data prepare nyuv2``).
 
-Layouts under ``root`` (formats.md §2), either or both:
+Layouts under ``root`` (SSCNet ``matlab_code/perpareNYUdata.m``; MonoScene ``monoscene/data/NYU/preprocess.py``
+at f52bbb1), either or both:
 
 - raw SSCNet/MonoScene ``nyu.zip``: ``NYUtrain/`` and ``NYUtest/`` with ``<name>.bin`` (RLE labels, origin,
   pose), ``<name>.png`` (bit-rotated depth) and ``<name>_color.jpg`` (640x480 RGB);
@@ -41,7 +42,7 @@ from occbench.io.safe_pickle import safe_load
 from occbench.labels import nyu36_to_11_table
 from occbench.protocols import SplitSpec
 
-#: fixed NYU intrinsics for the native 640x480 image (SSCNet ``volume_param.m``, formats.md §2.5)
+#: fixed NYU intrinsics for the native 640x480 image (SSCNet ``matlab_code/volume_param.m``)
 NYU_CAM_K: np.ndarray = np.array([[518.8579, 0.0, 320.0], [0.0, 518.8579, 240.0], [0.0, 0.0, 1.0]])
 IMAGE_WIDTH, IMAGE_HEIGHT = 640, 480
 TARGET_1_4_SHAPE: tuple[int, int, int] = (60, 36, 60)
@@ -66,7 +67,7 @@ def targets_from_bin(path: Path) -> NYUFrameTargets:
     """Decode a raw ``.bin`` and apply MonoScene's preprocessing: 36->11 map, then x4 and x16 block rule.
 
     As ``monoscene/data/NYU/preprocess.py``: labels are mapped with ``seg_class_map`` (255 kept) on the
-    240x144x240 grid, then downsampled with ``_downsample_label`` (formats.md §2.3).
+    240x144x240 grid, then downsampled with ``_downsample_label``.
     """
     # a regular file no larger than the largest valid .bin (one run per voxel), checked before it is read:
     # a FIFO would hang, /dev/zero or a sparse multi-GB file would be read whole
@@ -278,7 +279,8 @@ class NYUv2Reader(DatasetReader):
 def read_rgb_640x480(path: Path, cam_k: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Read an RGB image as (480, 640, 3) uint8; a different size is resized and ``cam_k`` rescaled.
 
-    Rescaling as ISO's loader: ``fx, cx *= 640 / W``; ``fy, cy *= 480 / H`` (formats.md §3.6). The resize is
+    Rescaling as ISO's loader: ``fx, cx *= 640 / W``; ``fy, cy *= 480 / H``
+    (``iso/data/OccScanNet/occscannet_dataset.py``, hongxiaoy/ISO 12d30d2). The resize is
     PIL's bilinear filter; ISO uses cv2's ``INTER_LINEAR``, so resized pixel values can differ slightly
     (PIL low-pass filters when shrinking). Native 640x480 images are returned unchanged.
     """
@@ -318,7 +320,7 @@ def read_png_uint16(path: Path) -> np.ndarray:
 
 
 def read_rotated_depth_png(path: Path) -> np.ndarray:
-    """SSCNet depth png -> (H, W) float32 metres (bit rotation of formats.md §2.4; 0 = no reading)."""
+    """SSCNet depth png -> (H, W) float32 metres (SSCNet ``readDepth.m``'s bit rotation; 0 = no reading)."""
     return decode_depth_png_values(read_png_uint16(path))
 
 

@@ -1,4 +1,5 @@
-"""Occ-ScanNet reader for the layout ISO's loader expects (formats.md §3), also used by synth-occscannet.
+"""Occ-ScanNet reader for the layout ISO's loader expects
+(``iso/data/OccScanNet/occscannet_dataset.py``, hongxiaoy/ISO 12d30d2), also used by synth-occscannet.
 
 Layout under ``root``::
 
@@ -12,7 +13,7 @@ the first N lines, in file order, as ISO's ``OccScanNet_mini``). A frame id is t
 ``gathered_data/`` and ``.pkl``, e.g. ``scene0000_00/00000``.
 
 The ``img`` / ``depth_gt`` strings stored in each pickle are absolute paths on the authors' machine; they are
-never opened: the paths are rebuilt from the frame id (formats.md §3.5).
+never opened: the paths are rebuilt from the frame id.
 """
 
 from __future__ import annotations
@@ -253,7 +254,7 @@ class OccScanNetReader(DatasetReader):
     def empty_frames(self, frame_ids: Iterable[str], *, cache_dir: str | Path | None = None) -> list[str]:
         """Frames whose target has no occupied voxel once 255 is read as empty (ISO's 255 -> 0), in order.
 
-        Such frames make ``geo_scal_loss`` NaN (ISO#10, protocols.md §4.6); training may skip them. Uses the
+        Such frames make ``geo_scal_loss`` NaN (ISO issue #10); training may skip them. Uses the
         ground-truth cache (:func:`occbench.datasets.cache.iter_targets`).
         """
         return empty_frames(self, list(frame_ids), cache_dir=cache_dir)

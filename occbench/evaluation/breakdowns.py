@@ -3,7 +3,7 @@
 :class:`BreakdownAccumulator` receives each frame's prediction and ground truth in the protocol's
 evaluation grid (GT after ``prepare_gt``), loads the frame's camera with the dataset reader, and adds the
 frame's voxels into one 12x12 confusion matrix per group. Every group is scored with the protocol's own
-formulas (:func:`occbench.results.scores_dict`, i.e. MonoScene's ``SSCMetrics``; protocols.md §2), over
+formulas (:func:`occbench.results.scores_dict`, i.e. MonoScene's ``SSCMetrics``, ``monoscene/loss/sscMetrics.py``), over
 the same voxels the protocol scores (``gt != ignore_id`` after its remap). Groups:
 
 * **visibility** (a partition): ``observed_surface`` / ``occluded`` / ``observed_free`` / ``outside_frustum``

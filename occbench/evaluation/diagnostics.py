@@ -23,9 +23,10 @@ FAR_MARGIN = 0.05
 class AxisOrderCheck:
     """Scores predictions as given and with grid axes 0 and 1 swapped, to catch the Occ-ScanNet transposition.
 
-    A 60x60x36 grid transposed in its first two axes passes any shape check (protocols.md §4.4, formats.md
-    §6): ISO reads the stored target as [x, y, z], while the EmbodiedOcc family (protocol
-    ``occscannet-embodiedocc``) swaps GT axes 0 and 1. Predictions written under one convention and scored
+    A 60x60x36 grid transposed in its first two axes passes any shape check: ISO reads the stored target as
+    [x, y, z], while the EmbodiedOcc family (protocol ``occscannet-embodiedocc``) swaps GT axes 0 and 1
+    (EmbodiedOcc ``dataset/dataset_scannet_occ_openocc.py``, YkiWu/EmbodiedOcc 5443e5d; ISO issues #5 and #13
+    report GT that does not line up with the image). Predictions written under one convention and scored
     under the other lose most of their mIoU. The evaluator feeds the first ``max_frames`` frames; if the
     swapped order scores *far* better (``miou_swapped > 1.5 * miou_given`` and
     ``miou_swapped > miou_given + 0.05``), :meth:`warning` says so. For a square-free grid (NYUv2's

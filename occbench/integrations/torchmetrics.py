@@ -6,7 +6,8 @@ or torchmetrics, and nothing in occbench imports it. Two classes:
 * :class:`SSCMetric` (``torchmetrics.Metric``), protocol-aware: ``SSCMetric(protocol="nyuv2")``. Its only
   state is the int64 confusion matrix ``confusion`` (C x C, rows = ground truth, columns = prediction) with
   ``dist_reduce_fx="sum"``, so under DDP ``compute()`` sums the matrices of all ranks before any ratio is
-  taken (protocols.md §2.6, §5) and gives the numbers ``occbench eval`` gives on the same predictions.
+  taken (the official class keeps per-rank numpy counts that are never reduced) and gives the numbers
+  ``occbench eval`` gives on the same predictions.
 
   - ``update(preds, target)``: ``preds`` are integer labels with the shape of the target in the protocol's
     grid, or floating logits with the class axis right before the three grid axes (``(B, C, *grid)``,
@@ -28,7 +29,7 @@ or torchmetrics, and nothing in occbench imports it. Two classes:
   byte-identical), so switching is a one-line import change: ``SSCMetrics(n_classes)``,
   ``add_batch(y_pred, y_true, nonempty=None, nonsurface=None)`` with numpy arrays or tensors, ``get_stats()``
   -> ``{precision, recall, iou, iou_ssc, iou_ssc_mean}``, ``reset()``. Same numbers as the official class
-  (protocols.md §2: valid = ``y_true != 255``, ANDed with ``nonempty``; the completion counts are also ANDed
+  (valid = ``y_true != 255``, ANDed with ``nonempty``; the completion counts are also ANDed
   with ``nonsurface``; per-class IoU with ε = 1e-5; ``iou_ssc_mean`` over classes 1..C-1), but on DDP
   ``get_stats()`` sums the counts of all ranks first (the official class reports each rank's shard).
 
@@ -342,7 +343,7 @@ def _mask_tensor(mask: Any, name: str, where: str) -> torch.Tensor:
 class SSCMetrics:
     """Drop-in for MonoScene's / ISO's ``SSCMetrics`` (``from occbench.integrations.torchmetrics import SSCMetrics``).
 
-    The official counts (``monoscene/loss/sscMetrics.py``, protocols.md §2): a voxel is scored where
+    The official counts (``monoscene/loss/sscMetrics.py``, astra-vision/MonoScene f52bbb1): a voxel is scored where
     ``y_true != 255`` and ``nonempty`` (when given); the completion counts additionally need ``nonsurface``
     (when given). Completion precision / recall / IoU over occupied (label > 0) without epsilon, all 0 when
     TP = 0; ``iou_ssc[c] = TP_c / (TP_c + FP_c + FN_c + 1e-5)``; ``iou_ssc_mean`` = mean over classes 1..C-1.

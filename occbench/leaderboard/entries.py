@@ -17,7 +17,7 @@ fields are refused, so a typo cannot silently drop information (as MTEB's ``extr
                             (``["GT-depth supervision"]``); empty list = none
 ``training_data_fraction``  fraction of the training split used, in (0, 1]
 ``protocol``                occbench protocol name it was measured with, or null when not stated
-``protocol_verified``       false when the protocol is assumed ('?' in published-results.md)
+``protocol_verified``       false when the protocol is assumed (the source does not say how it scored)
 ``dataset``                 dataset registry name (``nyuv2``, ``occscannet``, ``synth-occscannet``)
 ``split``                   evaluated split (``test``, ``val``)
 ``source``                  ``reproduced`` (numbers computed here by ``occbench eval`` from predictions;

@@ -3,7 +3,8 @@
 Pure layer: :func:`collect_entries` reads and checks the entries, :func:`render_leaderboard` returns the
 markdown string, :func:`check_leaderboard` lists every problem ``--check`` reports. Only the CLI writes.
 
-Rules (published-results.md §5-§6, protocols.md §4):
+Rules (a number is comparable only with numbers of the same protocol; papers print rows of different
+protocols side by side, e.g. EmbodiedOcc's tables copy ISO's Occ-ScanNet rows, EmbodiedOcc issue #7):
 
 * one table per (dataset, protocol); rows of different protocols are never ranked together. Entries whose
   protocol is not stated (``protocol: null``) go to a separate, unranked table per dataset; entries whose

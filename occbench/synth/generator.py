@@ -1,13 +1,15 @@
-"""Writers of the synthetic benchmark in the exact official layouts (formats.md §2 and §3).
+"""Writers of the synthetic benchmark in the exact official layouts (ISO's Occ-ScanNet loader,
+``iso/data/OccScanNet/occscannet_dataset.py`` at hongxiaoy/ISO 12d30d2; MonoScene's NYU data,
+``monoscene/data/NYU/preprocess.py`` at astra-vision/MonoScene f52bbb1).
 
-Occ-ScanNet (ISO's layout, formats.md §3.2-3.4)::
+Occ-ScanNet (ISO's layout and per-frame pickle keys)::
 
     train_subscenes.txt, val_subscenes.txt      lines gathered_data/sceneXXXX_00/NNNNN.pkl, 7/3 per scene
     gathered_data/<scene>/<frame>.pkl           img, depth_gt (absolute author paths), cam_pose, intrinsic,
                                                 voxel_origin, target_1_4 (60,60,36), target_1_16 (15,15,9)
     posed_images/<scene>/<frame>.jpg|.png       RGB JPEG 640x480, 16-bit depth in millimetres
 
-NYUv2 (MonoScene's ``nyu.zip`` plus its preprocessing, formats.md §2.1-2.6)::
+NYUv2 (MonoScene's ``nyu.zip`` plus its preprocessing)::
 
     NYUtrain/, NYUtest/   <name>.bin (SSCNet RLE, raw 36-class ids), <name>_color.jpg, <name>.png (bit-rotated)
     base/NYUtrain/, base/NYUtest/   <name>.pkl (cam_pose, voxel_origin, name, target_1_4, target_1_16)
@@ -46,9 +48,9 @@ SYNTH_VERSION: int = 3
 FORMATS: tuple[str, ...] = ("occscannet", "nyuv2")
 #: ScanNet-like pinhole intrinsics for the 640x480 synthetic Occ-ScanNet images (ScanNet depth camera)
 OCCSCANNET_CAM_K: np.ndarray = np.array([[577.870605, 0.0, 319.5], [0.0, 577.870605, 239.5], [0.0, 0.0, 1.0]])
-#: SSCNet's fixed NYU intrinsics (formats.md §2.5)
+#: SSCNet's fixed NYU intrinsics (``matlab_code/volume_param.m``)
 NYU_CAM_K: np.ndarray = np.array([[518.8579, 0.0, 320.0], [0.0, 518.8579, 240.0], [0.0, 0.0, 1.0]])
-#: the absolute prefix ISO's pickles carry (formats.md §3.5); readers must rebuild the path
+#: the absolute prefix the released Occ-ScanNet pickles carry in ``img`` / ``depth_gt``; readers must rebuild the path
 AUTHOR_PREFIX: str = "/home/hongxiao.yu/projects/mmdetection3d/data/scannet/posed_images"
 JPEG_QUALITY: int = 92
 PNG_COMPRESS_LEVEL: int = 3
@@ -179,7 +181,7 @@ def occscannet_scene_id(scene_index: int) -> str:
 
 
 def occscannet_pickle(frame: SynthFrame, scene_id: str, frame_name: str) -> bytes:
-    """The per-frame pickle with ISO's keys (formats.md §3.4), float64 camera arrays as ScanNet's text files."""
+    """The per-frame pickle with the keys ISO's loader reads, float64 camera arrays as ScanNet's text files."""
     intrinsic = np.eye(4)
     intrinsic[:3, :3] = frame.camera.cam_k
     obj = {
@@ -230,7 +232,8 @@ def write_occscannet(root: Path, config: SynthConfig, progress: Callable[[int, i
 
 # ----------------------------------------------------------------------------------------------- NYUv2
 def nyu_pickle(frame: SynthFrame, name: str) -> bytes:
-    """MonoScene's preprocessed pickle (formats.md §2.6): float32 pose/origin, (X, Z, Y) targets."""
+    """MonoScene's preprocessed pickle (``monoscene/data/NYU/preprocess.py``): float32 pose/origin, (X, Z, Y)
+    targets."""
     obj = {
         "cam_pose": frame.camera.cam_pose.astype(np.float32),
         "voxel_origin": frame.camera.voxel_origin.astype(np.float32),

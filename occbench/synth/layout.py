@@ -1,10 +1,10 @@
 """Procedural indoor scenes: an axis-aligned room with composite furniture made of axis-aligned boxes.
 
-World frame as SSCNet/NYUv2 (formats.md §2.2): metres, Z up, floor at ``z = 0``; the room interior is
-``[0, Lx] x [0, Ly] x [0, H]``; walls, floor and ceiling are slabs of thickness :data:`SHELL_THICKNESS`
+World frame as SSCNet/NYUv2 (SSCNet ``matlab_code/perpareNYUdata.m``): metres, Z up, floor at ``z = 0``; the
+room interior is ``[0, Lx] x [0, Ly] x [0, H]``; walls, floor and ceiling are slabs of thickness :data:`SHELL_THICKNESS`
 outside it; everything beyond the slabs is "outside the room" (label 255).
 
-Every box carries a *raw* NYU 36-class id (formats.md §1); the 12-class label is obtained through
+Every box carries a *raw* NYU 36-class id (the ids of SSCNet's ``.bin`` labels); the 12-class label is obtained through
 :func:`occbench.labels.nyu36_to_11_table`, exactly as MonoScene maps the SSCNet ``.bin`` labels.
 Composites are built in a local frame (``u`` along the supporting wall, ``v`` away from it, ``z`` up)
 and placed with a rotation by a multiple of 90 degrees, so the boxes stay axis-aligned.

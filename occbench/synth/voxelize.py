@@ -5,10 +5,11 @@ geometry containing its *centre* (later boxes win). Filling order: everything 25
 then the wall slab box, the floor and ceiling slabs, the interior as empty (0), the windows and the
 furniture. Because the 0.08 m voxel ``i`` is exactly the 4x4x4 block of fine voxels ``4i..4i+3``, its
 centre is ``o + 0.08 (i + 0.5)``, the centre :func:`occbench.geometry.vox2pix` projects: the labels and
-the projection line up without the 1 cm offset of real NYUv2 (formats.md §4.1).
+the projection line up without the 1 cm offset of real NYUv2 (whose 0.02 m origin is SSCNet's first sample
+point, so a 4x4x4 block's centroid lies 0.03 m from it, not 0.04 m).
 
-The 0.08 m and 0.32 m targets are MonoScene's ``_downsample_label`` rule (formats.md §2.3) applied to the
-fine grid, via :func:`occbench.datasets.formats.downsample_labels`, after mapping the raw NYU ids to the
+The 0.08 m and 0.32 m targets are MonoScene's ``_downsample_label`` rule (``monoscene/data/NYU/preprocess.py``)
+applied to the fine grid, via :func:`occbench.datasets.formats.downsample_labels`, after mapping the raw NYU ids to the
 12 SSC ids with :func:`occbench.labels.nyu36_to_11_table` (as MonoScene's preprocessing does).
 """
 
