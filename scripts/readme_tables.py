@@ -1,15 +1,16 @@
-"""Write the reproduced-baseline tables of README.md from submissions/ (run by scripts/reproduce_submissions.sh).
+"""Write the reproduced-baseline tables of docs/baseline-results.md from submissions/ (run by
+scripts/reproduce_submissions.sh; CI runs ``--check``).
 
-    python scripts/readme_tables.py [--submissions submissions] [--readme README.md] [--check]
+    python scripts/readme_tables.py [--submissions submissions] [--doc docs/baseline-results.md] [--check]
 
 Replaces the text between ``<!-- reproduced-tables:begin -->`` and ``<!-- reproduced-tables:end -->`` with
 (1) one row per reproduced-here ``synth-occscannet`` entry (``occbench.leaderboard.reproduced.reproduced_here``: one the
 reproduction script regenerates): training data, step budget, IoU, mIoU with its
 scene-bootstrap 95 % interval, and the 11 class IoUs, and (2) the paired comparisons of
 ``submissions/comparisons.json`` as ``occbench leaderboard render`` computes them. Everything comes from the
-result files through occbench's leaderboard code, so the README and LEADERBOARD.md cannot disagree. The file
-is written atomically; ``--check`` only reports whether it is up to date (exit 1 if not). Problems are one
-line each, exit status 2.
+result files through occbench's leaderboard code, so the page and LEADERBOARD.md cannot disagree. The file
+is written atomically; ``--check`` writes nothing and says whether it is up to date with ``submissions/``
+(exit 1 if not). Problems are one line each, exit status 2.
 """
 
 from __future__ import annotations
@@ -106,13 +107,14 @@ def block(submissions: Path) -> str:
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--submissions", type=Path, default=Path("submissions"))
-    parser.add_argument("--readme", type=Path, default=Path("README.md"))
+    parser.add_argument("--doc", type=Path, default=Path("docs/baseline-results.md"),
+                        help="the page holding the tables (default: docs/baseline-results.md)")
     parser.add_argument("--check", action="store_true")
     args = parser.parse_args()
     try:
-        text = args.readme.read_text(encoding="utf-8")
+        text = args.doc.read_text(encoding="utf-8")
         if text.count(BEGIN) != 1 or text.count(END) != 1 or text.index(BEGIN) > text.index(END):
-            raise OccbenchError(f"{args.readme}: needs exactly one '{BEGIN}' ... '{END}' block")
+            raise OccbenchError(f"{args.doc}: needs exactly one '{BEGIN}' ... '{END}' block")
         start, stop = text.index(BEGIN), text.index(END) + len(END)
         new = text[:start] + block(args.submissions) + text[stop:]
     except (OSError, OccbenchError) as exc:
@@ -120,11 +122,11 @@ def main() -> int:
             print(f"error: {line}", file=sys.stderr)
         return 2
     if args.check:
-        print(f"{args.readme}: {'up to date' if new == text else 'stale'}")
+        print(f"{args.doc}: {'up to date' if new == text else 'stale'}")
         return 0 if new == text else 1
     if new != text:
-        atomic_write_text(args.readme, new)
-    print(f"wrote the reproduced tables of {args.readme}")
+        atomic_write_text(args.doc, new)
+    print(f"wrote the reproduced tables of {args.doc}")
     return 0
 
 

@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # Reproduce the baseline entries of submissions/ on the embedded synthetic benchmark, then re-render
-# LEADERBOARD.md and the reproduced tables of README.md. One command, from the repository root:
+# LEADERBOARD.md and the reproduced tables of docs/baseline-results.md. One command, from the repository root:
 #
 #     scripts/reproduce_submissions.sh            # all entries: prior; MonoScene and ISO at 10 %, 50 %, 100 %
 #                                                 # of the training rooms, and at 100 % with a second seed
@@ -23,8 +23,9 @@
 # Environment: OCCBENCH (default: occbench on PATH, else .venv/bin/occbench), PYTHON (default: the python next
 # to OCCBENCH), RUNS (default: runs/reproduce), RUN_ARGS (extra run-baseline arguments, e.g. "--device cuda"),
 # THREADS (default 1), FRESH (default 1), JOBS (runs at once, default: 2 when THREADS=1 and the machine has >= 2 cores, else 1),
-# SUBMISSIONS (default: submissions), LEADERBOARD (default: LEADERBOARD.md), README (default: README.md; set
-# README= to leave it alone; only the shipped submissions/ rewrite it). The synthetic data are generated on first
+# SUBMISSIONS (default: submissions), LEADERBOARD (default: LEADERBOARD.md), TABLES (default:
+# docs/baseline-results.md; set TABLES= to leave it alone; only the shipped submissions/ rewrite it). The
+# synthetic data are generated on first
 # use into $OCCBENCH_CACHE (default ~/.cache/occbench), once: a parallel run waits for the generating one's lock.
 # MonoScene and ISO need the baselines extra (torch).
 # The generated meta.json describes the default settings; if RUN_ARGS changes what a method uses (e.g.
@@ -44,8 +45,9 @@ CORES=$(nproc 2>/dev/null || echo 1)
 if [[ "$THREADS" == "1" && "$CORES" -ge 2 ]]; then JOBS=${JOBS:-2}; else JOBS=${JOBS:-1}; fi
 SUBMISSIONS=${SUBMISSIONS:-submissions}
 LEADERBOARD=${LEADERBOARD:-LEADERBOARD.md}
-# the README tables describe the shipped entries: rewritten only when the shipped submissions/ are
-if [[ "$SUBMISSIONS" == "submissions" ]]; then README=${README-README.md}; else README=${README-}; fi
+# the tables of docs/baseline-results.md describe the shipped entries: rewritten only when the shipped
+# submissions/ are
+if [[ "$SUBMISSIONS" == "submissions" ]]; then TABLES=${TABLES-docs/baseline-results.md}; else TABLES=${TABLES-}; fi
 ONLY=${1:-}
 DATASET=synth-occscannet
 PROTOCOL=synth-occscannet
@@ -126,6 +128,7 @@ fi
 
 "$OCCBENCH" leaderboard render --submissions "$SUBMISSIONS" --out "$LEADERBOARD"
 "$OCCBENCH" leaderboard render --check --submissions "$SUBMISSIONS" --out "$LEADERBOARD"
-if [[ -n "$README" ]]; then
-  "$PYTHON" scripts/readme_tables.py --submissions "$SUBMISSIONS" --readme "$README"
+if [[ -n "$TABLES" ]]; then
+  "$PYTHON" scripts/readme_tables.py --submissions "$SUBMISSIONS" --doc "$TABLES"
+  "$PYTHON" scripts/readme_tables.py --submissions "$SUBMISSIONS" --doc "$TABLES" --check
 fi

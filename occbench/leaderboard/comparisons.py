@@ -1,4 +1,4 @@
-"""Paired comparisons behind the claims the leaderboard and the README make (``submissions/comparisons.json``).
+"""Paired comparisons behind the claims the leaderboard and the docs make (``submissions/comparisons.json``).
 
 The list of compared pairs is data: ``submissions/comparisons.json`` names, for each claim, two reproduced
 entries A and B (their folder slugs) and the claim in words. ``occbench leaderboard render`` computes every
