@@ -3,11 +3,12 @@
 Markers (HTML comments, invisible on GitHub), on the line before a fenced block:
 
 * ``<!-- runnable -->``: the block is run, in README order, in one temporary folder that holds a copy of the
-  repository's ``submissions/`` and ``LEADERBOARD.md`` (so that ``occbench submit`` runs as a fork runs it): ``bash`` blocks with ``bash -euo pipefail`` (the ``occbench`` of this
-  environment on ``PATH``), ``python`` blocks with ``exec`` (cwd the same folder). The blocks use the embedded
-  synthetic benchmark (``synth-occscannet``, generated into ``$OCCBENCH_CACHE`` on first use). A python block
-  may use ``outputs``, which the README introduces as a model's output: here a stand-in model's logits
-  (:class:`StandInOutputs`), the ground truth with a seeded 30 % of its voxels relabelled at random.
+  repository's ``submissions/`` and ``LEADERBOARD.md`` (so that ``occbench submit`` runs as a fork runs it):
+  ``bash`` blocks with ``bash -euo pipefail`` (the ``occbench`` of this environment on ``PATH``), ``python`` blocks
+  with ``exec`` (cwd the same folder). The blocks use the embedded synthetic benchmark (``synth-occscannet``,
+  generated into ``$OCCBENCH_CACHE`` on first use). A python block may use ``outputs``, which the README introduces
+  as a model's output: here a stand-in model's logits (:class:`StandInOutputs`), the ground truth with a seeded 30 %
+  of its voxels relabelled at random.
 * ``<!-- output -->``: a ``text`` block showing what the runnable block before it prints: every line of it
   other than ``...`` must be a line of that block's output (trailing spaces ignored).
 
@@ -249,7 +250,8 @@ def test_the_runnable_blocks_run_as_shown(tmp_path: Path) -> None:
 
 
 def test_the_block_reader() -> None:
-    text = "intro\n<!-- runnable -->\n```bash\necho hi\n```\n\n```text\nplain\n```\n<!-- output -->\n````text\nhi\n````\n"
+    text = ("intro\n<!-- runnable -->\n```bash\necho hi\n```\n\n```text\nplain\n```\n"
+            "<!-- output -->\n````text\nhi\n````\n")
     found = blocks(text)
     assert [(b.lang, b.text, b.marker) for b in found] == [("bash", "echo hi\n", "runnable"),
                                                             ("text", "plain\n", None), ("text", "hi\n", "output")]
