@@ -28,8 +28,9 @@ depth) with ``u <- W-1-u``; voxel tensors are unchanged. Two jitters (``DataConf
 * ``"float"`` (the cpu presets): :func:`color_jitter`, the same factors in the fixed order brightness,
   contrast, saturation on the float image.
 
-Its randomness is a pure function of (seed, epoch, frame index), so an interrupted and resumed run sees the
-same samples.
+Its randomness is a pure function of (seed, epoch, frame index) (:meth:`SSCDataset.item`), never of a
+process-wide random stream, so an interrupted and resumed run sees the same samples, and so do DataLoader worker
+processes, whatever their number (:mod:`occbench_baselines.common.loader`).
 """
 
 from __future__ import annotations
@@ -86,25 +87,30 @@ class SSCDataset(torch.utils.data.Dataset):
         frame_ids: the frames, in order.
         config: :class:`DataConfig`.
         train: apply augmentation.
-        cache_dir: where derived tensors are cached (None = no cache).
+        cache: where derived tensors are cached: a :class:`~occbench_baselines.common.pipeline.FrameCache`, a
+            folder, or None (no cache: computed for every item).
         seed: augmentation seed.
+        with_stored_target: add ``stored_target``, the target as stored (uint8, before ``unknown_as_empty``),
+            for the in-training validation (read in the loader's workers with the rest of the frame).
     """
 
     def __init__(self, reader: DatasetReader, frame_ids: Sequence[str], config: DataConfig, *, train: bool,
-                 cache_dir: str | Path | None = None, seed: int = 0) -> None:
+                 cache_dir: FrameCache | str | Path | None = None, seed: int = 0,
+                 with_stored_target: bool = False) -> None:
         self.reader = reader
         self.frame_ids = list(frame_ids)
         self.config = config
         self.train = train
-        self.cache = FrameCache(cache_dir) if cache_dir is not None else None
+        self.cache = cache_dir if isinstance(cache_dir, FrameCache) or cache_dir is None else FrameCache(cache_dir)
         self.seed = seed
         self.epoch = 0
+        self.with_stored_target = with_stored_target
         if config.color_jitter_mode not in JITTER_MODES:
             raise UsageError(f"data.color_jitter_mode={config.color_jitter_mode!r}: choose one of "
                              f"{', '.join(JITTER_MODES)}")
 
     def set_epoch(self, epoch: int) -> None:
-        """Select the augmentation stream of ``epoch``."""
+        """Select the epoch whose augmentation ``dataset[index]`` draws (:meth:`item` takes it directly)."""
         self.epoch = epoch
 
     def __len__(self) -> int:
@@ -128,12 +134,18 @@ class SSCDataset(torch.utils.data.Dataset):
         return tensors
 
     def __getitem__(self, index: int) -> dict:
+        return self.item(index, self.epoch)
+
+    def item(self, index: int, epoch: int) -> dict:
+        """Frame ``index`` as seen in ``epoch``: its augmentation (training only) is drawn from a generator seeded
+        with ``hash_seed(seed, epoch, index)`` and nothing else."""
         cfg = self.config
         frame_id = self.frame_ids[index]
         frame = self.reader.load_frame(frame_id, with_image=True)
         if frame.image is None:
             raise DataError(f"frame {frame_id}: no RGB image, needed by the baseline")
-        target = np.asarray(frame.target, dtype=np.uint8)
+        stored = np.asarray(frame.target, dtype=np.uint8)
+        target = stored
         t16 = frame.target_1_16
         if cfg.unknown_as_empty:
             target = np.where(target == 255, 0, target).astype(np.uint8)
@@ -153,7 +165,7 @@ class SSCDataset(torch.utils.data.Dataset):
         image = np.array(image, dtype=np.uint8, copy=True)  # readers may hand out read-only arrays
         pix = torch.from_numpy(tensors.projected_pix.copy())
         raw = torch.from_numpy(image)
-        gen = torch.Generator().manual_seed(hash_seed(self.seed, self.epoch, index)) if self.train else None
+        gen = torch.Generator().manual_seed(hash_seed(self.seed, epoch, index)) if self.train else None
         if gen is not None and cfg.color_jitter_mode == "torchvision":
             image = color_jitter_uint8(image, cfg.color_jitter, gen)  # a new array: raw_img stays un-jittered
         img = torch.from_numpy(image).permute(2, 0, 1).float() / 255.0
@@ -187,6 +199,8 @@ class SSCDataset(torch.utils.data.Dataset):
             item["raw_img"] = raw
         if depth is not None:
             item["depth"] = torch.from_numpy(np.array(depth, dtype=np.float32))  # a copy: cached depth maps are read-only
+        if self.with_stored_target:
+            item["stored_target"] = torch.from_numpy(np.array(stored, dtype=np.uint8))
         return item
 
 

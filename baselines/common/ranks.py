@@ -14,7 +14,10 @@ frame, gradients averaged over the step's frames), so the computation is the sam
 ``target(*args)`` with ``RANK``, ``WORLD_SIZE``, ``LOCAL_RANK``, ``LOCAL_WORLD_SIZE``, ``MASTER_ADDR`` and
 ``MASTER_PORT`` set, as ``torchrun --standalone`` does, so the code inside is the ``torchrun`` code path. A rank
 that fails reports its error (an :class:`occbench.errors.OccbenchError` keeps its class and lines; anything
-else its traceback); the other ranks are then stopped and the error is raised in the calling process.
+else its traceback); the other ranks are then stopped and the error is raised in the calling process. A rank
+that stopped because another failed (:class:`occbench.runs.RankStopped`, or its process ended by the failure
+watch of :mod:`occbench_baselines.common.failures`) reports nothing of its own: the failing rank's report is
+the one raised.
 """
 
 from __future__ import annotations
@@ -29,7 +32,7 @@ from typing import Any
 
 import occbench.errors as occbench_errors
 from occbench.errors import OccbenchError, UsageError
-from occbench.runs import CpuSampler
+from occbench.runs import CpuSampler, RankStopped
 
 
 def default_ranks(batch_size: int, micro_batch: int | None, requested: int | None) -> int:
@@ -73,6 +76,8 @@ def _rank_entry(target: Callable[..., Any], rank: int, world: int, port: int, re
                        "OCCBENCH_RANKS_SPAWNED": "1"})
     try:
         target(*args)
+    except RankStopped:
+        reports.put((rank, "stopped", "", []))
     except OccbenchError as exc:
         reports.put((rank, "error", type(exc).__name__, list(exc.problems)))
     except KeyboardInterrupt:
@@ -103,13 +108,14 @@ def _raise_report(rank: int, kind: str, name: str, lines: list[str]) -> None:
 
 
 def spawn_ranks(target: Callable[..., Any], world: int, args: tuple[Any, ...] = (), *,
-                poll_s: float = 0.5) -> None:
+                poll_s: float = 0.5, report_grace_s: float = 5.0) -> None:
     """Run ``target(*args)`` in ``world`` fresh processes as ranks ``0 .. world-1`` and wait for all of them.
 
     ``target`` must be importable by name (a module-level function); its return value is dropped (rank 0
     writes the run's files). Raises the first failing rank's error (see the module docstring) after stopping
-    the others; a rank that dies without a report (killed, out of memory) gives a RuntimeError naming its
-    exit status.
+    the others; a rank that dies without a report (killed, out of memory; or stopped by the failure watch, which
+    ends a rank whose sibling failed) gives a RuntimeError naming its exit status unless another rank's error
+    report arrives within ``report_grace_s``.
     """
     import multiprocessing
 
@@ -119,6 +125,7 @@ def spawn_ranks(target: Callable[..., Any], world: int, args: tuple[Any, ...] = 
     procs = [ctx.Process(target=_rank_entry, args=(target, r, world, port, reports, args), name=f"rank{r}")
              for r in range(world)]
     finished: set[int] = set()
+    stopped: set[int] = set()
     try:
         for p in procs:
             p.start()
@@ -129,9 +136,10 @@ def spawn_ranks(target: Callable[..., Any], world: int, args: tuple[Any, ...] = 
                 dead = [r for r, p in enumerate(procs)
                         if r not in finished and p.exitcode is not None]
                 if dead:
-                    # a report may still be in the pipe: give it one more look before calling the rank lost
+                    # a report may still be in the pipe (the failing rank's, when this one was ended by the
+                    # failure watch): give it a few more looks before calling the rank lost
                     try:
-                        rank, kind, name, lines = reports.get(timeout=poll_s)
+                        rank, kind, name, lines = reports.get(timeout=report_grace_s)
                     except queue_module.Empty:
                         r = dead[0]
                         raise RuntimeError(f"rank {r} of the run ended with exit status {procs[r].exitcode} "
@@ -139,8 +147,14 @@ def spawn_ranks(target: Callable[..., Any], world: int, args: tuple[Any, ...] = 
                 else:
                     continue
             finished.add(rank)
+            if kind == "stopped":
+                stopped.add(rank)
+                continue
             if kind != "ok":
                 _raise_report(rank, kind, name, lines)
+        if stopped:
+            raise RuntimeError(f"rank {min(stopped)} of the run stopped for another rank's failure, and no rank "
+                               f"reported one")
         for p in procs:
             p.join()
     finally:

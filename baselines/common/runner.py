@@ -33,11 +33,12 @@ from typing import Any
 import numpy as np
 
 from occbench import Protocol, load_result
-from occbench.errors import DataError, UsageError
+from occbench.errors import DataError, OccbenchError, UsageError
 from occbench.runs import (
     PARTIAL_PREDICTIONS,
     CpuSampler,
     ExtraOption,
+    RankStopped,
     RunOptions,
     SubmissionWriter,
     ThreadGovernor,
@@ -121,7 +122,8 @@ def _run_torch_baseline(spec: TorchBaseline, options: RunOptions, *, show_progre
     from occbench_baselines.common.checkpoint_io import load_checkpoint, load_weights
     from occbench_baselines.common.data import SSCDataset, hash_seed
     from occbench_baselines.common.distributed import init_distributed, resolve_device
-    from occbench_baselines.common.inference import predict, validation_miou
+    from occbench_baselines.common.inference import eval_loader, predict, validation_miou
+    from occbench_baselines.common.loader import close_loader, loader_settings
 
     t_start = time.perf_counter()
     sampler = CpuSampler()  # the load of the other processes is measured over the setup below
@@ -131,6 +133,7 @@ def _run_torch_baseline(spec: TorchBaseline, options: RunOptions, *, show_progre
     extra = {k: v for k, v in options.overrides.items() if "." not in k}
     if options.epochs is not None:  # --epochs asks for an epoch budget, replacing a preset's fixed steps
         preset = replace(preset, train=replace(preset.train, epochs=options.epochs, steps=None))
+    _checks_before_process_group(options, preset)
     if not under_launcher():
         if options.device != "cpu":
             if options.ranks not in (None, 1):
@@ -181,6 +184,10 @@ def _run_torch_baseline(spec: TorchBaseline, options: RunOptions, *, show_progre
     governor = ThreadGovernor(apply=torch.set_num_threads, requested=options.threads, env=os.environ,
                               sampler=sampler, wait_policy=os.environ.get("OMP_WAIT_POLICY"), share=share)
     governor.start()
+    # DataLoader workers: the official 3 per GPU, on CPU the cores the compute threads leave free
+    loader = loader_settings(preset.train.num_workers, device, cores=governor.cores,
+                             others_busy=governor.initial.others_busy if governor.initial else None,
+                             threads=governor.threads, share=share)
     t_train = time.perf_counter()
     if options.weights is not None:
         info = load_weights(model, Path(options.weights), spec.weights_key_map)
@@ -204,16 +211,23 @@ def _run_torch_baseline(spec: TorchBaseline, options: RunOptions, *, show_progre
         meta = {"config_hash": T.config_hash({**settings, "frames": chosen}), "settings": _jsonable(settings),
                 "data_digest": training_data_digest(reader, all_train, chosen, cache_dir)}
         validator = None
+        val_frames = None
         if preset.train.validate_every:
             val_ds = SSCDataset(reader, reader.frame_ids(eval_split), replace(preset.data, with_cp=False),
-                                train=False, cache_dir=cache_dir, seed=options.seed)
+                                train=False, cache_dir=cache_dir, seed=options.seed, with_stored_target=True)
+            # one loader for every epoch's validation: its workers start once
+            val_frames = eval_loader(val_ds, batch_size=preset.eval_batch_size, dist_info=dist_info, loader=loader,
+                                     seed=options.seed)
 
             def validator(m: Any) -> float:
                 return validation_miou(m, val_ds, protocol, device=device, batch_size=preset.eval_batch_size,
-                                         dist_info=dist_info)
-        rep = T.train(model, train_ds, preset.train, out_dir, device=device, seed=options.seed,
-                      dist_info=dist_info, meta=meta, show_progress=show_progress, validator=validator,
-                      on_step=governor.tick)
+                                       dist_info=dist_info, frames=val_frames)
+        try:
+            rep = T.train(model, train_ds, preset.train, out_dir, device=device, seed=options.seed,
+                          dist_info=dist_info, meta=meta, show_progress=show_progress, validator=validator,
+                          on_step=governor.tick, loader=loader)
+        finally:
+            close_loader(val_frames)
         best = out_dir / "checkpoints" / "best.ckpt"
         if rep.validation and best.is_file():
             # as the official ModelCheckpoint(monitor="val/mIoU"): predict with the best validated epoch
@@ -223,7 +237,8 @@ def _run_torch_baseline(spec: TorchBaseline, options: RunOptions, *, show_progre
                        "final_losses": rep.final_losses, "n_train_frames": rep.n_train_frames,
                        "n_train_frames_available": len(all_train),
                        "n_train_frames_expected": train_split.expected_frames, "empty_frames_skipped": len(empty),
-                       "empty_frame_ids": empty[:20], "validation": rep.validation, "budget": rep.budget})
+                       "empty_frame_ids": empty[:20], "validation": rep.validation, "budget": rep.budget,
+                       "batch": rep.batch, "sync_batchnorm": rep.sync_batchnorm})
     else:
         report["note"] = "epochs = 0 and no --weights: an untrained model was evaluated"
     train_s = time.perf_counter() - t_train
@@ -250,7 +265,7 @@ def _run_torch_baseline(spec: TorchBaseline, options: RunOptions, *, show_progre
         writer.add(frame_id, to_eval_grid(pred))
 
     predict(model, eval_ds, device=device, batch_size=preset.eval_batch_size, dist_info=dist_info,
-              show_progress=show_progress, sink=sink, on_batch=governor.tick)
+            show_progress=show_progress, sink=sink, on_batch=governor.tick, loader=loader, seed=options.seed)
     if dist_info.world > 1:
         import torch.distributed as dist
 
@@ -265,12 +280,38 @@ def _run_torch_baseline(spec: TorchBaseline, options: RunOptions, *, show_progre
                           "device": str(device), "world_size": dist_info.world,
                           "ranks_started_by": ("run-baseline" if os.environ.get("OCCBENCH_RANKS_SPAWNED")
                                                else "torchrun" if dist_info.world > 1 else None),
-                          "threads": governor.summary(),
+                          "threads": governor.summary(), "loader": loader.as_dict(),
                           "timings_s": {"train": round(train_s, 1), "predict": round(pred_s, 1),
                                         "total": round(time.perf_counter() - t_start, 1)}})
 
     return score_run(out_dir, dataset=options.dataset, split=eval_split.name, data_root=root, protocol=protocol,
                      extra=extra)
+
+
+def _trains(options: RunOptions, preset: Preset) -> bool:
+    """Whether the run trains (no ``--weights``, a budget of steps or epochs)."""
+    return options.weights is None and (preset.train.steps is not None or preset.train.epochs > 0)
+
+
+def _checks_before_process_group(options: RunOptions, preset: Preset) -> None:
+    """What fails alike on every rank, checked before any process group is set up (an NCCL group on a machine
+    without CUDA, or a batch the ranks cannot share, would otherwise fail late or hang): the device
+    (:func:`~occbench_baselines.common.distributed.check_device`) and the split of the total batch over the
+    launcher's ``WORLD_SIZE`` (:func:`~occbench_baselines.common.trainer.train_batch_plan`). Under a launcher
+    only rank 0 reports the problem; the other ranks stop without a word (:class:`occbench.runs.RankStopped`).
+    """
+    from occbench_baselines.common import trainer as T
+    from occbench_baselines.common.distributed import check_device, launcher_world
+
+    world, local_rank = launcher_world()
+    try:
+        check_device(options.device, world, local_rank)
+        if _trains(options, preset):
+            T.train_batch_plan(preset.train, world)
+    except OccbenchError as exc:
+        if world > 1 and int(os.environ.get("RANK", "0")) != 0:
+            raise RankStopped(exc.exit_status, rank=0) from None
+        raise
 
 
 def _ranks_for_frames(world: int, preset: Preset, options: RunOptions, reader: Any, protocol: Protocol) -> int:

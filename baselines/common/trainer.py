@@ -17,13 +17,22 @@ steps, at each epoch end (after that epoch's validation, whose history it record
 ``best.ckpt`` the best of the whole run) and where a fixed-step budget ends mid-epoch. On a CPU this is
 bit-exact with one intra-op thread only (parallel reductions reorder float sums).
 
+Batch (:func:`occbench_baselines.common.distributed.batch_plan`): ``batch_size`` is the total batch of a step
+over all ranks, as in the official configs (4 = 2 GPUs x 2), split evenly over the ranks; a rank's share runs
+as one forward pass (the release), as ``accumulate`` passes with their gradients summed (where the share does
+not fit the GPU), or as the cpu-ranks recipe's micro-batches. Frames come from a ``torch.utils.data.DataLoader``
+(:mod:`.loader`: workers, pinned memory on CUDA, each frame's augmentation a function of (seed, epoch, index), so
+the number of workers never changes a result).
+
 Distributed (``torchrun``, or the CPU ranks ``run-baseline`` starts itself, :mod:`.ranks`): each rank trains on
-``perm[rank::world]`` (equal lengths), gradients are averaged by DDP, BatchNorm is synchronised on GPUs
-unless the recipe has micro-batches (``TrainConfig.micro_batch``: statistics per micro-batch, running
-statistics averaged by :class:`MicroBatchNormStats`, so a step computes the same for any number of ranks);
-prediction and validation shard the frames
-``frame_ids[rank::world]`` with no padding duplicates; validation sums the int64 confusion matrices of
-:class:`occbench.integrations.torchmetrics.SSCMetric` over ranks.
+``perm[rank::world]`` (equal lengths), gradients are averaged by DDP, BatchNorm is synchronised on GPUs with
+every layer's own forward kept (:func:`occbench_baselines.common.sync_bn.convert_sync_batchnorm`: timm's
+BatchNorm + SiLU layers stay whole) unless the recipe has micro-batches (``TrainConfig.micro_batch``:
+statistics per micro-batch, running statistics averaged by :class:`MicroBatchNormStats`, so a step computes the
+same for any number of ranks); prediction and validation shard the frames ``frame_ids[rank::world]`` with no
+padding duplicates; validation sums the int64 confusion matrices of
+:class:`occbench.integrations.torchmetrics.SSCMetric` over ranks. :func:`setup_training` and :func:`train_step`
+are the setup and the step ``benchmarks/bench_iso_gpu.py`` times.
 """
 
 from __future__ import annotations
@@ -41,14 +50,25 @@ from torch import nn
 
 from occbench.errors import RunError, UsageError
 from occbench_baselines.common.checkpoint_io import load_checkpoint, save_checkpoint
-from occbench_baselines.common.data import SSCDataset, collate, hash_seed, to_device
+from occbench_baselines.common.data import SSCDataset, to_device
 from occbench_baselines.common.distributed import (
+    BatchPlan,
     DistInfo,
     _buffer_sync_kwargs,
+    batch_plan,
     mean_over_ranks,
     rank_batches,
     unwrap,
 )
+from occbench_baselines.common.loader import (
+    LoaderSettings,
+    StepSampler,
+    checked,
+    close_loader,
+    epoch_order,
+    make_loader,
+)
+from occbench_baselines.common.sync_bn import convert_sync_batchnorm
 
 
 class SSCModel(Protocol):
@@ -67,7 +87,14 @@ class SSCModel(Protocol):
 class TrainConfig:
     """Optimisation settings (paper: AdamW 1e-4 / 1e-4, x0.1 at epoch 20 of 30, batch 4).
 
-    ``batch_size`` is the total over all ranks; ``checkpoint_every`` 0 = only at epoch ends;
+    ``batch_size`` is the total over all ranks (the official 4: 2 per GPU on 2 GPUs), which the world size must
+    divide; ``accumulate`` cuts each rank's share into that many forward passes whose gradients add up to the
+    step's (for a share that does not fit a GPU: ``batch_size=4, accumulate=2`` on one GPU runs passes of 2);
+    ``num_workers`` is the DataLoader's worker processes per rank (None: 3 on CUDA as the official runs, on CPU
+    the cores the compute threads leave free, :func:`occbench_baselines.common.loader.loader_settings`);
+    ``matmul_precision`` is ``torch.set_float32_matmul_precision`` on CUDA (the paper presets: ``high``, as
+    ISO's ``train_iso.py`` sets it and MonoScene's torch 1.7 did by default; None = torch's default; never set
+    on CPU); ``checkpoint_every`` 0 = only at epoch ends;
     ``max_steps`` stops early (tests); ``grad_clip`` None = no clipping; ``validate_every`` N > 0 scores the
     validation set every N epochs and keeps ``best.ckpt`` by mIoU (the official ``ModelCheckpoint``), 0 = never.
     ``steps`` (None = off) is a fixed budget of optimisation steps: ``epochs`` and ``milestones`` are then
@@ -87,11 +114,13 @@ class TrainConfig:
     checkpoint_every: int = 0
     max_steps: int | None = None
     grad_clip: float | None = None
-    num_workers: int = 0
+    num_workers: int | None = None
     validate_every: int = 0
     steps: int | None = None
     decay_at: tuple[float, ...] = ()
     micro_batch: int | None = None
+    accumulate: int = 1
+    matmul_precision: str | None = None
 
 
 def micro_batches(frames: Sequence[int], micro_batch: int | None) -> list[list[int]]:
@@ -136,6 +165,12 @@ class Budget:
                 "milestone_unit": self.milestone_unit}
 
 
+def train_batch_plan(config: TrainConfig, world: int) -> BatchPlan:
+    """The :class:`~occbench_baselines.common.distributed.BatchPlan` of ``config`` on ``world`` ranks (raises the
+    one-line :class:`UsageError` of an uneven split)."""
+    return batch_plan(config.batch_size, world, accumulate=config.accumulate, micro_batch=config.micro_batch)
+
+
 def plan_budget(config: TrainConfig, n_frames: int, world: int = 1) -> Budget:
     """The budget of a run on ``n_frames`` training frames (see :class:`Budget`).
 
@@ -149,11 +184,12 @@ def plan_budget(config: TrainConfig, n_frames: int, world: int = 1) -> Budget:
     """
     if n_frames < 1:
         raise UsageError("no training frame: nothing to train on")
+    plan = train_batch_plan(config, world)  # refuses an uneven split now
     per_epoch = len(rank_batches(range(n_frames), config.batch_size, DistInfo(rank=0, world=world)))
     if per_epoch < 1:
         raise UsageError(f"{n_frames} training frames give no batch on each of {world} ranks "
                          f"(give --ranks {max(1, min(world, n_frames))} or fewer)")
-    micro_batches(range(max(1, config.batch_size // world)), config.micro_batch)  # refuses a non-divisor now
+    micro_batches(range(plan.per_rank), config.micro_batch)  # refuses a non-divisor now
     cap = config.max_steps
     if config.steps is not None:
         if config.steps < 1:
@@ -186,12 +222,6 @@ def diverged_message(epoch: int, step: int, terms: dict[str, torch.Tensor] | Non
     return (f"training diverged: non-finite loss at step {step + 1} (epoch {epoch + 1}; {values}); nothing "
             f"was predicted or scored; try a lower learning rate (--set train.lr=...) or gradient clipping "
             f"(--set train.grad_clip=1.0) into a new --out{resume}")
-
-
-def epoch_order(n: int, seed: int, epoch: int) -> list[int]:
-    """The data order of one epoch: a seeded permutation of ``range(n)``."""
-    gen = torch.Generator().manual_seed(hash_seed(seed, 7919, epoch))
-    return torch.randperm(n, generator=gen).tolist()
 
 
 class MicroBatchNormStats:
@@ -265,28 +295,138 @@ class TrainReport:
     n_train_frames: int
     validation: list[dict[str, float]]
     budget: dict[str, Any] = field(default_factory=dict)
+    batch: dict[str, Any] = field(default_factory=dict)
+    sync_batchnorm: bool = False
+
+
+@dataclass
+class TrainingSetup:
+    """Everything a training step uses (:func:`setup_training`).
+
+    ``model`` is what the forward calls (DistributedDataParallel on several ranks), ``base`` the model inside it;
+    ``bn_stats`` averages the running statistics of a step of several passes (None: one pass, as released).
+    """
+
+    model: nn.Module
+    base: nn.Module
+    optimizer: torch.optim.Optimizer
+    scheduler: Any
+    plan: BatchPlan
+    bn_stats: MicroBatchNormStats | None
+    sync_batchnorm: bool
+    device: torch.device
+    dist_info: DistInfo
+    config: TrainConfig
+
+
+def wants_sync_batchnorm(device: torch.device, config: TrainConfig, world: int) -> bool:
+    """BatchNorm over the whole batch of all ranks (the official ``sync_batchnorm``) on several CUDA ranks, unless
+    the recipe asks for per-micro-batch statistics; gloo (CPU) has no SyncBatchNorm, there each rank normalises
+    its own frames."""
+    return device.type == "cuda" and world > 1 and config.micro_batch is None
+
+
+def setup_training(model: nn.Module, config: TrainConfig, *, device: torch.device, dist_info: DistInfo,
+                   milestones: Sequence[int] = (), sync_batchnorm: bool | None = None) -> TrainingSetup:
+    """The trainer's setup of ``model`` on this rank (the one place that makes it; the benchmarks use it too).
+
+    In order: ``config.matmul_precision`` on CUDA (nothing else global is set: no cudnn benchmark); the batch
+    plan (:func:`train_batch_plan`); SyncBatchNorm that keeps every layer's forward when several CUDA ranks
+    train without micro-batches (``sync_batchnorm`` overrides the choice; the official ``sync_batchnorm``);
+    AdamW(lr, wd) over ``param_groups(lr)`` and MultiStepLR(``milestones``, gamma); DistributedDataParallel
+    (``find_unused_parameters`` as the release) when ``world`` > 1.
+    """
+    if device.type == "cuda" and config.matmul_precision is not None:
+        torch.set_float32_matmul_precision(config.matmul_precision)
+    plan = train_batch_plan(config, dist_info.world)
+    base = unwrap(model)
+    if sync_batchnorm is None:
+        sync_batchnorm = wants_sync_batchnorm(device, config, dist_info.world)
+    if sync_batchnorm:
+        base = convert_sync_batchnorm(base)
+    optimizer = torch.optim.AdamW(base.param_groups(config.lr), lr=config.lr, weight_decay=config.weight_decay)
+    scheduler = torch.optim.lr_scheduler.MultiStepLR(optimizer, milestones=list(milestones), gamma=config.gamma)
+    wrapped = base
+    if dist_info.world > 1:
+        wrapped = nn.parallel.DistributedDataParallel(
+            base, device_ids=[device.index] if device.type == "cuda" else None, find_unused_parameters=True,
+            # micro-batches: MicroBatchNormStats averages the buffers instead of rank 0's copy each forward
+            **_buffer_sync_kwargs(config.micro_batch is None))
+    # the step's running statistics, the same for any split of it into ranks or passes (None: one pass per step)
+    several = config.micro_batch is not None or plan.passes > 1
+    bn_stats = MicroBatchNormStats(base, dist_info.world) if several else None
+    return TrainingSetup(wrapped, base, optimizer, scheduler, plan, bn_stats, bool(sync_batchnorm), device,
+                         dist_info, config)
+
+
+def train_step(setup: TrainingSetup, passes: Sequence[dict], *, epoch: int = 0, step: int = 0,
+               out_dir: Path = Path(".")) -> dict[str, float]:
+    """One optimisation step over this rank's forward ``passes`` (collated batches): zero the gradients; per
+    pass forward, losses and backward of ``total`` (of ``total / M`` for M passes, so the gradient is their
+    mean; DDP all-reduces once, at the last pass); the running statistics of several passes averaged
+    (:class:`MicroBatchNormStats`); gradient clipping when set; the optimiser step. Returns this rank's logged
+    loss terms (the mean over its passes). The scheduler is stepped by the caller (per step or per epoch).
+
+    Raises:
+        RunError: a non-finite loss, or outputs / weights holding NaN or infinity (:func:`diverged_message`,
+            naming ``epoch`` and ``step``, counted from 0).
+    """
+    model, base, config = setup.model, setup.base, setup.config
+    setup.optimizer.zero_grad(set_to_none=True)
+    logged: dict[str, float] = {}
+    if setup.bn_stats is not None:
+        setup.bn_stats.begin_step()
+    n = len(passes)
+    for c, batch in enumerate(passes):
+        batch = to_device(batch, setup.device)
+        # DDP all-reduces the gradients once per step, at the last pass's backward
+        defer_sync = c + 1 < n and isinstance(model, nn.parallel.DistributedDataParallel)
+        with model.no_sync() if defer_sync else contextlib.nullcontext():
+            outputs: dict[str, torch.Tensor] = {}
+            try:
+                outputs = model(batch)
+                terms = base.losses(outputs, batch, training=True)
+            except RuntimeError as exc:  # e.g. binary_cross_entropy refuses NaN probabilities
+                if holds_nonfinite(outputs) or holds_nonfinite(dict(base.named_parameters())):
+                    raise RunError(diverged_message(epoch, step, None, out_dir)) from exc
+                raise
+            loss = terms["total"]
+            if not torch.isfinite(loss):
+                raise RunError(diverged_message(epoch, step, terms, out_dir))
+            # one pass: the loss as it is (bit-exact with the official step); M passes: their mean
+            (loss if n == 1 else loss / n).backward()
+        if setup.bn_stats is not None:
+            setup.bn_stats.after_pass()
+        for k, v in terms.items():
+            logged[k] = logged.get(k, 0.0) + float(v.detach()) / n
+    if setup.bn_stats is not None:
+        setup.bn_stats.end_step()
+    if config.grad_clip:
+        torch.nn.utils.clip_grad_norm_(base.parameters(), config.grad_clip)
+    setup.optimizer.step()
+    return logged
 
 
 def train(model: nn.Module, dataset: SSCDataset, config: TrainConfig, out_dir: Path, *, device: torch.device,
           seed: int, dist_info: DistInfo, meta: dict[str, Any], show_progress: bool = True,
-          validator: Callable[[nn.Module], float] | None = None, on_step: Callable[[], None] | None = None
-          ) -> TrainReport:
+          validator: Callable[[nn.Module], float] | None = None, on_step: Callable[[], None] | None = None,
+          loader: LoaderSettings | None = None) -> TrainReport:
     """Train ``model`` on ``dataset`` (see the module docstring); resumes from ``out_dir/checkpoints/last.ckpt``.
 
     ``meta`` (the run settings) is stored in every checkpoint; a checkpoint whose ``meta["config_hash"]``
     differs from this run's, or whose ``meta["data_digest"]`` (the training ground truth, where both record
     one) does, is refused rather than silently resumed. ``validator(model) -> mIoU`` (same value
     on every rank) runs every ``validate_every`` epochs. ``on_step()`` is called after every optimisation
-    step (the runner's thread governor re-evaluates the thread count there). The length of the run is
-    :func:`plan_budget`; a run whose checkpoint already holds the whole budget trains no further.
+    step (the runner's thread governor re-evaluates the thread count there). ``loader``: the DataLoader's
+    workers and pinning (None: in this process). The length of the run is :func:`plan_budget`; a run whose
+    checkpoint already holds the whole budget trains no further.
     """
     ckpt_path = out_dir / "checkpoints" / "last.ckpt"
-    base = unwrap(model)
     budget = plan_budget(config, len(dataset), dist_info.world)
     per_step = budget.milestone_unit == "step"
-    optimizer = torch.optim.AdamW(base.param_groups(config.lr), lr=config.lr, weight_decay=config.weight_decay)
-    scheduler = torch.optim.lr_scheduler.MultiStepLR(optimizer, milestones=list(budget.lr_milestones),
-                                                     gamma=config.gamma)
+    setup = setup_training(model, config, device=device, dist_info=dist_info, milestones=budget.lr_milestones)
+    base, optimizer, scheduler = setup.base, setup.optimizer, setup.scheduler
+    model = setup.model
     position = {"epoch": 0, "batch": 0, "step": 0}
     resumed_from = 0
     if ckpt_path.is_file():
@@ -310,22 +450,13 @@ def train(model: nn.Module, dataset: SSCDataset, config: TrainConfig, out_dir: P
         history_before = [{"epoch": int(v["epoch"]), "miou": float(v["miou"])} for v in recorded]
     else:
         history_before = []
-    if dist_info.world > 1:
-        # BatchNorm over the whole batch (the official SyncBatchNorm) unless the recipe asks for per-micro-batch
-        # statistics; gloo (CPU) has no SyncBatchNorm, there each rank normalises its own frames
-        sync_bn = device.type == "cuda" and config.micro_batch is None
-        model = nn.SyncBatchNorm.convert_sync_batchnorm(base) if sync_bn else base
-        model = nn.parallel.DistributedDataParallel(
-            model, device_ids=[device.index] if device.type == "cuda" else None, find_unused_parameters=True,
-            # micro-batches: MicroBatchNormStats averages the buffers instead of rank 0's copy each forward
-            **_buffer_sync_kwargs(config.micro_batch is None))
-    # the step's running statistics, the same for any split of it into ranks (None: one pass per step, as released)
-    bn_stats = MicroBatchNormStats(base, dist_info.world) if config.micro_batch is not None else None
     last_losses: dict[str, float] = {}
     history: list[dict[str, float]] = history_before
     best = max((v["miou"] for v in history), default=-1.0)
     step = position["step"]
     done = step >= budget.steps
+    sampler = StepSampler(len(dataset), setup.plan, seed, dist_info)
+    frames = make_loader(dataset, sampler, loader or LoaderSettings(0, False, "default"), seed)
     # one bar over the whole budget (one line, also when a small fraction of the data makes many short epochs)
     bar = progress(None, budget.steps, f"epoch {position['epoch'] + 1}/{budget.epochs}",
                    show_progress and dist_info.is_main and not done)
@@ -334,45 +465,19 @@ def train(model: nn.Module, dataset: SSCDataset, config: TrainConfig, out_dir: P
         for epoch in range(position["epoch"], budget.epochs):
             if done:
                 break
-            dataset.set_epoch(epoch)
-            batches = rank_batches(epoch_order(len(dataset), seed, epoch), config.batch_size, dist_info)
+            set_epoch = getattr(dataset, "set_epoch", None)
+            if callable(set_epoch):  # a dataset without ``item(index, epoch)`` reads its epoch from here
+                set_epoch(epoch)
             start = position["batch"] if epoch == position["epoch"] else 0
+            sampler.set_epoch(epoch, start)
+            steps_of_epoch = sampler.epoch_batches(epoch)
             model.train()
             bar.set_description(f"epoch {epoch + 1}/{budget.epochs}", refresh=False)
             mid_epoch = False
-            for b in range(start, len(batches)):
-                chunks = micro_batches(batches[b], config.micro_batch)
-                optimizer.zero_grad(set_to_none=True)
-                logged: dict[str, float] = {}
-                if bn_stats is not None:
-                    bn_stats.begin_step()
-                for c, chunk in enumerate(chunks):
-                    batch = to_device(collate([dataset[i] for i in chunk]), device)
-                    # DDP all-reduces the gradients once per step, at the last micro-batch's backward
-                    defer_sync = c + 1 < len(chunks) and isinstance(model, nn.parallel.DistributedDataParallel)
-                    with model.no_sync() if defer_sync else contextlib.nullcontext():
-                        outputs: dict[str, torch.Tensor] = {}
-                        try:
-                            outputs = model(batch)
-                            terms = base.losses(outputs, batch, training=True)
-                        except RuntimeError as exc:  # e.g. binary_cross_entropy refuses NaN probabilities
-                            if holds_nonfinite(outputs) or holds_nonfinite(dict(base.named_parameters())):
-                                raise RunError(diverged_message(epoch, step, None, out_dir)) from exc
-                            raise
-                        loss = terms["total"]
-                        if not torch.isfinite(loss):
-                            raise RunError(diverged_message(epoch, step, terms, out_dir))
-                        # one pass: the loss as it is (bit-exact with the official step); M passes: their mean
-                        (loss if len(chunks) == 1 else loss / len(chunks)).backward()
-                    if bn_stats is not None:
-                        bn_stats.after_pass()
-                    for k, v in terms.items():
-                        logged[k] = logged.get(k, 0.0) + float(v.detach()) / len(chunks)
-                if bn_stats is not None:
-                    bn_stats.end_step()
-                if config.grad_clip:
-                    torch.nn.utils.clip_grad_norm_(base.parameters(), config.grad_clip)
-                optimizer.step()
+            batches = checked(frames)
+            for b in range(start, len(steps_of_epoch)):
+                passes = [next(batches) for _ in steps_of_epoch[b]]
+                logged = train_step(setup, passes, epoch=epoch, step=step, out_dir=out_dir)
                 step += 1
                 if per_step:
                     scheduler.step()
@@ -382,7 +487,7 @@ def train(model: nn.Module, dataset: SSCDataset, config: TrainConfig, out_dir: P
                 if on_step is not None:
                     on_step()
                 done = step >= budget.steps
-                mid_epoch = done and b + 1 < len(batches)
+                mid_epoch = done and b + 1 < len(steps_of_epoch)
                 if dist_info.is_main and ((config.checkpoint_every and step % config.checkpoint_every == 0)
                                           or (mid_epoch and per_step)):
                     # a fixed-step budget can end mid-epoch: keep that end too, so a rerun does not train again
@@ -390,6 +495,7 @@ def train(model: nn.Module, dataset: SSCDataset, config: TrainConfig, out_dir: P
                                     {"epoch": epoch, "batch": b + 1, "step": step}, {**meta, "validation": history})
                 if mid_epoch:
                     break
+            batches.close()
             if mid_epoch:
                 break
             if not per_step:
@@ -408,13 +514,14 @@ def train(model: nn.Module, dataset: SSCDataset, config: TrainConfig, out_dir: P
                                 {**meta, "validation": history})
     finally:
         bar.close()
+        close_loader(frames)
     if dist_info.world > 1:
         import torch.distributed as dist
 
         dist.barrier()
     return TrainReport(epochs=budget.epochs, steps=step, resumed_from_step=resumed_from,
                        final_losses=last_losses, n_train_frames=len(dataset), validation=history,
-                       budget=budget.as_dict())
+                       budget=budget.as_dict(), batch=setup.plan.as_dict(), sync_batchnorm=setup.sync_batchnorm)
 
 
 def config_hash(settings: dict[str, Any]) -> str:
@@ -426,5 +533,7 @@ def config_hash(settings: dict[str, Any]) -> str:
 
 
 __all__ = [
-    "Budget", "SSCModel", "TrainConfig", "TrainReport", "config_hash", "epoch_order", "plan_budget", "train",
+    "Budget", "SSCModel", "TrainConfig", "TrainReport", "TrainingSetup", "config_hash", "convert_sync_batchnorm",
+    "epoch_order", "plan_budget", "setup_training", "train", "train_batch_plan", "train_step",
+    "wants_sync_batchnorm",
 ]

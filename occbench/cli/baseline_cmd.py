@@ -12,7 +12,7 @@ import click
 
 from occbench.errors import UsageError
 from occbench.result_schema import Result
-from occbench.runs.api import RunOptions, available_baselines, load_baseline, parse_overrides
+from occbench.runs.api import RankStopped, RunOptions, available_baselines, load_baseline, parse_overrides
 
 
 def format_result_table(result: Result, label: str = "result") -> str:
@@ -111,7 +111,10 @@ def register(cli: click.Group, data: click.Group) -> None:
         # and cache), and not the checkpoint it loads
         check_output_dir(options.output_dir(spec.name), inputs=[weights] if weights is not None else [],
                          input_dirs=ground_truth_dirs(dataset, data_root))
-        result = spec.run(options)
+        try:
+            result = spec.run(options)
+        except RankStopped as stopped:  # another rank failed and printed why: this one ends without a word
+            raise click.exceptions.Exit(stopped.exit_status) from None
         if not result:  # a non-main rank of a distributed run
             return
         click.echo(format_result_table(result, spec.name))

@@ -6,7 +6,8 @@ occbench beyond ``occbench.__all__``, :mod:`occbench.errors`, :mod:`occbench.lab
 and, for torch code, :mod:`occbench.integrations` (``tests/test_import_graph.py`` holds the baselines to it):
 
 * :mod:`occbench.runs.api`: :class:`RunOptions`, :class:`ExtraOption`, :class:`BaselineSpec`, the registry;
-* :mod:`occbench.runs.threads`: the thread policy (:class:`ThreadGovernor`, :class:`CpuSampler`);
+* :mod:`occbench.runs.threads`: the thread policy (:class:`ThreadGovernor`, :class:`CpuSampler`) and the CPU
+  DataLoader workers it leaves room for (:func:`cpu_loader_workers`);
 * :mod:`occbench.runs.frames`: the data of a run (:func:`open_data`), its training frames
   (:func:`select_fraction`, :func:`find_empty_frames`) and their digest;
 * :mod:`occbench.runs.folders`: the run folder (:func:`run_folder_lock`, ``.predictions.partial``);
@@ -30,12 +31,14 @@ __getattr__ = exports_on_first_use(__name__, {
     "PARTIAL_PREDICTIONS": "occbench.runs.folders",
     "RESULT_FILE": "occbench.runs.scoring",
     "RUN_LOCK_FILE": "occbench.runs.folders",
+    "RankStopped": "occbench.runs.api",
     "RunOptions": "occbench.runs.api",
     "SubmissionWriter": "occbench.submissions.writer",
     "ThreadGovernor": "occbench.runs.threads",
     "atomic_write_bytes": "occbench.io.outputs",
     "available_baselines": "occbench.runs.api",
     "check_overrides": "occbench.runs.api",
+    "cpu_loader_workers": "occbench.runs.threads",
     "explicit_threads": "occbench.runs.threads",
     "find_empty_frames": "occbench.runs.frames",
     "frame_is_empty": "occbench.runs.frames",
@@ -53,8 +56,8 @@ __getattr__ = exports_on_first_use(__name__, {
 
 __all__ = [
     "BASELINES", "ENTRY_POINT_GROUP", "FRACTION_UNITS", "PARTIAL_PREDICTIONS", "RESULT_FILE", "RUN_LOCK_FILE",
-    "BaselineSpec", "CpuSampler", "ExtraOption", "RunOptions", "SubmissionWriter", "ThreadGovernor",
-    "atomic_write_bytes", "available_baselines", "check_overrides", "explicit_threads", "find_empty_frames",
+    "BaselineSpec", "CpuSampler", "ExtraOption", "RankStopped", "RunOptions", "SubmissionWriter", "ThreadGovernor",
+    "atomic_write_bytes", "available_baselines", "check_overrides", "cpu_loader_workers", "explicit_threads", "find_empty_frames",
     "frame_is_empty", "load_baseline", "open_data", "parse_overrides", "prepare_run_folder", "publish_predictions",
     "replace_dir", "run_folder_lock", "score_run", "select_fraction", "training_data_digest",
 ]

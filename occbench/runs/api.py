@@ -14,6 +14,7 @@ so that unknown keys are refused with a one-line error before any work starts (:
 
 from __future__ import annotations
 
+import re
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from importlib.metadata import EntryPoint, entry_points
@@ -97,8 +98,8 @@ class RunOptions:
             problems.append(f"--train-fraction must be in (0, 1], got {self.train_fraction}")
         if self.epochs is not None and self.epochs < 0:
             problems.append(f"--epochs must be >= 0, got {self.epochs}")
-        if self.device not in ("cpu", "cuda") and not self.device.startswith("cuda:"):
-            problems.append(f"--device must be cpu or cuda, got {self.device!r}")
+        if self.device != "cpu" and re.fullmatch(r"cuda(:\d+)?", self.device) is None:
+            problems.append(f"--device must be cpu or cuda (cuda:N for GPU N), got {self.device!r}")
         if self.fraction_unit not in ("scene", "frame"):
             problems.append(f"--fraction-unit must be scene or frame, got {self.fraction_unit!r}")
         if self.threads is not None and self.threads < 1:
@@ -138,6 +139,20 @@ class BaselineSpec(Protocol):
         subclasses for bad input; never prints (progress bars go to stderr through tqdm).
         """
         ...
+
+
+class RankStopped(Exception):
+    """This rank of a multi-process run stops because another rank failed and reports the error itself.
+
+    The CLI exits with ``exit_status`` and prints nothing, so the failing rank's message appears once
+    (``occbench_baselines.common.failures``). Not an :class:`occbench.errors.OccbenchError`: there is nothing to
+    tell the user that the failing rank does not.
+    """
+
+    def __init__(self, exit_status: int = 1, rank: int | None = None) -> None:
+        self.exit_status = int(exit_status) or 1
+        self.rank = rank
+        super().__init__(f"stopped: rank {rank} of the run failed" if rank is not None else "stopped")
 
 
 def parse_overrides(pairs: list[str] | tuple[str, ...]) -> dict[str, str]:
@@ -214,5 +229,5 @@ def load_baseline(name: str) -> BaselineSpec:
     return spec
 
 
-__all__ = ["BASELINES", "ENTRY_POINT_GROUP", "BaselineSpec", "ExtraOption", "RunOptions", "available_baselines",
-           "check_overrides", "load_baseline", "parse_overrides"]
+__all__ = ["BASELINES", "ENTRY_POINT_GROUP", "BaselineSpec", "ExtraOption", "RankStopped", "RunOptions",
+           "available_baselines", "check_overrides", "load_baseline", "parse_overrides"]

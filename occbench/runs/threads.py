@@ -141,6 +141,27 @@ def choose_threads(*, cores: int, others_busy: float | None, requested: int | No
                         others_busy=None if others_busy is None else round(float(others_busy), 3))
 
 
+#: most DataLoader workers a CPU run starts (the official count per GPU)
+MAX_CPU_LOADER_WORKERS = 3
+
+
+def cpu_loader_workers(cores: int, others_busy: float | None, threads: int, share: int = 1) -> int:
+    """DataLoader worker processes of one of ``share`` ranks of a CPU run whose compute uses ``threads`` intra-op
+    threads each: the cores that neither other processes nor the run's compute threads use,
+    ``clamp(floor((cores - others_busy - share * threads) / share + 1/2), 0, 3)``.
+
+    Loading then runs beside the compute on cores that would otherwise idle (``--threads 1`` on two idle cores:
+    one worker), and never takes a core from the compute threads: where they hold every free core (the default
+    policy on an idle machine), 0 workers load in the training process, between steps, as before. The count
+    never changes a result (each frame's randomness is its own), only the time.
+    """
+    cores = max(1, int(cores))
+    share = max(1, int(share))
+    busy = 0.0 if others_busy is None or not math.isfinite(others_busy) else max(0.0, float(others_busy))
+    spare = (cores - busy - share * max(1, int(threads))) / share
+    return int(min(MAX_CPU_LOADER_WORKERS, max(0, math.floor(spare + 0.5))))
+
+
 # ----------------------------------------------------------------------------------------------- sampling
 
 
@@ -301,6 +322,6 @@ class ThreadGovernor:
                 "changes": list(self.changes[:50]), "omp_wait_policy": self.wait_policy, "share": self.share}
 
 
-__all__ = ["THREAD_ENV_VARS", "CpuSampler", "ThreadChoice", "ThreadGovernor",
-           "auto_threads", "choose_threads", "explicit_threads",
+__all__ = ["MAX_CPU_LOADER_WORKERS", "THREAD_ENV_VARS", "CpuSampler", "ThreadChoice", "ThreadGovernor",
+           "auto_threads", "choose_threads", "cpu_loader_workers", "explicit_threads",
            "others_busy_from_samples", "parse_thread_count", "process_cpu_s", "read_proc_stat", "usable_cores"]
