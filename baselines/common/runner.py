@@ -116,14 +116,8 @@ def run_torch_baseline(spec: TorchBaseline, options: RunOptions, *, show_progres
 
 
 def _run_torch_baseline(spec: TorchBaseline, options: RunOptions, *, show_progress: bool) -> dict[str, Any]:
-    import torch
-
-    from occbench_baselines.common import trainer as T
-    from occbench_baselines.common.checkpoint_io import load_checkpoint, load_weights
-    from occbench_baselines.common.data import SSCDataset, hash_seed
-    from occbench_baselines.common.distributed import init_distributed, resolve_device
-    from occbench_baselines.common.inference import eval_loader, predict, validation_miou
-    from occbench_baselines.common.loader import close_loader, loader_settings
+    from occbench_baselines.common.distributed import init_distributed
+    from occbench_baselines.common.failures import FailureWatch
 
     t_start = time.perf_counter()
     sampler = CpuSampler()  # the load of the other processes is measured over the setup below
@@ -147,8 +141,26 @@ def _run_torch_baseline(spec: TorchBaseline, options: RunOptions, *, show_progre
                     world = _ranks_for_frames(world, preset, options, reader, protocol)
             if world > 1:
                 return _run_in_ranks(spec, options, world, show_progress)
-    out_dir = options.output_dir(spec.name)
     dist_info = init_distributed(options.device)
+    # one rank's failure ends the run on every rank, printed once (occbench_baselines.common.failures)
+    with FailureWatch(dist_info):
+        return _run_process(spec, options, preset, extra, dist_info, sampler, t_start, show_progress)
+
+
+def _run_process(spec: TorchBaseline, options: RunOptions, preset: Preset, extra: dict[str, str], dist_info: Any,
+                 sampler: CpuSampler, t_start: float, show_progress: bool) -> dict[str, Any]:
+    """What one process of the run does once it has joined the run's process group (if any): data, model,
+    train or load weights, predict its shard, and on rank 0 score (the module docstring's steps 1-5)."""
+    import torch
+
+    from occbench_baselines.common import trainer as T
+    from occbench_baselines.common.checkpoint_io import load_checkpoint, load_weights
+    from occbench_baselines.common.data import SSCDataset, hash_seed
+    from occbench_baselines.common.distributed import resolve_device
+    from occbench_baselines.common.inference import eval_loader, predict, validation_miou
+    from occbench_baselines.common.loader import close_loader, loader_settings
+
+    out_dir = options.output_dir(spec.name)
     device = resolve_device(options.device, dist_info)
     share = 1
     if dist_info.world > 1 and device.type == "cpu":
