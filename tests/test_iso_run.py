@@ -163,14 +163,16 @@ def test_paper_preset_scores_a_lightning_checkpoint_and_refuses_a_partial_one(ti
 
 def test_paper_preset_refuses_to_train_the_official_prior_without_its_weights(tiny_root, tmp_path,
                                                                                tiny_official_prior):
+    # (the encoder's weights chosen, random: that check comes first, tests/test_encoder_weights.py)
     res = _run(["--data-root", tiny_root, "--out", tmp_path / "nope", *TINY_PAPER, "--epochs", "1",
-                "--set", "train.max_steps=1"])
+                "--set", "train.max_steps=1", "--set", "model.encoder_weights=none"])
     assert res.exit_code == 2, res.output
     assert "depth_source=official has no weights" in res.output and "Traceback" not in res.output
     assert not (tmp_path / "nope" / "results.json").exists()
     # with the metric-indoor file (stood in for here) it trains one step, prior frozen
     res = _run(["--data-root", tiny_root, "--out", tmp_path / "yes", *TINY_PAPER, "--epochs", "1",
-                "--set", "train.max_steps=1", "--set", f"depth_model_dir={tmp_path / 'metric.pt'}"])
+                "--set", "train.max_steps=1", "--set", f"depth_model_dir={tmp_path / 'metric.pt'}",
+                "--set", "model.encoder_weights=none"])
     assert res.exit_code == 0, res.output
     ckpt = torch.load(tmp_path / "yes" / "checkpoints" / "last.ckpt", weights_only=True)
     optimised = sum(len(g["params"]) for g in ckpt["optimizer"]["param_groups"])

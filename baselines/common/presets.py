@@ -71,7 +71,11 @@ def _guess(text: str) -> Any:
 
 
 def apply_overrides(preset: Preset, overrides: Mapping[str, str]) -> Preset:
-    """The preset with every dotted ``--set`` override applied (unknown fields refused, all listed)."""
+    """The preset with every dotted ``--set`` override applied (unknown fields refused, all listed).
+
+    A field whose metadata holds ``verbatim: True`` takes the text as it is (``model.encoder_weights=none`` is the
+    word ``none``, not None); every other field is parsed after its current value's type (:func:`parse_value`).
+    """
     parts = {"model": preset.model, "data": preset.data, "train": preset.train}
     problems = []
     top: dict[str, Any] = {}
@@ -83,11 +87,13 @@ def apply_overrides(preset: Preset, overrides: Mapping[str, str]) -> Preset:
             top[name] = parse_value(text, preset.eval_batch_size, key)
             continue
         obj = parts.get(prefix)
-        if obj is None or name not in {f.name for f in fields(obj)}:
+        by_name = {f.name: f for f in fields(obj)} if obj is not None else {}
+        if obj is None or name not in by_name:
             known = ", ".join(f"{prefix}.{f.name}" for f in fields(obj)) if obj is not None else "model., data., train."
             problems.append(f"--set {key}: unknown setting (known: {known})")
             continue
-        parts[prefix] = replace(obj, **{name: parse_value(text, getattr(obj, name), key)})
+        value = text.strip() if by_name[name].metadata.get("verbatim") else parse_value(text, getattr(obj, name), key)
+        parts[prefix] = replace(obj, **{name: value})
     if problems:
         raise UsageError(problems)
     return replace(preset, model=parts["model"], data=parts["data"], train=parts["train"], **top)

@@ -179,7 +179,11 @@ def _run_process(spec: TorchBaseline, options: RunOptions, preset: Preset, extra
         data_cfg = replace(data_cfg, unknown_as_empty=True)  # ISO trains Occ-ScanNet with 255 -> 0
     preset = replace(preset, data=data_cfg)
     grid = tuple(reader.stored_grid)
-    model = spec.build_model(preset, grid, extra).to(device)  # type: ignore[arg-type]
+    build = preset
+    if options.weights is not None and getattr(preset.model, "encoder_weights", None) not in (None, "none"):
+        # --weights replaces every weight: the encoder's pretrained ones would be fetched or read for nothing
+        build = replace(preset, model=replace(preset.model, encoder_weights="none"))
+    model = spec.build_model(build, grid, extra).to(device)  # type: ignore[arg-type]
 
     def to_eval_grid(pred: np.ndarray) -> np.ndarray:
         """A stored-grid prediction in the protocol's evaluation grid (its ``gt_axes_transform``)."""
@@ -251,6 +255,9 @@ def _run_process(spec: TorchBaseline, options: RunOptions, preset: Preset, extra
                        "n_train_frames_expected": train_split.expected_frames, "empty_frames_skipped": len(empty),
                        "empty_frame_ids": empty[:20], "validation": rep.validation, "budget": rep.budget,
                        "batch": rep.batch, "sync_batchnorm": rep.sync_batchnorm})
+        encoder_init = getattr(model, "encoder_init", None)
+        if callable(encoder_init):  # random / timm (with its tag) / a file (with its digest)
+            report["encoder_init"] = encoder_init()
     else:
         report["note"] = "epochs = 0 and no --weights: an untrained model was evaluated"
     train_s = time.perf_counter() - t_train
@@ -308,18 +315,26 @@ def _trains(options: RunOptions, preset: Preset) -> bool:
 def _checks_before_process_group(options: RunOptions, preset: Preset) -> None:
     """What fails alike on every rank, checked before any process group is set up (an NCCL group on a machine
     without CUDA, or a batch the ranks cannot share, would otherwise fail late or hang): the device
-    (:func:`~occbench_baselines.common.distributed.check_device`) and the split of the total batch over the
-    launcher's ``WORLD_SIZE`` (:func:`~occbench_baselines.common.trainer.train_batch_plan`). Under a launcher
-    only rank 0 reports the problem; the other ranks stop without a word (:class:`occbench.runs.RankStopped`).
+    (:func:`~occbench_baselines.common.distributed.check_device`), the split of the total batch over the
+    launcher's ``WORLD_SIZE`` (:func:`~occbench_baselines.common.trainer.train_batch_plan`) and, for a run that
+    trains, the encoder's weights (:func:`~occbench_baselines.common.unet2d.encoder_weights_problem`: a preset
+    that leaves them open, the paper presets, trains only once ``timm``, a file or ``none`` is chosen). Under a
+    launcher only rank 0 reports the problem; the other ranks stop without a word
+    (:class:`occbench.runs.RankStopped`).
     """
     from occbench_baselines.common import trainer as T
     from occbench_baselines.common.distributed import check_device, launcher_world
+    from occbench_baselines.common.unet2d import encoder_weights_problem
 
     world, local_rank = launcher_world()
     try:
         check_device(options.device, world, local_rank)
         if _trains(options, preset):
             T.train_batch_plan(preset.train, world)
+            if hasattr(preset.model, "encoder_weights"):
+                problem = encoder_weights_problem(preset.model.encoder_weights, f"--preset {options.preset}")
+                if problem:
+                    raise UsageError(problem)
     except OccbenchError as exc:
         if world > 1 and int(os.environ.get("RANK", "0")) != 0:
             raise RankStopped(exc.exit_status, rank=0) from None

@@ -13,14 +13,25 @@ channels, and a 1x1 ``resize_output_1_s`` to ``out_features`` at each scale.
 
 from __future__ import annotations
 
+import hashlib
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import torch
 import torch.nn.functional as F
 from torch import nn
 
+from occbench.errors import UsageError
 from occbench.integrations.torch_compat import import_beside_cpu_torch
+
+#: ``model.encoder_weights`` words: timm's pretrained weights, or random initialisation (else a file path)
+ENCODER_WEIGHT_WORDS = ("timm", "none")
+
+#: the pretrained weights of the official encoders, as timm tags them: the release's geffnet
+#: ``tf_efficientnet_b7_ns`` (ImageNet, noisy student) is timm's ``tf_efficientnet_b7.ns_jft_in1k`` (models.md
+#: §1.1); other encoders get timm's default tag
+OFFICIAL_PRETRAINED_TAGS: dict[str, str] = {"tf_efficientnet_b7": "ns_jft_in1k"}
 
 
 def import_timm():  # noqa: ANN201 - returns the timm module
@@ -35,14 +46,96 @@ class EncoderConfig:
 
     Attributes:
         name: a timm EfficientNet name (``tf_efficientnet_b7`` for the paper preset, ``efficientnet_b0`` ...).
-        weights: a local file of pretrained weights (timm ``pretrained_cfg_overlay=dict(file=...)``), or None
-            for random initialisation. Nothing is ever downloaded.
+        weights: ``"timm"`` (timm's pretrained weights through timm's own mechanism: downloaded by timm into its
+            cache, the Hugging Face hub's, on first use; :data:`OFFICIAL_PRETRAINED_TAGS`), a local file in
+            timm's layout (a state dict, ``.pth`` / ``.bin`` read by occbench's restricted checkpoint reader, or
+            ``.safetensors``; the classifier, if any, is dropped as timm does), or ``"none"`` / None for random
+            initialisation.
         skip_stages: the stage indices tapped at 1/2, 1/4, 1/8, 1/16 (official: 0, 1, 2, 4).
     """
 
     name: str = "tf_efficientnet_b7"
-    weights: Path | None = None
+    weights: str | Path | None = None
     skip_stages: tuple[int, int, int, int] = (0, 1, 2, 4)
+
+
+def encoder_weights_problem(weights: str | Path | None, what: str) -> str | None:
+    """The one line refusing to *train* with ``model.encoder_weights=weights``, or None.
+
+    None (not given) is refused: the official runs start from ImageNet weights, so a preset that leaves the
+    choice open (the paper presets) trains only once the user said which: ``timm``, a file, or ``none``
+    (random initialisation, then recorded as such). ``what`` names the run (``--preset paper``).
+    """
+    if weights is None:
+        return (f"{what} trains its encoder from pretrained weights, as the official runs do: give --set "
+                f"model.encoder_weights=timm (timm's ImageNet noisy-student tf_efficientnet_b7.ns_jft_in1k, "
+                f"downloaded by timm), =PATH (a local file in timm's layout) or =none (random initialisation, not "
+                f"the paper's recipe); --weights loads a whole model instead")
+    if str(weights) not in ENCODER_WEIGHT_WORDS and not Path(weights).is_file():
+        return f"{weights}: encoder weights file not found"
+    return None
+
+
+def _sha256(path: Path) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as fh:
+        for block in iter(lambda: fh.read(1 << 20), b""):
+            h.update(block)
+    return f"sha256:{h.hexdigest()}"
+
+
+def read_encoder_file(path: Path) -> dict[str, torch.Tensor]:
+    """A state dict from a local weights file: ``.safetensors`` by safetensors, anything else by occbench's
+    restricted checkpoint reader (nothing in the file is executed)."""
+    if path.suffix == ".safetensors":
+        from safetensors.torch import load_file
+
+        return load_file(str(path))
+    from occbench_baselines.common.checkpoints import read_state_dict
+
+    return read_state_dict(path)[0]
+
+
+def create_encoder(config: EncoderConfig) -> tuple[nn.Module, dict[str, Any]]:
+    """The timm trunk of ``config`` with its weights, and how it was initialised (the result records it:
+    ``{"source": "random"}``, ``{"source": "timm", "name": "<model>.<tag>"}`` or ``{"source": "file", "path",
+    "sha256"}``).
+
+    Raises:
+        UsageError: a file that is missing or not a state dict of this encoder, or timm failing to fetch its
+            weights (no internet and nothing cached), in one line.
+    """
+    timm = import_timm()
+    kwargs: dict[str, Any] = {"pretrained": False, "num_classes": 0, "global_pool": ""}
+    weights = config.weights
+    name = config.name
+    if weights is None or str(weights) == "none":
+        return timm.create_model(name, **kwargs), {"source": "random"}
+    if str(weights) == "timm":
+        tag = OFFICIAL_PRETRAINED_TAGS.get(name)
+        name = f"{name}.{tag}" if tag else name
+        try:
+            model = timm.create_model(name, pretrained=True, num_classes=0, global_pool="")
+        except Exception as exc:  # noqa: BLE001 - network and hub errors come in many classes; one line for each
+            first = str(exc).strip().splitlines()[0] if str(exc).strip() else ""
+            raise UsageError(f"model.encoder_weights=timm: timm could not load the pretrained weights of {name} "
+                             f"({type(exc).__name__}: {first}); on a machine without internet, fetch them where "
+                             f"there is one (timm keeps them in the Hugging Face cache, $HF_HOME) or give --set "
+                             f"model.encoder_weights=PATH") from None
+        tag_name = getattr(model, "pretrained_cfg", {}).get("tag")
+        return model, {"source": "timm", "name": f"{config.name}.{tag_name}" if tag_name else name}
+    path = Path(weights)
+    if not path.is_file():
+        raise UsageError(f"{weights}: encoder weights file not found")
+    state = read_encoder_file(path)
+    try:
+        # timm's own loading of a state dict (classifier dropped for num_classes=0, input conv adapted, strict)
+        model = timm.create_model(name, pretrained=True, num_classes=0, global_pool="",
+                                  pretrained_cfg_overlay={"state_dict": state})
+    except (RuntimeError, KeyError, ValueError) as exc:
+        first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+        raise UsageError(f"{path}: not the weights of timm's {name} ({first})") from None
+    return model, {"source": "file", "path": str(path), "sha256": _sha256(path)}
 
 
 class Encoder(nn.Module):
@@ -50,15 +143,9 @@ class Encoder(nn.Module):
 
     def __init__(self, config: EncoderConfig) -> None:
         super().__init__()
-        timm = import_timm()
-        kwargs: dict = {"pretrained": False, "num_classes": 0, "global_pool": ""}
-        if config.weights is not None:
-            if not Path(config.weights).is_file():
-                from occbench.errors import UsageError
-
-                raise UsageError(f"{config.weights}: encoder weights file not found")
-            kwargs.update(pretrained=True, pretrained_cfg_overlay={"file": str(config.weights)})
-        self.original_model = timm.create_model(config.name, **kwargs)
+        self.original_model, init = create_encoder(config)
+        #: how the trunk's weights were initialised (:func:`create_encoder`; not part of the state dict)
+        self.init_record: dict[str, Any] = init
         self.skip_stages = config.skip_stages
         blocks = self.original_model.blocks
         self.channels: tuple[int, ...] = (

@@ -61,7 +61,8 @@ class ISOConfig(MonoSceneConfig):
     cpu preset is MonoScene's with the depth branch added); only ``conv2_padding`` changes its default.
 
     Attributes:
-        encoder: timm EfficientNet name (paper: tf_efficientnet_b7); ``encoder_weights`` a local file or None.
+        encoder: timm EfficientNet name (paper: tf_efficientnet_b7); ``encoder_weights`` ``timm``, a local file,
+            ``none`` or None (as :class:`~occbench_baselines.monoscene.model.MonoSceneConfig`).
         decoder_features: 2D decoder width nf (None = the encoder head's width, 2560 for B7).
         feature: channels of the 2D outputs and of x3d (paper: 200).
         project_scales: FLoSP scales (1, 2, 4, 8).
@@ -174,6 +175,10 @@ class ISO(nn.Module):
                     "metric-indoor checkpoint, depth_anything_metric_depth_indoor.pt, or its directory) to train, "
                     "or --weights with a released ISO checkpoint (occbench never downloads weights)"]
         return []
+
+    def encoder_init(self) -> dict[str, Any]:
+        """How the encoder's weights were initialised (``Encoder.init_record``; the result records it)."""
+        return dict(self.net_rgb.encoder.init_record)
 
     def checkpoint_layout(self) -> dict[str, tuple[int, ...]]:
         """The released checkpoint's key -> shape, in order (the trainer's strict ``--weights`` check).

@@ -3,11 +3,15 @@
 Presets:
 
 * ``paper``: the published configuration (models.md §0, §6): 640x480 input, EfficientNet-B7
-  (``tf_efficientnet_b7``; pretrained only from a local file: ``--set model.encoder_weights=PATH``), 200
-  features, CRP with 4 relations, AdamW lr 1e-4 / wd 1e-4, x0.1 at epoch 20 of 30 (NYUv2) or 40 of 60
-  (Occ-ScanNet), colour jitter 0.4 as torchvision's ``ColorJitter`` on the 8-bit image (random op order per
-  sample) + flip, batch 4; ``--weights`` loads the released Lightning 1.4.9 checkpoint (1,825 entries, strictly;
-  its callback / optimiser / scheduler state is read as inert data and ignored);
+  (``tf_efficientnet_b7``, trained from ImageNet weights: ``--set model.encoder_weights=timm`` fetches timm's
+  ``tf_efficientnet_b7.ns_jft_in1k``, the release's noisy-student weights, ``=PATH`` reads a local file, ``=none``
+  starts from random weights; training refuses to start until one is chosen), 200 features, CRP with 4
+  relations, AdamW lr 1e-4 / wd 1e-4, x0.1 at epoch 20 of 30 (NYUv2) or 40 of 60 (Occ-ScanNet), colour jitter
+  0.4 as torchvision's ``ColorJitter`` on the 8-bit image (random op order per sample) + flip, a total batch of
+  4 split over the GPUs (the release: 2 GPUs x 2), SyncBatchNorm, 3 loader workers per GPU, fp32 with TF32
+  matmuls on CUDA (``train.matmul_precision=high``: ISO's ``train_iso.py`` sets it, MonoScene's torch 1.7 did
+  by default); ``--weights`` loads the released Lightning 1.4.9 checkpoint (1,825 entries, strictly; its
+  callback / optimiser / scheduler state is read as inert data and ignored);
 * ``cpu`` (default): a small randomly initialised model that trains on the synthetic default in minutes on
   two cores: timm ``tinynet_e`` trunk (an EfficientNet, same tap points), decoder width 128, 160x120 input
   (intrinsics scaled), 16 3D features, no bottleneck in the ``Process`` blocks (only the downsampling
@@ -59,8 +63,10 @@ def paper_preset(dataset: str) -> Preset:
         name="paper",
         model=MonoSceneConfig(),
         data=DataConfig(image_size=(640, 480), color_jitter_mode="torchvision"),  # ColorJitter(.4, .4, .4) on PIL
+        # batch_size is the total over the GPUs (the release: 4 = 2 GPUs x 2); num_workers None = 3 per GPU
         train=TrainConfig(epochs=60 if long else 30, batch_size=4, lr=1e-4, weight_decay=1e-4,
-                          milestones=(40,) if long else (20,), gamma=0.1, validate_every=1),
+                          milestones=(40,) if long else (20,), gamma=0.1, validate_every=1,
+                          matmul_precision="high"),
         eval_batch_size=1,
     )
 
@@ -71,8 +77,10 @@ def cpu_preset(dataset: str) -> Preset:
 
     return Preset(
         name="cpu",
-        model=MonoSceneConfig(encoder="tinynet_e", decoder_features=128, feature=16, head_dilations=(),
-                              crp_dilations=(1,), process_dilations=()),
+        # random initialisation, as this preset's measured results were made (said explicitly: a run that has
+        # not chosen its encoder weights refuses to train)
+        model=MonoSceneConfig(encoder="tinynet_e", encoder_weights="none", decoder_features=128, feature=16,
+                              head_dilations=(), crp_dilations=(1,), process_dilations=()),
         # the jitter this preset's measured results were made with (fixed order on floats); the paper
         # preset's is torchvision's on the 8-bit image (common/data.py)
         data=DataConfig(image_size=(160, 120), color_jitter_mode="float"),

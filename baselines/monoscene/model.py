@@ -13,7 +13,6 @@ optimised), ``predict(outputs) -> (B, *grid) uint8``.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from pathlib import Path
 
 import torch
 from torch import nn
@@ -28,7 +27,10 @@ class MonoSceneConfig:
     """Architecture switches (paper values as defaults).
 
     Attributes:
-        encoder: timm EfficientNet name; ``encoder_weights`` a local file or None (random init).
+        encoder: timm EfficientNet name; ``encoder_weights`` ``timm`` (timm's pretrained weights, the official
+            ImageNet noisy-student ones for the B7), a local file, ``none`` (random initialisation), or None (not
+            chosen: a run refuses to train; :func:`occbench_baselines.common.unet2d.encoder_weights_problem`).
+            Taken verbatim from ``--set`` (``none`` is the word, not None).
         decoder_features: 2D decoder width nf (None = the encoder head's width, 2560 for B7).
         feature: 2D output / 3D input channels (200).
         project_scales: FLoSP scales (1, 2, 4, 8).
@@ -40,7 +42,7 @@ class MonoSceneConfig:
     """
 
     encoder: str = "tf_efficientnet_b7"
-    encoder_weights: Path | None = None
+    encoder_weights: str | None = field(default=None, metadata={"verbatim": True})
     decoder_features: int | None = None
     feature: int = 200
     project_scales: tuple[int, ...] = (1, 2, 4, 8)
@@ -92,6 +94,10 @@ class MonoScene(nn.Module):
     def predict(outputs: dict[str, torch.Tensor]) -> torch.Tensor:
         """Argmax class per voxel, (B, *grid) uint8."""
         return outputs["ssc_logit"].argmax(dim=1).to(torch.uint8)
+
+    def encoder_init(self) -> dict:
+        """How the encoder's weights were initialised (``Encoder.init_record``; the result records it)."""
+        return dict(self.net_rgb.encoder.init_record)
 
     def param_groups(self, lr: float) -> list[dict]:
         """One AdamW group with every parameter (the official ``configure_optimizers``)."""
