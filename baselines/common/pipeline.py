@@ -12,12 +12,14 @@ Conventions are those of MonoScene's data helpers (formats.md §4, models.md §5
   rel0 ``L == l != 0``, rel1 ``L != l`` both non-zero, rel2 ``L == l == 0``, rel3 ``L != l`` and one is 0.
 
 Every function is a pure function of its inputs; :class:`FrameCache` stores the results per frame as
-``.npz`` keyed by the frame id and a hash of the inputs (never pickle).
+``.npz`` keyed by the frame id and a hash of the inputs (never pickle), in the folder and within the size bound
+of :mod:`occbench.runs.cache`.
 """
 
 from __future__ import annotations
 
 import hashlib
+import os
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -25,6 +27,7 @@ import numpy as np
 
 from occbench.geometry import WORLD_GRID, vox2pix
 from occbench.runs import atomic_write_bytes
+from occbench.runs.cache import ENTRY_SUFFIX, entries, frame_key_of
 
 #: bump when a derived tensor's definition changes (invalidates every cache entry)
 CACHE_VERSION = 1
@@ -191,15 +194,23 @@ def input_digest(*arrays: np.ndarray | None, extra: str = "") -> str:
 class FrameCache:
     """A directory of ``<frame id>__<digest>.npz`` files (frame ids with ``/`` become ``__``).
 
-    A changed input changes the digest, so a stale entry is never read; writes are atomic.
+    A changed input changes the digest, so a stale entry is never read; writes are atomic. Reading an entry
+    sets its modification time to now (the least-recently-used order of :func:`occbench.runs.cache.prune`).
+    With ``max_bytes``, a write that would take the folder past it is skipped (the frame is computed again when
+    read): the folder's size is measured on the first write and again every ``rescan_every`` writes, so
+    several processes writing at once (loader workers, ranks) overshoot by at most their writes in between.
     """
 
-    def __init__(self, root: str | Path) -> None:
+    def __init__(self, root: str | Path, max_bytes: int | None = None, rescan_every: int = 256) -> None:
         self.root = Path(root)
+        self.max_bytes = max_bytes
+        self.rescan_every = max(1, int(rescan_every))
+        self._bytes: int | None = None
+        self._writes = 0
 
     def path(self, frame_id: str, digest: str) -> Path:
         """The cache file of one frame and input digest."""
-        return self.root / f"{frame_id.replace('/', '__')}__{digest}.npz"
+        return self.root / f"{frame_key_of(frame_id)}__{digest}{ENTRY_SUFFIX}"
 
     def load(self, frame_id: str, digest: str) -> FrameTensors | None:
         """The cached tensors, or None when absent or unreadable (then recomputed)."""
@@ -210,14 +221,19 @@ class FrameCache:
             with np.load(p, allow_pickle=False) as z:
                 cp = (unpack_cp(z["cp_matrix"], tuple(int(d) for d in z["cp_shape"]))
                       if "cp_shape" in z.files else None)
-                return FrameTensors(z["projected_pix"], z["fov_mask"], z["pix_z"], z["frustum_index"],
-                                    z["frustum_dists"], cp)
+                hit = FrameTensors(z["projected_pix"], z["fov_mask"], z["pix_z"], z["frustum_index"],
+                                   z["frustum_dists"], cp)
         except (OSError, ValueError, KeyError):
             return None
+        try:
+            os.utime(p)  # used now: the entry moves to the back of the eviction order
+        except OSError:  # a read-only cache still serves
+            pass
+        return hit
 
-    def save(self, frame_id: str, digest: str, tensors: FrameTensors) -> bool:
-        """Write one entry atomically; False (nothing written) when the cache folder has no room or cannot be
-        written: the run goes on uncached, as with the ground-truth cache."""
+    @staticmethod
+    def encode(tensors: FrameTensors) -> bytes:
+        """The bytes of one entry (``.npz``, compressed; the relation matrix bit-packed)."""
         import io
 
         arrays = {"projected_pix": tensors.projected_pix, "fov_mask": tensors.fov_mask,
@@ -228,10 +244,26 @@ class FrameCache:
             arrays["cp_shape"] = np.array(tensors.cp_matrix.shape)
         buf = io.BytesIO()
         np.savez_compressed(buf, **arrays)
+        return buf.getvalue()
+
+    def save(self, frame_id: str, digest: str, tensors: FrameTensors) -> bool:
+        """Write one entry atomically; False (nothing written) when the cache is full, or its folder has no room
+        or cannot be written: the run goes on uncached, as with the ground-truth cache."""
+        if self.max_bytes is not None and self._bytes is not None and self._bytes >= self.max_bytes:
+            return False  # full: not even worth compressing
+        data = self.encode(tensors)
+        if self.max_bytes is not None:
+            if self._bytes is None or self._writes % self.rescan_every == 0:
+                self._bytes = sum(e.size for e in entries(self.root))
+            if self._bytes + len(data) > self.max_bytes:
+                return False  # full: this frame is computed when read (occbench data cache --prune makes room)
         try:
-            atomic_write_bytes(self.path(frame_id, digest), buf.getvalue())
+            atomic_write_bytes(self.path(frame_id, digest), data)
         except OSError:  # occbench.errors.OutputError: disk full, file-size limit, read-only
             return False
+        self._writes += 1
+        if self._bytes is not None:
+            self._bytes += len(data)
         return True
 
 

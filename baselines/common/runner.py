@@ -51,6 +51,16 @@ from occbench.runs import (
     select_fraction,
     training_data_digest,
 )
+from occbench.runs.cache import (
+    DEFAULT_MAX_BYTES,
+    CachePlan,
+    cached_frame_keys,
+    derived_cache_dir,
+    frame_key_of,
+    prune,
+)
+from occbench.runs.cache import entries as cache_entries
+from occbench_baselines.common.pipeline import FrameCache
 from occbench_baselines.common.presets import GENERIC_PREFIXES, Preset, apply_overrides, settings_dict
 from occbench_baselines.common.ranks import default_ranks, rank_thread_sampler, spawn_ranks, under_launcher
 
@@ -101,6 +111,16 @@ class TorchBaseline:
     def run(self, options: RunOptions) -> dict[str, Any]:
         """See :func:`run_torch_baseline`."""
         return run_torch_baseline(self, options)
+
+    def cache_plan(self, options: RunOptions) -> CachePlan | None:
+        """What the run of ``options`` will add to the derived-tensor cache (None with ``--no-cache``), for the
+        CLI to announce before it starts (:meth:`occbench.runs.cache.CachePlan.notice`). Opens the data (the
+        synthetic default is generated here on first use) and encodes one frame's entry at the run's settings."""
+        if options.no_cache:
+            return None
+        preset = apply_overrides(self.preset(options.preset, options.dataset), options.overrides)
+        reader, _, protocol = open_data(options.dataset, options.data_root)
+        return cache_plan(preset, options, reader, protocol)
 
 
 def run_torch_baseline(spec: TorchBaseline, options: RunOptions, *, show_progress: bool = True) -> dict[str, Any]:
@@ -169,7 +189,16 @@ def _run_process(spec: TorchBaseline, options: RunOptions, preset: Preset, extra
     torch.manual_seed(hash_seed(options.seed, 1))
 
     reader, root, protocol = open_data(options.dataset, options.data_root)
-    cache_dir = Path(root) / ".occbench-cache" if _writable(root) else out_dir / "cache"
+    # derived tensors in <cache>/derived under a size bound (never the data root); the packed ground truth in
+    # <cache>/gt, shared with occbench eval (<cache> = --cache-dir or occbench's cache root)
+    gt_cache = options.cache_dir
+    frames_cache = None if options.no_cache else FrameCache(derived_cache_dir(options.cache_dir),
+                                                            options.cache_max or DEFAULT_MAX_BYTES)
+    if frames_cache is not None and dist_info.is_main:
+        # room for what this run will write: the least recently used entries of other frames go first
+        plan = cache_plan(preset, options, reader, protocol)
+        prune(frames_cache.root, max(0, frames_cache.max_bytes - plan.new_bytes), keep=plan_keys(options, preset,
+                                                                                                 reader, protocol))
     train_split = protocol.resolve_split("train")
     eval_split_name = protocol.evaluation_split
     eval_split = protocol.resolve_split(eval_split_name)
@@ -216,21 +245,21 @@ def _run_process(spec: TorchBaseline, options: RunOptions, preset: Preset, extra
         if problems:
             raise UsageError(problems)
         all_train = reader.frame_ids(train_split)
-        empty = find_empty_frames(reader, all_train, cache_dir)
+        empty = find_empty_frames(reader, all_train, gt_cache)
         empty_set = set(empty)
         usable = [f for f in all_train if f not in empty_set]
         chosen = select_fraction(usable, options.train_fraction, options.seed, reader.scene_of,
                                  options.fraction_unit)
         if not chosen:
             raise DataError(f"{root}: no non-empty training frame in split {train_split.name!r}")
-        train_ds = SSCDataset(reader, chosen, preset.data, train=True, cache_dir=cache_dir, seed=options.seed)
+        train_ds = SSCDataset(reader, chosen, preset.data, train=True, cache_dir=frames_cache, seed=options.seed)
         meta = {"config_hash": T.config_hash({**settings, "frames": chosen}), "settings": _jsonable(settings),
-                "data_digest": training_data_digest(reader, all_train, chosen, cache_dir)}
+                "data_digest": training_data_digest(reader, all_train, chosen, gt_cache)}
         validator = None
         val_frames = None
         if preset.train.validate_every:
             val_ds = SSCDataset(reader, reader.frame_ids(eval_split), replace(preset.data, with_cp=False),
-                                train=False, cache_dir=cache_dir, seed=options.seed, with_stored_target=True)
+                                train=False, cache_dir=frames_cache, seed=options.seed, with_stored_target=True)
             # one loader for every epoch's validation: its workers start once
             val_frames = eval_loader(val_ds, batch_size=preset.eval_batch_size, dist_info=dist_info, loader=loader,
                                      seed=options.seed)
@@ -264,7 +293,7 @@ def _run_process(spec: TorchBaseline, options: RunOptions, preset: Preset, extra
 
     eval_ids = reader.frame_ids(eval_split)
     eval_data = replace(preset.data, with_cp=False)  # the relation matrix is only used by the loss
-    eval_ds = SSCDataset(reader, eval_ids, eval_data, train=False, cache_dir=cache_dir, seed=options.seed)
+    eval_ds = SSCDataset(reader, eval_ids, eval_data, train=False, cache_dir=frames_cache, seed=options.seed)
     # predictions go to a fresh folder that replaces predictions/ only once complete: an interrupted rerun
     # never leaves the old manifest over a mix of old and new frames, nor old frames the new run lacks
     partial_dir = out_dir / PARTIAL_PREDICTIONS
@@ -305,6 +334,54 @@ def _run_process(spec: TorchBaseline, options: RunOptions, preset: Preset, extra
 
     return score_run(out_dir, dataset=options.dataset, split=eval_split.name, data_root=root, protocol=protocol,
                      extra=extra)
+
+
+def _run_frames(options: RunOptions, preset: Preset, reader: Any, protocol: Protocol) -> tuple[list[str], list[str]]:
+    """(training frames, evaluation frames) the run will read, as far as is known before it starts (the
+    training frames before empty ones are skipped: an estimate)."""
+    train: list[str] = []
+    if _trains(options, preset):
+        train = select_fraction(reader.frame_ids(protocol.resolve_split("train")), options.train_fraction,
+                                options.seed, reader.scene_of, options.fraction_unit)
+    return train, reader.frame_ids(protocol.resolve_split(protocol.evaluation_split))
+
+
+def plan_keys(options: RunOptions, preset: Preset, reader: Any, protocol: Protocol) -> set[str]:
+    """The cache frame keys of every frame the run reads (never pruned to make room for it)."""
+    train, evaluation = _run_frames(options, preset, reader, protocol)
+    return {frame_key_of(f) for f in (*train, *evaluation)}
+
+
+def cache_plan(preset: Preset, options: RunOptions, reader: Any, protocol: Protocol) -> CachePlan:
+    """The :class:`occbench.runs.cache.CachePlan` of a run: its frames without an entry yet, times the size of
+    one entry at its settings (the training entry, with the CRP relation matrix when the preset computes it,
+    for training frames; the evaluation entry, without it, for the others), measured on its first frame."""
+    from occbench_baselines.common.pipeline import compute_frame_tensors
+
+    root = derived_cache_dir(options.cache_dir)
+    max_bytes = options.cache_max or DEFAULT_MAX_BYTES
+    train, evaluation = _run_frames(options, preset, reader, protocol)
+    present = cached_frame_keys(root)
+    new_train = [f for f in train if frame_key_of(f) not in present]
+    new_eval = [f for f in evaluation if frame_key_of(f) not in present]
+    current = sum(e.size for e in cache_entries(root))
+    if not new_train and not new_eval:
+        return CachePlan(root, 0, 0, current, max_bytes)
+    frame = reader.load_frame((new_train or new_eval)[0], with_image=False)
+    cfg = preset.data
+
+    def entry_bytes(with_cp: bool) -> int:
+        tensors = compute_frame_tensors(frame.cam_pose, frame.cam_k, frame.voxel_origin, np.asarray(frame.target),
+                                        frame.target_1_16 if with_cp else None, reader.stored_axis_order,
+                                        cfg.image_size, frustum_size=cfg.frustum_size, with_cp=with_cp)
+        return len(FrameCache.encode(tensors))
+
+    sizes = {False: entry_bytes(False)}
+    if new_train and cfg.with_cp and frame.target_1_16 is not None:
+        sizes[True] = entry_bytes(True)
+    total = len(new_train) * sizes.get(True, sizes[False]) + len(new_eval) * sizes[False]
+    n_new = len(new_train) + len(new_eval)
+    return CachePlan(root, n_new, round(total / n_new), current, max_bytes)
 
 
 def _trains(options: RunOptions, preset: Preset) -> bool:
@@ -367,12 +444,6 @@ def _run_rank(name: str, options: RunOptions, show_progress: bool) -> None:
     if not isinstance(spec, TorchBaseline):
         raise UsageError(f"baseline {name!r} does not run in ranks")
     run_torch_baseline(spec, options, show_progress=show_progress and os.environ.get("RANK") == "0")
-
-
-def _writable(path: Path) -> bool:
-    import os
-
-    return os.access(path, os.W_OK)
 
 
 def _jsonable(obj: Any) -> Any:

@@ -70,6 +70,14 @@ def register(cli: click.Group, data: click.Group) -> None:
                   help="Intra-op threads of each rank (default: OCCBENCH_THREADS / OMP_NUM_THREADS / "
                        "MKL_NUM_THREADS, else the cores not busy with other processes, shared among the ranks and "
                        "re-checked during the run). --threads 1 gives bit-identical reruns.")
+    @click.option("--cache-dir", type=click.Path(path_type=Path), default=None,
+                  help="Cache root of the run: derived tensors in DIR/derived, packed ground truth in DIR/gt "
+                       "(default: $OCCBENCH_CACHE, else ~/.cache/occbench; never the data root).")
+    @click.option("--no-cache", is_flag=True,
+                  help="Compute every frame's derived tensors when it is read instead of caching them.")
+    @click.option("--cache-max", "cache_max", default=None, metavar="SIZE",
+                  help="Size bound of the derived-tensor cache, e.g. 50G (default 20G; least recently used "
+                       "entries go first; `occbench data cache --prune` applies it).")
     @click.option("--ranks", type=int, default=None,
                   help="Processes of a CPU run, each with its share of every step's frames (default: one per "
                        "micro-batch of a step, 4 for --preset cpu-ranks, else 1). Same --ranks and --threads 1: "
@@ -77,10 +85,12 @@ def register(cli: click.Group, data: click.Group) -> None:
     def run_baseline(name: str | None, list_only: bool, dataset: str, data_root: Path | None, preset: str | None,
                      train_fraction: float, epochs: int | None, weights: Path | None, out: Path | None,
                      device: str, seed: int, set_pairs: tuple[str, ...], show_options: bool,
-                     threads: int | None, ranks: int | None, fraction_unit: str = "scene") -> None:
+                     threads: int | None, ranks: int | None, fraction_unit: str = "scene",
+                     cache_dir: Path | None = None, no_cache: bool = False, cache_max: str | None = None) -> None:
         """Run baseline NAME end to end: data -> train (or --weights) -> predict -> DIR/results.json."""
         import os
 
+        from occbench.runs.cache import parse_size
         from occbench.runs.threads import explicit_threads
         if list_only or name is None:
             eps = available_baselines()
@@ -99,7 +109,8 @@ def register(cli: click.Group, data: click.Group) -> None:
         options = RunOptions(dataset=dataset, data_root=data_root, preset=preset or spec.presets[0],
                              train_fraction=train_fraction, epochs=epochs, weights=weights, out=out,
                              device=device, seed=seed, overrides=parse_overrides(list(set_pairs)),
-                             threads=threads, fraction_unit=fraction_unit, ranks=ranks)
+                             threads=threads, fraction_unit=fraction_unit, ranks=ranks, cache_dir=cache_dir,
+                             no_cache=no_cache, cache_max=parse_size(cache_max) if cache_max is not None else None)
         if options.preset not in spec.presets:
             raise UsageError(f"unknown preset {options.preset!r} for {name}; known: {', '.join(spec.presets)}")
         from occbench.datasets import dataset_info, ground_truth_dirs
@@ -109,8 +120,14 @@ def register(cli: click.Group, data: click.Group) -> None:
 
         # before any training: the run folder must be writable and outside the ground truth it reads (root
         # and cache), and not the checkpoint it loads
+        caches = [cache_dir / "gt", cache_dir / "derived"] if cache_dir is not None else []
         check_output_dir(options.output_dir(spec.name), inputs=[weights] if weights is not None else [],
-                         input_dirs=ground_truth_dirs(dataset, data_root))
+                         input_dirs=[*ground_truth_dirs(dataset, data_root), *caches])
+        plan = getattr(spec, "cache_plan", None)
+        if callable(plan) and os.environ.get("RANK", "0") == "0":  # torchrun: rank 0 says it once
+            notice = plan(options)
+            if notice is not None and notice.notice():
+                click.echo(notice.notice(), err=True)
         try:
             result = spec.run(options)
         except RankStopped as stopped:  # another rank failed and printed why: this one ends without a word

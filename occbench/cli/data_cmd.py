@@ -1,5 +1,5 @@
-"""``occbench data prepare nyuv2``, ``occbench data check``, ``occbench data info`` (``data synth`` lives in
-synth_cmd)."""
+"""``occbench data prepare nyuv2``, ``occbench data check``, ``occbench data info``, ``occbench data cache``
+(``data synth`` lives in synth_cmd)."""
 
 from __future__ import annotations
 
@@ -20,7 +20,7 @@ def _frame_bar(desc: str) -> Any:
 
 
 def register(cli: click.Group, data: click.Group) -> None:
-    """Add the ``prepare``, ``check`` and ``info`` commands to the ``data`` group."""
+    """Add the ``prepare``, ``check``, ``info`` and ``cache`` commands to the ``data`` group."""
 
     @data.group("prepare")
     def prepare() -> None:
@@ -79,3 +79,29 @@ def register(cli: click.Group, data: click.Group) -> None:
 
         for line in dataset_summary(dataset, resolve_data_root(dataset, data_root)):
             click.echo(line)
+
+    @data.command("cache")
+    @click.option("--cache-dir", type=click.Path(path_type=Path), default=None,
+                  help="cache root (default: $OCCBENCH_CACHE, else ~/.cache/occbench), as run-baseline --cache-dir")
+    @click.option("--prune", is_flag=True,
+                  help="remove the least recently used derived-tensor entries until the cache fits --max-size")
+    @click.option("--max-size", default=None, metavar="SIZE",
+                  help="the size bound --prune applies, e.g. 5G (default: run-baseline's default bound, 20G)")
+    def cache_cmd(cache_dir: Path | None, prune: bool, max_size: str | None) -> None:
+        """Show the size of the derived-tensor cache of run-baseline; --prune bounds it (least recently used
+        entries first). The packed ground truth (<cache>/gt) is left alone."""
+        from occbench.runs.cache import DEFAULT_MAX_BYTES, derived_cache_dir, entries, format_size, parse_size
+        from occbench.runs.cache import prune as prune_cache
+
+        from occbench.errors import UsageError
+
+        if max_size is not None and not prune:
+            raise UsageError("--max-size is the bound --prune applies: give --prune too")
+        root = derived_cache_dir(cache_dir)
+        bound = parse_size(max_size, "--max-size") if max_size is not None else DEFAULT_MAX_BYTES
+        found = entries(root)
+        click.echo(f"{root}: {len(found):,} entries, {format_size(sum(e.size for e in found))}")
+        if prune:
+            report = prune_cache(root, bound)
+            click.echo(f"pruned to {format_size(bound)}: removed {report.removed:,} entries "
+                       f"({format_size(report.freed)}), kept {report.kept:,} ({format_size(report.kept_bytes)})")

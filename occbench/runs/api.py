@@ -68,6 +68,12 @@ class RunOptions:
         ranks: processes of a CPU run (``--ranks``), each training on its share of every step's frames and
             predicting its share of the evaluation frames; None = one per micro-batch of a step when the preset
             has micro-batches (``cpu-ranks``: 4), else 1. Ignored under ``torchrun``, which sets the world itself.
+        cache_dir: the cache root of the run (``--cache-dir``): derived tensors in ``<cache_dir>/derived``, the
+            packed ground truth in ``<cache_dir>/gt``; None = occbench's cache root (:mod:`occbench.runs.cache`),
+            never the data root.
+        no_cache: compute every frame's derived tensors when read instead of caching them (``--no-cache``).
+        cache_max: the derived-tensor cache's size bound in bytes (``--cache-max``); None = the default
+            (:data:`occbench.runs.cache.DEFAULT_MAX_BYTES`).
     """
 
     dataset: str = "synth-occscannet"
@@ -83,6 +89,9 @@ class RunOptions:
     threads: int | None = None
     fraction_unit: str = "scene"
     ranks: int | None = None
+    cache_dir: Path | None = None
+    no_cache: bool = False
+    cache_max: int | None = None
 
     def output_dir(self, baseline: str) -> Path:
         """``out`` if given, else ``runs/<baseline>-<dataset>-<preset>-seed<seed>`` (train fraction if < 1)."""
@@ -106,6 +115,8 @@ class RunOptions:
             problems.append(f"--threads must be >= 1, got {self.threads}")
         if self.ranks is not None and self.ranks < 1:
             problems.append(f"--ranks must be >= 1, got {self.ranks}")
+        if self.cache_max is not None and self.cache_max < 1:
+            problems.append(f"--cache-max must be at least one byte, got {self.cache_max}")
         if self.weights is not None and not Path(self.weights).is_file():
             # a directory, FIFO or device exists: "not found" would send the user looking for the wrong thing
             what = "is not a regular file" if Path(self.weights).exists() else "weights file not found"
