@@ -79,7 +79,7 @@ class PriorBaseline:
         if options.weights is not None:
             raise UsageError("the prior baseline has no weights (--weights is not accepted)")
         out_dir = options.output_dir(self.name)
-        reader, root, protocol = open_data(options.dataset, options.data_root)
+        reader, root, protocol = open_data(options.dataset, options.data_root, options.protocol)
         train_ids = reader.frame_ids(protocol.resolve_split("train"))
         empty = set(find_empty_frames(reader, train_ids, None))
         usable = [f for f in train_ids if f not in empty]

@@ -5,10 +5,11 @@ a name, a dict of :class:`Preset` factories, and ``build_model(preset, grid_shap
 (the model follows :class:`occbench_baselines.common.trainer.SSCModel`). Everything else is here:
 
 1. data: ``--data-root`` / the dataset's environment variable, or for a synthetic dataset
-   ``occbench.synth.default_root`` (generated on first use); the protocol is the dataset's default one;
+   ``occbench.synth.default_root`` (generated on first use); the protocol is ``--protocol`` (any protocol of the
+   dataset: its splits are trained on and scored, e.g. ``occscannet-mini``) or the dataset's default one;
 2. frames: the protocol's ``train`` split minus empty frames (reported), then a seeded subset of
    ``--train-fraction`` of its scenes (``--fraction-unit frame``: of its frames, scene-stratified;
-   :func:`select_fraction`); the eval split is ``val`` (NYUv2: ``test``);
+   :func:`select_fraction`); the eval split is the protocol's ``val`` (NYUv2: ``test``);
 3. train (resuming from ``<out>/checkpoints/last.ckpt``) or load ``--weights`` strictly;
 4. predict the eval split into ``<out>/predictions`` (``occbench.submissions.writer.SubmissionWriter``);
 5. score it with ``occbench.evaluation.score`` and write ``<out>/results.json`` (the result schema), with the run
@@ -119,7 +120,7 @@ class TorchBaseline:
         if options.no_cache:
             return None
         preset = apply_overrides(self.preset(options.preset, options.dataset), options.overrides)
-        reader, _, protocol = open_data(options.dataset, options.data_root)
+        reader, _, protocol = open_data(options.dataset, options.data_root, options.protocol)
         return cache_plan(preset, options, reader, protocol)
 
 
@@ -156,7 +157,7 @@ def _run_torch_baseline(spec: TorchBaseline, options: RunOptions, *, show_progre
             world = default_ranks(preset.train.batch_size, preset.train.micro_batch, options.ranks)
             if world > 1:
                 # the synthetic default is generated here, once, before the ranks start
-                reader, _, protocol = open_data(options.dataset, options.data_root)
+                reader, _, protocol = open_data(options.dataset, options.data_root, options.protocol)
                 if options.ranks is None:
                     world = _ranks_for_frames(world, preset, options, reader, protocol)
             if world > 1:
@@ -188,7 +189,7 @@ def _run_process(spec: TorchBaseline, options: RunOptions, preset: Preset, extra
         sampler, share = rank_thread_sampler()
     torch.manual_seed(hash_seed(options.seed, 1))
 
-    reader, root, protocol = open_data(options.dataset, options.data_root)
+    reader, root, protocol = open_data(options.dataset, options.data_root, options.protocol)
     # derived tensors in <cache>/derived under a size bound (never the data root); the packed ground truth in
     # <cache>/gt, shared with occbench eval (<cache> = --cache-dir or occbench's cache root)
     gt_cache = options.cache_dir
@@ -221,6 +222,7 @@ def _run_process(spec: TorchBaseline, options: RunOptions, preset: Preset, extra
         return np.ascontiguousarray(pred)
 
     settings = {"baseline": spec.name, "preset": settings_dict(preset), "dataset": options.dataset,
+                "protocol": protocol.name,
                 "train_fraction": options.train_fraction, "fraction_unit": options.fraction_unit,
                 "seed": options.seed, "extra": extra,
                 "weights": str(options.weights) if options.weights else None}

@@ -48,6 +48,9 @@ def register(cli: click.Group, data: click.Group) -> None:
     @click.option("--dataset", default="synth-occscannet", show_default=True, help="Dataset registry name.")
     @click.option("--data-root", type=click.Path(path_type=Path), default=None,
                   help="Ground-truth root (default: the dataset's environment variable / synthetic default).")
+    @click.option("--protocol", default=None,
+                  help="Protocol to train and score under (its splits and rules), any of the dataset's: e.g. "
+                       "occscannet-mini (ISO's Table 5); default: the dataset's.")
     @click.option("--preset", default=None,
                   help="cpu (default), paper, or cpu-ranks (the cpu preset in 4 ranks: holds up against "
                        "competitors of its own session, not against other sessions).")
@@ -86,7 +89,8 @@ def register(cli: click.Group, data: click.Group) -> None:
                      train_fraction: float, epochs: int | None, weights: Path | None, out: Path | None,
                      device: str, seed: int, set_pairs: tuple[str, ...], show_options: bool,
                      threads: int | None, ranks: int | None, fraction_unit: str = "scene",
-                     cache_dir: Path | None = None, no_cache: bool = False, cache_max: str | None = None) -> None:
+                     cache_dir: Path | None = None, no_cache: bool = False, cache_max: str | None = None,
+                     protocol: str | None = None) -> None:
         """Run baseline NAME end to end: data -> train (or --weights) -> predict -> DIR/results.json."""
         import os
 
@@ -110,18 +114,24 @@ def register(cli: click.Group, data: click.Group) -> None:
                              train_fraction=train_fraction, epochs=epochs, weights=weights, out=out,
                              device=device, seed=seed, overrides=parse_overrides(list(set_pairs)),
                              threads=threads, fraction_unit=fraction_unit, ranks=ranks, cache_dir=cache_dir,
-                             no_cache=no_cache, cache_max=parse_size(cache_max) if cache_max is not None else None)
+                             no_cache=no_cache, cache_max=parse_size(cache_max) if cache_max is not None else None,
+                             protocol=protocol)
         if options.preset not in spec.presets:
             raise UsageError(f"unknown preset {options.preset!r} for {name}; known: {', '.join(spec.presets)}")
         from occbench.datasets import dataset_info, ground_truth_dirs
         from occbench.io.outputs import check_output_dir
 
         dataset_info(dataset)  # an unknown dataset is refused here, before anything else
+        from occbench.cli._shared import protocol_files
+        from occbench.runs.frames import run_protocol
+
+        run_protocol(dataset, protocol)  # so is a protocol of another dataset
 
         # before any training: the run folder must be writable and outside the ground truth it reads (root
         # and cache), and not the checkpoint it loads
         caches = [cache_dir / "gt", cache_dir / "derived"] if cache_dir is not None else []
-        check_output_dir(options.output_dir(spec.name), inputs=[weights] if weights is not None else [],
+        inputs = [*([weights] if weights is not None else []), *protocol_files(protocol)]
+        check_output_dir(options.output_dir(spec.name), inputs=inputs,
                          input_dirs=[*ground_truth_dirs(dataset, data_root), *caches])
         plan = getattr(spec, "cache_plan", None)
         if callable(plan) and os.environ.get("RANK", "0") == "0":  # torchrun: rank 0 says it once

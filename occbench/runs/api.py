@@ -74,6 +74,8 @@ class RunOptions:
         no_cache: compute every frame's derived tensors when read instead of caching them (``--no-cache``).
         cache_max: the derived-tensor cache's size bound in bytes (``--cache-max``); None = the default
             (:data:`occbench.runs.cache.DEFAULT_MAX_BYTES`).
+        protocol: the protocol the run trains and scores under (``--protocol``: its splits and scoring rules,
+            e.g. ``occscannet-mini``); None = the dataset's default (:func:`occbench.runs.frames.run_protocol`).
     """
 
     dataset: str = "synth-occscannet"
@@ -92,13 +94,16 @@ class RunOptions:
     cache_dir: Path | None = None
     no_cache: bool = False
     cache_max: int | None = None
+    protocol: str | None = None
 
     def output_dir(self, baseline: str) -> Path:
-        """``out`` if given, else ``runs/<baseline>-<dataset>-<preset>-seed<seed>`` (train fraction if < 1)."""
+        """``out`` if given, else ``runs/<baseline>-<dataset>[-<protocol>]-<preset>-seed<seed>`` (the protocol
+        when one is given, the train fraction if < 1)."""
         if self.out is not None:
             return Path(self.out)
         frac = "" if self.train_fraction >= 1.0 else f"-frac{self.train_fraction:g}"
-        return Path("runs") / f"{baseline}-{self.dataset}-{self.preset}{frac}-seed{self.seed}"
+        proto = f"-{Path(self.protocol).stem}" if self.protocol else ""
+        return Path("runs") / f"{baseline}-{self.dataset}{proto}-{self.preset}{frac}-seed{self.seed}"
 
     def validate(self) -> None:
         """Raise :class:`UsageError` listing every inconsistent option."""

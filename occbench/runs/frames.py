@@ -19,15 +19,34 @@ from occbench.errors import DataError, UsageError
 from occbench.protocols import Protocol, load_protocol
 
 
-def open_data(dataset: str, data_root: Path | None) -> tuple[Any, Path, Protocol]:
-    """The reader, root and default protocol of ``dataset`` (synthetic data generated on first use)."""
+def run_protocol(dataset: str, protocol: str | None) -> Protocol:
+    """The protocol a run trains and scores under: ``protocol`` (``--protocol``: a registered protocol of
+    ``dataset``, e.g. ``occscannet-mini``, or a protocol file given on the command line), else the dataset's
+    default.
+
+    Raises:
+        UsageError: an unknown protocol, one of another dataset, or more than one.
+    """
+    from occbench.evaluation.choose import resolve_protocols
+
+    if protocol is None:
+        return load_protocol(dataset_info(dataset).default_protocol)
+    if protocol == "all" or "," in protocol:
+        raise UsageError(f"--protocol {protocol}: a run trains and scores under one protocol; give one name")
+    return resolve_protocols(dataset, protocol)[0]
+
+
+def open_data(dataset: str, data_root: Path | None, protocol: str | None = None) -> tuple[Any, Path, Protocol]:
+    """The reader, root and protocol (``protocol``, else the dataset's default: :func:`run_protocol`) of
+    ``dataset`` (synthetic data generated on first use)."""
     info = dataset_info(dataset)
+    chosen = run_protocol(dataset, protocol)  # a bad --protocol fails before any data is generated
     root = resolve_root(dataset, data_root)  # a synthetic dataset's default data, generated on first use
     if root is None:
         raise UsageError(f"dataset {dataset!r}: give --data-root or set {info.root_env}")
     if not Path(root).exists():
         raise DataError(f"{root}: data root of {dataset!r} does not exist")
-    return open_dataset(dataset, root), Path(root), load_protocol(info.default_protocol)
+    return open_dataset(dataset, root), Path(root), chosen
 
 
 def find_empty_frames(reader: Any, frame_ids: list[str], cache_dir: Path | None) -> list[str]:
