@@ -81,13 +81,13 @@ def test_cpu_preset_keeps_its_eval_outputs(baseline: str, converter: Converter, 
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("converter", CONVERTERS)
 @pytest.mark.parametrize("baseline", ["monoscene", "iso"])
-def test_paper_preset_keeps_its_eval_outputs(baseline: str, converter: Converter, nyu_frame: tuple) -> None:
+def test_paper_preset_keeps_its_eval_outputs(baseline: str, nyu_frame: tuple) -> None:
     """EfficientNet-B7 (55 blocks of BatchNormAct2d), the 3D UNet + CRP at 200 features, ISO's DepthNet and
-    official prior: ~40 s per forward at 640x480 on two cores."""
+    official prior: ~40 s per forward at 640x480 on two cores (torch's converter is shown failing on the cpu
+    presets above, the same layers)."""
     model, batch = _model_and_batch(baseline, "paper", nyu_frame)
-    _assert_conversion_keeps_outputs(model, batch, converter)
+    _assert_conversion_keeps_outputs(model, batch, convert_sync_batchnorm)
 
 
 def test_torch_converter_loses_the_encoder_activation(nyu_frame: tuple) -> None:
