@@ -78,6 +78,14 @@ def test_bench_iso_gpu_script_runs_tiny_on_cpu():
     assert "train step" in proc.stdout and "peak memory" in proc.stdout
     assert "ISO: train step" in proc.stdout and "MonoScene: train step" in proc.stdout  # both, same batch
     assert "ISO / MonoScene: step time" in proc.stdout
+    assert "MonoScene: peak memory reserved" in proc.stdout and ", allocated" in proc.stdout
+    # the last figure: a real run-baseline --preset paper, its DataLoader included
+    assert "MonoScene: real run-baseline --preset paper (synthetic NYUv2, data loading included): " in proc.stdout
+    assert "s per step (2 steps of 1 frames, 3 loader workers" in proc.stdout
+    # the trainer's setup and step, no global flag of the script's own (its times are run-baseline's)
+    source = script.read_text()
+    assert "setup_training(" in source and "train_step(" in source
+    assert "cudnn.benchmark" not in source and "set_float32_matmul_precision" not in source
 
 
 #: the paper preset shrunk to seconds (its semantics kept: official prior, frozen, DepthNet per sample)
