@@ -64,7 +64,8 @@ def register(cli: click.Group, data: click.Group) -> None:
                   help="Checkpoint to load instead of training (e.g. the released monoscene_nyu.ckpt).")
     @click.option("--out", type=click.Path(path_type=Path), default=None,
                   help="Output directory (default runs/<name>-<dataset>-<preset>[-frac<F>]-seed<seed>).")
-    @click.option("--device", default="cpu", show_default=True, help="cpu or cuda.")
+    @click.option("--device", default="cpu", show_default=True,
+                  help="cpu, cuda (under torchrun each rank's LOCAL_RANK GPU) or cuda:N.")
     @click.option("--seed", type=int, default=0, show_default=True)
     @click.option("--set", "set_pairs", multiple=True, metavar="KEY=VALUE",
                   help="Baseline option or preset field (model.*, data.*, train.*); repeatable.")

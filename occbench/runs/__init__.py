@@ -5,13 +5,16 @@ fulfils :class:`BaselineSpec`; its ``run(options)`` uses what this package expor
 occbench beyond ``occbench.__all__``, :mod:`occbench.errors`, :mod:`occbench.labels`, :mod:`occbench.geometry`
 and, for torch code, :mod:`occbench.integrations` (``tests/test_import_graph.py`` holds the baselines to it):
 
-* :mod:`occbench.runs.api`: :class:`RunOptions`, :class:`ExtraOption`, :class:`BaselineSpec`, the registry;
+* :mod:`occbench.runs.api`: :class:`RunOptions`, :class:`ExtraOption`, :class:`BaselineSpec`, the registry,
+  :class:`RankStopped` (a rank that ends quietly because another failed);
 * :mod:`occbench.runs.threads`: the thread policy (:class:`ThreadGovernor`, :class:`CpuSampler`) and the CPU
   DataLoader workers it leaves room for (:func:`cpu_loader_workers`);
-* :mod:`occbench.runs.frames`: the data of a run (:func:`open_data`), its training frames
+* :mod:`occbench.runs.frames`: the data of a run (:func:`open_data`, under ``--protocol``), its training frames
   (:func:`select_fraction`, :func:`find_empty_frames`) and their digest;
 * :mod:`occbench.runs.folders`: the run folder (:func:`run_folder_lock`, ``.predictions.partial``);
 * :mod:`occbench.runs.scoring`: :func:`score_run`, scoring the predictions as ``occbench eval --ci`` does;
+* :mod:`occbench.runs.cache`: the derived-tensor cache's folder, size bound and least-recently-used pruning
+  (``occbench data cache --prune``), the estimate a run announces;
 * the writers a run uses: :class:`SubmissionWriter` (predictions), :func:`atomic_write_bytes` (checkpoints),
   :func:`replace_dir`.
 """
