@@ -14,6 +14,8 @@ import pytest
 
 torch = pytest.importorskip("torch")
 
+from baseline_fixtures import TINY_ISO  # noqa: E402
+
 from occbench.errors import DataError, UsageError  # noqa: E402
 from occbench.runs.threads import cpu_loader_workers  # noqa: E402
 from occbench_baselines.common.distributed import DistInfo, batch_plan, rank_batches  # noqa: E402
@@ -27,7 +29,6 @@ from occbench_baselines.common.loader import (  # noqa: E402
     loader_settings,
     make_loader,
 )
-from baseline_fixtures import TINY_ISO  # noqa: E402
 
 
 class _Frames:

@@ -4,8 +4,9 @@ ISO's official Depth-Anything prior), batch 1, on CPU, through the trainer's own
 What a GPU user would otherwise find out after hours: the losses are finite, every parameter that should train
 receives a gradient, and the frozen prior receives none. Parameters that the official forward never uses get
 none either, and are named here by rule: the encoder's ``bn2`` (the decoder taps ``conv_head`` before it,
-models.md §1.1), the decoder's ``resize_output_1_16`` (FLoSP lifts scales 1, 2, 4, 8) and the ``downsample2/3/4`` branches of stride-1 DDR bottlenecks (they exist in the release's
-module tree and only run when the block strides, models.md §3.1; the reason DDP runs with
+models.md §1.1), the decoder's ``resize_output_1_16`` (FLoSP lifts scales 1, 2, 4, 8) and the
+``downsample2/3/4`` branches of stride-1 DDR bottlenecks (they exist in the release's module tree and only
+run when the block strides, models.md §3.1; the reason DDP runs with
 ``find_unused_parameters``). Each step runs in a fresh process: about 3 minutes and 11 GB (MonoScene), 2-3 minutes
 and 18 GB (ISO) on two cores.
 """

@@ -90,10 +90,9 @@ def register(cli: click.Group, data: click.Group) -> None:
     def cache_cmd(cache_dir: Path | None, prune: bool, max_size: str | None) -> None:
         """Show the size of the derived-tensor cache of run-baseline; --prune bounds it (least recently used
         entries first). The packed ground truth (<cache>/gt) is left alone."""
+        from occbench.errors import UsageError
         from occbench.runs.cache import DEFAULT_MAX_BYTES, derived_cache_dir, entries, format_size, parse_size
         from occbench.runs.cache import prune as prune_cache
-
-        from occbench.errors import UsageError
 
         if max_size is not None and not prune:
             raise UsageError("--max-size is the bound --prune applies: give --prune too")

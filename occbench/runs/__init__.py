@@ -60,7 +60,8 @@ __getattr__ = exports_on_first_use(__name__, {
 __all__ = [
     "BASELINES", "ENTRY_POINT_GROUP", "FRACTION_UNITS", "PARTIAL_PREDICTIONS", "RESULT_FILE", "RUN_LOCK_FILE",
     "BaselineSpec", "CpuSampler", "ExtraOption", "RankStopped", "RunOptions", "SubmissionWriter", "ThreadGovernor",
-    "atomic_write_bytes", "available_baselines", "check_overrides", "cpu_loader_workers", "explicit_threads", "find_empty_frames",
+    "atomic_write_bytes", "available_baselines", "check_overrides", "cpu_loader_workers", "explicit_threads",
+    "find_empty_frames",
     "frame_is_empty", "load_baseline", "open_data", "parse_overrides", "prepare_run_folder", "publish_predictions",
     "replace_dir", "run_folder_lock", "score_run", "select_fraction", "training_data_digest",
 ]
