@@ -119,7 +119,7 @@ class TorchBaseline:
         synthetic default is generated here on first use) and encodes one frame's entry at the run's settings."""
         if options.no_cache:
             return None
-        preset = apply_overrides(self.preset(options.preset, options.dataset), options.overrides)
+        preset = resolved_preset(self, options)
         reader, _, protocol = open_data(options.dataset, options.data_root, options.protocol)
         return cache_plan(preset, options, reader, protocol)
 
@@ -142,12 +142,8 @@ def _run_torch_baseline(spec: TorchBaseline, options: RunOptions, *, show_progre
 
     t_start = time.perf_counter()
     sampler = CpuSampler()  # the load of the other processes is measured over the setup below
-    options.validate()
-    check_overrides(spec, options.overrides)
-    preset = apply_overrides(spec.preset(options.preset, options.dataset), options.overrides)
+    preset = resolved_preset(spec, options)
     extra = {k: v for k, v in options.overrides.items() if "." not in k}
-    if options.epochs is not None:  # --epochs asks for an epoch budget, replacing a preset's fixed steps
-        preset = replace(preset, train=replace(preset.train, epochs=options.epochs, steps=None))
     _checks_before_process_group(options, preset)
     if not under_launcher():
         if options.device != "cpu":
@@ -336,6 +332,18 @@ def _run_process(spec: TorchBaseline, options: RunOptions, preset: Preset, extra
 
     return score_run(out_dir, dataset=options.dataset, split=eval_split.name, data_root=root, protocol=protocol,
                      extra=extra)
+
+
+def resolved_preset(spec: TorchBaseline, options: RunOptions) -> Preset:
+    """The preset a run of ``options`` uses: options checked (every problem at once), the baseline's own keys
+    checked, the ``--set`` overrides applied, and ``--epochs`` (an epoch budget, replacing a preset's fixed
+    steps)."""
+    options.validate()
+    check_overrides(spec, options.overrides)
+    preset = apply_overrides(spec.preset(options.preset, options.dataset), options.overrides)
+    if options.epochs is not None:
+        preset = replace(preset, train=replace(preset.train, epochs=options.epochs, steps=None))
+    return preset
 
 
 def _run_frames(options: RunOptions, preset: Preset, reader: Any, protocol: Protocol) -> tuple[list[str], list[str]]:
