@@ -32,7 +32,7 @@ NYU_K = torch.tensor([[[518.8579, 0.0, 320.0], [0.0, 519.4696, 240.0], [0.0, 0.0
 
 
 # ---------------------------------------------------------------- bins
-def test_bin_layout_matches_models_md():
+def test_bin_layout_is_the_official_lid_of_64_bins_over_0_to_10_m():
     b = DEFAULT_BINS
     assert b.n_bins == 64
     assert b.bin_size == pytest.approx(20 / (64 * 65))

@@ -14,9 +14,9 @@ No file is exempt: results record what identifies their data (``extra.data``), n
 public sources (papers, upstream repositories with commit and file) and the repository's own files.
 
 Citations (:data:`OUTSIDE_DOCUMENTS`): a reference to one of the old folder's documents by its file name (its
-protocols, formats and models notes, ...) that names no tracked file. One explicit, shrinking
-exemption: :data:`CITATIONS_PENDING`, code docstrings of the baselines, rewritten together with the next change
-of those files; an entry that no longer cites anything fails, so the list only shrinks.
+protocols, formats and models notes, ...) that names no tracked file. No file is exempt from this either: the
+baselines cite the upstream file they rest on (``iso/models/depthnet.py`` at hongxiaoy/ISO 12d30d2, ...) or the
+paper's section.
 """
 
 from __future__ import annotations
@@ -38,27 +38,6 @@ MACHINE_PATHS = (
 
 #: a citation of the old reference folder's documents (by file name; the repository has none of them)
 OUTSIDE_DOCUMENTS = re.compile(r"(?<![\w/.-])((?:protocols|formats|models|published-results|design-notes)\.md)\b")
-
-#: files whose docstrings still cite those documents (the models notes' sections): the baselines, kept out of the docs
-#: rewrite because they were being changed at the same time; each citation is to become the upstream file it
-#: rests on (``iso/models/depthnet.py`` at hongxiaoy/ISO 12d30d2, ...) or the paper's section
-CITATIONS_PENDING = (
-    "baselines/common/data.py",
-    "baselines/common/losses.py",
-    "baselines/common/pipeline.py",
-    "baselines/common/trainer.py",
-    "baselines/common/unet2d.py",
-    "baselines/common/unet3d.py",
-    "baselines/iso/__init__.py",
-    "baselines/iso/bins.py",
-    "baselines/iso/depth_loss.py",
-    "baselines/iso/depth_prior.py",
-    "baselines/iso/depthnet.py",
-    "baselines/iso/dflosp.py",
-    "baselines/iso/model.py",
-    "baselines/monoscene/__init__.py",
-    "baselines/monoscene/model.py",
-)
 
 
 def machine_path_lines(text: str) -> list[tuple[int, str]]:
@@ -113,17 +92,9 @@ def outside_citations(rel: str, text: str, names: set[str]) -> list[str]:
 
 def test_no_tracked_file_cites_a_document_outside_the_repository(tracked: dict[str, str]) -> None:
     names = {Path(rel).name for rel in tracked}
-    found = [v for rel, text in sorted(tracked.items()) if rel not in CITATIONS_PENDING
-             for v in outside_citations(rel, text, names)]
+    found = [v for rel, text in sorted(tracked.items()) for v in outside_citations(rel, text, names)]
     assert not found, ("citations of documents that are not in the repository (cite the paper's section or the "
                        "upstream repository, commit and file instead):\n" + "\n".join(found))
-
-
-def test_the_pending_citations_are_still_there(tracked: dict[str, str]) -> None:
-    """A file of CITATIONS_PENDING that cites nothing any more leaves the list (it only shrinks)."""
-    names = {Path(rel).name for rel in tracked}
-    clean = [rel for rel in CITATIONS_PENDING if not outside_citations(rel, tracked.get(rel, ""), names)]
-    assert not clean, f"no outside citations left in {clean}: remove them from CITATIONS_PENDING"
 
 
 @pytest.mark.parametrize("line, found", [

@@ -1,12 +1,14 @@
-"""MonoScene's losses (models.md §5), value for value on the official golden logits, with guards.
+"""MonoScene's losses, value for value on the official golden logits, with guards.
+
+As ``monoscene/loss/ssc_loss.py`` and ``CRP_loss.py`` (astra-vision/MonoScene f52bbb1).
 
 Notation: p = softmax(ssc_logit) over classes; t = target; m = (t != 255), pooled over the whole batch.
 BCE(x, 1) = -log(x) with the log clamped at -100 (as ``F.binary_cross_entropy``).
 
-Guards (the official code gives NaN or inf, models.md §9 #12-14): a term whose denominator is 0 is left
-out (geo_scal on a batch with no occupied voxel keeps only its defined terms), the frustum loss is 0 when no
-frustum qualifies, and the relation ``pos_weight`` is ``#neg / max(#pos, 1)`` (exactly the official value
-whenever a relation has a positive; a relation with none has no positive term for the weight to scale).
+Guards (the official code gives NaN or inf: ISO issue #10, MonoScene issue #95, the relation weight without ε): a term
+whose denominator is 0 is left out (geo_scal on a batch with no occupied voxel keeps only its defined terms), the
+frustum loss is 0 when no frustum qualifies, and the relation ``pos_weight`` is ``#neg / max(#pos, 1)`` (exactly the
+official value whenever a relation has a positive; a relation with none has no positive term for the weight to scale).
 """
 
 from __future__ import annotations

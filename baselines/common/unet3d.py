@@ -1,4 +1,7 @@
-"""FLoSP, the 3D UNet of DDR bottlenecks, the 3D Context Relation Prior and the SSC head (models.md §2-3).
+"""FLoSP, the 3D UNet of DDR bottlenecks, the 3D Context Relation Prior and the SSC head.
+
+As MonoScene's ``monoscene/models/flosp.py``, ``unet3d_nyu.py``, ``DDR.py``, ``CRP3D.py`` and ``modules.py``
+(astra-vision/MonoScene f52bbb1; ISO's copies are the same).
 
 Module names reproduce the official ``net_3d_decoder.*`` layout (``process_1_4``, ``process_1_8``,
 ``CP_mega_voxels``, ``up_1_16_1_8``, ``up_1_8_1_4``, ``ssc_head_1_4``), so an official checkpoint loads
@@ -15,7 +18,7 @@ from torch import nn
 
 def flosp(x2d: torch.Tensor, projected_pix: torch.Tensor, fov_mask: torch.Tensor, scale: int,
           grid_shape: Sequence[int]) -> torch.Tensor:
-    """FLoSP at one scale: the official nearest-pixel gather (models.md §2), batched.
+    """FLoSP at one scale: the official nearest-pixel gather (``monoscene/models/flosp.py``), batched.
 
     ``x3d[b, :, v] = x2d[b, :, v_pix // s, u_pix // s]`` for voxels in the FOV of the network image,
     0 elsewhere (the official zero column). No interpolation.
@@ -42,7 +45,7 @@ def flosp(x2d: torch.Tensor, projected_pix: torch.Tensor, fov_mask: torch.Tensor
 
 class Bottleneck3D(nn.Module):
     """DDR bottleneck (planes = inplanes/4 for Process): 1x1 -> (1,1,3) -> (1,3,1) -> (3,1,1) -> 1x1 with
-    the DDR cross residuals ``out3 += out2``, ``out4 += out2 + out3`` (models.md §3.1).
+    the DDR cross residuals ``out3 += out2``, ``out4 += out2 + out3`` (``monoscene/models/DDR.py``, ``Bottleneck3D``).
 
     With ``stride`` 2, the cross residuals are average-pooled along the axes already strided and passed
     through 1x1 conv + BN (``downsample2/3/4``), and ``downsample`` maps the block input to the output.
@@ -202,7 +205,9 @@ class SegmentationHead(nn.Module):
 
 
 class CPMegaVoxels(nn.Module):
-    """3D Context Relation Prior (models.md §3.3) on the 1/16 grid ``size`` (N = prod(size)).
+    """3D Context Relation Prior (``CPMegaVoxels`` of ``monoscene/models/CRP3D.py``) on the 1/16 grid ``size``.
+
+    N = prod(size).
 
     ``x_agg = ASPP(x)``; context = conv3 stride 2, padding 0, f -> 2f (M super-voxels); per relation r,
     ``P_r = sigmoid(conv1(x_agg))^T`` (B, N, M) and ``ctx_r = P_r @ context``; ``cat([x, ctx_0..3])`` ->
@@ -256,7 +261,7 @@ class Upsample(nn.Module):
 
 
 class UNet3D(nn.Module):
-    """The 3D network (models.md §3.2): (B, f, *grid) -> ``{"ssc_logit", "P_logits"?}``.
+    """The 3D network (``monoscene/models/unet3d_nyu.py``): (B, f, *grid) -> ``{"ssc_logit", "P_logits"?}``.
 
     Args:
         feature: channels of the input x3d (200 in the paper).

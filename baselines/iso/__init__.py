@@ -67,7 +67,7 @@ def _from_monoscene(mono_model: Any, **iso_fields: Any) -> Any:
     if missing:  # a new MonoScene field must reach ISO too, or the two would silently differ
         raise RuntimeError(f"ISOConfig lacks MonoSceneConfig fields {missing}; add them to ISOConfig")
     shared = {f.name: getattr(mono_model, f.name) for f in fields(mono_model)}
-    shared.pop("conv2_padding", None)  # ISO's decoder conv2 has padding 0 (models.md §1.2)
+    shared.pop("conv2_padding", None)  # ISO's decoder conv2 has padding 0 (``iso/models/unet2d.py``)
     return ISOConfig(**shared, **iso_fields)
 
 

@@ -1,4 +1,6 @@
-"""Linear-increasing depth discretisation (LID) of ISO's depth branch (models.md §4.3).
+"""Linear-increasing depth discretisation (LID) of ISO's depth branch.
+
+As ``bin_depths(..., mode="LID")`` in ``iso/models/modules.py`` (hongxiaoy/ISO 12d30d2).
 
 ISO (``modules.py::bin_depths``, after CaDDN / Center3D) uses N = 64 bins over [d_min, d_max] = [0, 10] m,
 the same for NYUv2 and Occ-ScanNet::
@@ -53,7 +55,7 @@ class LIDBins:
         return -0.5 + 0.5 * torch.sqrt(1.0 + 8.0 * (depth - self.depth_min) / self.bin_size)
 
     def index(self, depth: torch.Tensor) -> torch.Tensor:
-        """int64 bin index of each depth; invalid (``l < 0``, ``l > N``, non-finite) -> N (models.md §4.3)."""
+        """int64 bin index of each depth; invalid (``l < 0``, ``l > N``, non-finite) -> N (as ``bin_depths``)."""
         level = self.continuous_index(depth)
         invalid = (level < 0) | (level > self.n_bins) | ~torch.isfinite(level)
         level = torch.where(invalid, torch.full_like(level, float(self.n_bins)), level)

@@ -1,4 +1,4 @@
-"""ISO's depth BCE loss exactly as coded (models.md §5 "Depth BCE", ``iso/loss/depth_loss.py``).
+"""ISO's depth BCE loss exactly as coded (``iso/loss/depth_loss.py`` at ISO 12d30d2).
 
 ``DepthClsLoss(downsample=1, d_bound=[0, 10, 0.16], depth_channels=64)``:
 

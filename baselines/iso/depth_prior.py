@@ -1,4 +1,4 @@
-"""Metric depth priors for ISO's depth branch (models.md §4.1; ISO paper, "Depth-Anything metric prior").
+"""Metric depth priors for ISO's depth branch (``iso/models/iso.py``; ISO paper, Sec. 3.1).
 
 Every prior follows :class:`DepthPrior`: ``prior(raw_images, batch) -> (B, 1, H, W)`` metric depth in metres
 for ``raw_images`` (B, H, W, 3) uint8 (the un-normalised RGB, ISO's ``raw_img``), and a ``trainable`` flag

@@ -1,4 +1,4 @@
-"""ISO's DepthNet (models.md §4.2; BEVDepth / OccDepth ``depthnet.py``), official ``DepthNet(201, 256, 200, 64)``.
+"""ISO's DepthNet (``iso/models/depthnet.py``, from BEVDepth / OccDepth), official ``DepthNet(201, 256, 200, 64)``.
 
 Structure (module names reproduce the official ``depthnet_1_1.*`` state-dict keys):
 
@@ -64,7 +64,7 @@ class BasicBlock(nn.Module):
 
 
 def camera_pixel_size(cam_k: torch.Tensor) -> torch.Tensor:
-    """(B, 1) ``||(K^-1[0,0], K^-1[1,1])||_2 * 1000`` (the SE input, models.md §4.2)."""
+    """(B, 1) ``||(K^-1[0,0], K^-1[1,1])||_2 * 1000`` (the SE input, ``iso/models/iso.py``)."""
     k_inv = torch.linalg.inv(cam_k.double())
     return (torch.linalg.vector_norm(torch.stack([k_inv[:, 0, 0], k_inv[:, 1, 1]], dim=1), dim=1,
                                      keepdim=True) * 1000.0).float()

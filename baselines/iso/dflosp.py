@@ -1,4 +1,6 @@
-"""D-FLoSP: depth probabilities lifted to voxels and fused with FLoSP features (models.md §4.4, ISO paper §3.3).
+"""D-FLoSP: depth probabilities lifted to voxels and fused with FLoSP features.
+
+As ``iso/models/iso.py`` (hongxiaoy/ISO 12d30d2) and the ISO paper, Sec. 3.2.
 
 Voxel depth probability at 2D scale s (``Pvox_s``), for every voxel v in world enumeration order::
 
@@ -13,7 +15,7 @@ Fusions (``F_s`` = MonoScene's FLoSP volume of scale s, summed over s in {1, 2, 
 
 * ``fusion="official"``, single scale (default, the released code)::
       X = sum_s F_s + 100 * Pvox_1 * F_8
-  (the released loop overwrites the weighted term at each scale, so only s = 8 survives, models.md §9 #1);
+  (the released loop overwrites the weighted term at each scale, so only s = 8 survives);
 * ``fusion="official"``, ``multi_scale=True`` (the presumably intended sum; the released code crashes)::
       X = sum_s F_s + 100 * sum_s Pvox_s * F_s
 * ``fusion="paper"``, ``multi_scale=True`` (the paper's main formula)::

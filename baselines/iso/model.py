@@ -1,6 +1,7 @@
 """The ISO network (ECCV 2024): MonoScene's 2D UNet, FLoSP and 3D UNet + ISO's depth branch and D-FLoSP.
 
-Composition (models.md §0, §4; module names follow the official state dict, checkpoints/iso_info.json):
+Composition (``iso/models/iso.py`` at ISO 12d30d2; module names follow the official state dict,
+``tests/data/reference/checkpoints/iso_nyu_state_dict.json``):
 
 * ``net_3d_decoder``: :class:`occbench_baselines.common.unet3d.UNet3D` (identical to MonoScene's);
 * ``net_rgb``: :class:`occbench_baselines.common.unet2d.UNet2D` with decoder ``conv2`` padding 0 (ISO);
@@ -61,12 +62,13 @@ class ISOConfig(MonoSceneConfig):
     cpu preset is MonoScene's with the depth branch added); only ``conv2_padding`` changes its default.
 
     Attributes:
-        encoder: timm EfficientNet name (paper: tf_efficientnet_b7); ``encoder_weights`` a local file or None.
+        encoder: timm EfficientNet name (paper: tf_efficientnet_b7); ``encoder_weights`` ``timm``, a local file,
+            ``none`` or None (as :class:`~occbench_baselines.monoscene.model.MonoSceneConfig`).
         decoder_features: 2D decoder width nf (None = the encoder head's width, 2560 for B7).
         feature: channels of the 2D outputs and of x3d (paper: 200).
         project_scales: FLoSP scales (1, 2, 4, 8).
         context_prior, n_relations, head_dilations, crp_dilations, process_dilations: as :class:`UNet3D`.
-        conv2_padding: the 2D decoder's first 1x1 conv padding; ISO uses 0 (MonoScene 1), models.md §1.2.
+        conv2_padding: the 2D decoder's first 1x1 conv padding; ISO uses 0 (MonoScene 1), ``iso/models/unet2d.py``.
         frustum_loss: include the frustum proportion loss in training.
         variant: see :data:`VARIANTS` (Table 3: baseline / +bev-depth / +voxel-depth).
         fusion: "official" (released code) or "paper" (the paper's text), :mod:`.dflosp`.
@@ -81,11 +83,11 @@ class ISOConfig(MonoSceneConfig):
         depthnet_mid: DepthNet width (paper: 256); n_bins: LID bins (64 over 0-10 m).
         depthnet_lr_factor: DepthNet's lr multiplier (ISO: 0.05, i.e. 5e-6).
         encoder_eval_mode: ISO's ``frozen_encoder=True``: the encoder runs in eval mode (BN running stats)
-            but is still optimised (models.md §1.2).
+            but is still optimised (``iso/models/unet2d.py``, ``Encoder``).
         prior_seed: seed of the simulated prior's per-frame corruption (a property of the data, not the run).
     """
 
-    conv2_padding: int = 0  # ISO: 0, MonoScene: 1 (models.md §1.2)
+    conv2_padding: int = 0  # ISO: 0, MonoScene: 1 (``iso/models/unet2d.py``)
     variant: str = "voxel-depth"
     fusion: str = "official"
     multi_scale: bool = False
@@ -174,6 +176,10 @@ class ISO(nn.Module):
                     "metric-indoor checkpoint, depth_anything_metric_depth_indoor.pt, or its directory) to train, "
                     "or --weights with a released ISO checkpoint (occbench never downloads weights)"]
         return []
+
+    def encoder_init(self) -> dict[str, Any]:
+        """How the encoder's weights were initialised (``Encoder.init_record``; the result records it)."""
+        return dict(self.net_rgb.encoder.init_record)
 
     def checkpoint_layout(self) -> dict[str, tuple[int, ...]]:
         """The released checkpoint's key -> shape, in order (the trainer's strict ``--weights`` check).

@@ -14,6 +14,7 @@ so that unknown keys are refused with a one-line error before any work starts (:
 
 from __future__ import annotations
 
+import re
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from importlib.metadata import EntryPoint, entry_points
@@ -67,6 +68,14 @@ class RunOptions:
         ranks: processes of a CPU run (``--ranks``), each training on its share of every step's frames and
             predicting its share of the evaluation frames; None = one per micro-batch of a step when the preset
             has micro-batches (``cpu-ranks``: 4), else 1. Ignored under ``torchrun``, which sets the world itself.
+        cache_dir: the cache root of the run (``--cache-dir``): derived tensors in ``<cache_dir>/derived``, the
+            packed ground truth in ``<cache_dir>/gt``; None = occbench's cache root (:mod:`occbench.runs.cache`),
+            never the data root.
+        no_cache: compute every frame's derived tensors when read instead of caching them (``--no-cache``).
+        cache_max: the derived-tensor cache's size bound in bytes (``--cache-max``); None = the default
+            (:data:`occbench.runs.cache.DEFAULT_MAX_BYTES`).
+        protocol: the protocol the run trains and scores under (``--protocol``: its splits and scoring rules,
+            e.g. ``occscannet-mini``); None = the dataset's default (:func:`occbench.runs.frames.run_protocol`).
     """
 
     dataset: str = "synth-occscannet"
@@ -82,13 +91,19 @@ class RunOptions:
     threads: int | None = None
     fraction_unit: str = "scene"
     ranks: int | None = None
+    cache_dir: Path | None = None
+    no_cache: bool = False
+    cache_max: int | None = None
+    protocol: str | None = None
 
     def output_dir(self, baseline: str) -> Path:
-        """``out`` if given, else ``runs/<baseline>-<dataset>-<preset>-seed<seed>`` (train fraction if < 1)."""
+        """``out`` if given, else ``runs/<baseline>-<dataset>[-<protocol>]-<preset>-seed<seed>`` (the protocol
+        when one is given, the train fraction if < 1)."""
         if self.out is not None:
             return Path(self.out)
         frac = "" if self.train_fraction >= 1.0 else f"-frac{self.train_fraction:g}"
-        return Path("runs") / f"{baseline}-{self.dataset}-{self.preset}{frac}-seed{self.seed}"
+        proto = f"-{Path(self.protocol).stem}" if self.protocol else ""
+        return Path("runs") / f"{baseline}-{self.dataset}{proto}-{self.preset}{frac}-seed{self.seed}"
 
     def validate(self) -> None:
         """Raise :class:`UsageError` listing every inconsistent option."""
@@ -97,14 +112,16 @@ class RunOptions:
             problems.append(f"--train-fraction must be in (0, 1], got {self.train_fraction}")
         if self.epochs is not None and self.epochs < 0:
             problems.append(f"--epochs must be >= 0, got {self.epochs}")
-        if self.device not in ("cpu", "cuda") and not self.device.startswith("cuda:"):
-            problems.append(f"--device must be cpu or cuda, got {self.device!r}")
+        if self.device != "cpu" and re.fullmatch(r"cuda(:\d+)?", self.device) is None:
+            problems.append(f"--device must be cpu or cuda (cuda:N for GPU N), got {self.device!r}")
         if self.fraction_unit not in ("scene", "frame"):
             problems.append(f"--fraction-unit must be scene or frame, got {self.fraction_unit!r}")
         if self.threads is not None and self.threads < 1:
             problems.append(f"--threads must be >= 1, got {self.threads}")
         if self.ranks is not None and self.ranks < 1:
             problems.append(f"--ranks must be >= 1, got {self.ranks}")
+        if self.cache_max is not None and self.cache_max < 1:
+            problems.append(f"--cache-max must be at least one byte, got {self.cache_max}")
         if self.weights is not None and not Path(self.weights).is_file():
             # a directory, FIFO or device exists: "not found" would send the user looking for the wrong thing
             what = "is not a regular file" if Path(self.weights).exists() else "weights file not found"
@@ -138,6 +155,20 @@ class BaselineSpec(Protocol):
         subclasses for bad input; never prints (progress bars go to stderr through tqdm).
         """
         ...
+
+
+class RankStopped(Exception):
+    """This rank of a multi-process run stops because another rank failed and reports the error itself.
+
+    The CLI exits with ``exit_status`` and prints nothing, so the failing rank's message appears once
+    (``occbench_baselines.common.failures``). Not an :class:`occbench.errors.OccbenchError`: there is nothing to
+    tell the user that the failing rank does not.
+    """
+
+    def __init__(self, exit_status: int = 1, rank: int | None = None) -> None:
+        self.exit_status = int(exit_status) or 1
+        self.rank = rank
+        super().__init__(f"stopped: rank {rank} of the run failed" if rank is not None else "stopped")
 
 
 def parse_overrides(pairs: list[str] | tuple[str, ...]) -> dict[str, str]:
@@ -214,5 +245,5 @@ def load_baseline(name: str) -> BaselineSpec:
     return spec
 
 
-__all__ = ["BASELINES", "ENTRY_POINT_GROUP", "BaselineSpec", "ExtraOption", "RunOptions", "available_baselines",
-           "check_overrides", "load_baseline", "parse_overrides"]
+__all__ = ["BASELINES", "ENTRY_POINT_GROUP", "BaselineSpec", "ExtraOption", "RankStopped", "RunOptions",
+           "available_baselines", "check_overrides", "load_baseline", "parse_overrides"]
