@@ -260,7 +260,7 @@ MOVED_MODULES: dict[str, dict[str, str]] = {
         "SLUG_MAX": "occbench.leaderboard.submit",
         "SLUG_PATTERN": "occbench.leaderboard.submit",
         "SubmitOutcome": "occbench.leaderboard.submit",
-        "changed_rows": "occbench.leaderboard.submit",
+        "changed_rows": "occbench.leaderboard.markdown",
         "check_outputs": "occbench.leaderboard.submit",
         "derive_slug": "occbench.leaderboard.submit",
         "is_none": "occbench.leaderboard.submit",

@@ -15,21 +15,20 @@ from typing import Any
 import numpy as np
 import pytest
 from click.testing import CliRunner
+from historic import make_historic
 
 from occbench.cli import cli
 from occbench.errors import SubmissionError
-from occbench.leaderboard.markdown import check_leaderboard
 from occbench.leaderboard.collect import collect_entries
-from occbench.results import dumps_result, write_result
+from occbench.leaderboard.markdown import changed_rows, check_leaderboard
 from occbench.leaderboard.submit import (
-    changed_rows,
     derive_slug,
     parse_scores_text,
     prepare_reported,
     prepare_reproduced,
     slug_problems,
 )
-from historic import make_historic
+from occbench.results import dumps_result, write_result
 
 REPO = Path(__file__).resolve().parents[1]
 SUBMISSIONS = REPO / "submissions"
@@ -455,8 +454,8 @@ def test_submit_rerenders_the_site_when_asked(board: tuple[Path, Path], tmp_path
 def test_submit_pred_refuses_a_protocol_only_the_manifest_names(board: tuple[Path, Path], tmp_path: Path) -> None:
     """F12: `submit --pred` scores as `eval` does, so a submission.json naming a protocol does not choose it:
     a one-line error, and no entry is written."""
-    from occbench.testing.mocks import make_mock_benchmark, mock_dataset_registered, mock_predictions
     from occbench.submissions.writer import write_submission
+    from occbench.testing.mocks import make_mock_benchmark, mock_dataset_registered, mock_predictions
 
     bench = make_mock_benchmark(tmp_path / "gt", "occscannet", n_frames=3)
     with mock_dataset_registered(bench):
@@ -559,8 +558,8 @@ def test_submit_checks_the_leaderboard_against_the_predictions_before_scoring(
     """`submit --pred P --leaderboard P/submission.json` used to overwrite the manifest (after scoring), and a
     frame file given as the leaderboard gave a UnicodeDecodeError traceback."""
     import occbench.evaluation.score
-    from occbench.testing.mocks import make_mock_benchmark, mock_dataset_registered, mock_predictions
     from occbench.submissions.writer import write_submission
+    from occbench.testing.mocks import make_mock_benchmark, mock_dataset_registered, mock_predictions
 
     def boom(*args: object, **kwargs: object) -> None:
         raise AssertionError("scored although --leaderboard was refused")

@@ -19,8 +19,8 @@ of the entry (:class:`EntryFiles`) or raise with every problem. Disk part: :func
 folder in a temporary directory inside the submissions folder, swaps it into place (atomically, also with
 ``replace``: :func:`occbench.io.outputs.replace_dir`), re-renders LEADERBOARD.md (and a site directory when
 asked), then runs :func:`occbench.leaderboard.markdown.check_leaderboard` — the function behind
-``leaderboard render --check`` — and rolls everything back if it reports anything. :func:`changed_rows`
-is the small diff of table rows the CLI prints.
+``leaderboard render --check`` — and rolls everything back if it reports anything. The CLI prints
+:func:`occbench.leaderboard.markdown.changed_rows`, the small diff of table rows.
 """
 
 from __future__ import annotations
@@ -50,6 +50,7 @@ from occbench.leaderboard.entries import (
     parse_reported,
 )
 from occbench.leaderboard.local_paths import strip_local_paths
+from occbench.leaderboard.markdown import changed_rows
 from occbench.leaderboard.publish import render_outputs
 from occbench.leaderboard.reproduced import REPRODUCED_ENTRIES_FILE, matches_reproduced_entry, reproducible_slugs
 from occbench.leaderboard.rows import CLASS_HEADERS, check_result, consistency_gap
@@ -440,55 +441,6 @@ def prepare_reported(scores: dict[str, Any], given: Mapping[str, Any], *, slug: 
 
 
 # ------------------------------------------------------------------------------------------ disk
-
-
-def _table_rows(markdown: str) -> list[tuple[str, str, str, str]]:
-    """``(section heading, rank, identity, row line)`` for every body row of every leaderboard table.
-
-    ``rank`` is the first cell of a ranked table (``""`` in tables without a rank column, e.g. data scaling);
-    ``identity`` is the row without its rank cell, so a row that only moved keeps its identity.
-    """
-    lines = markdown.splitlines()
-    out: list[tuple[str, str, str, str]] = []
-    heading = ""
-    ranked = False
-    separator = re.compile(r"^\|(?:-+\|)+$")
-    for i, line in enumerate(lines):
-        if line.startswith("#"):
-            heading = line
-        elif line.startswith("|") and not separator.match(line):
-            cells = [c.strip() for c in line.strip("|").split("|")]
-            if i + 1 < len(lines) and separator.match(lines[i + 1]):
-                ranked = cells[0] == "rank"  # a header row
-                continue
-            rank = cells[0] if ranked else ""
-            out.append((heading, rank, " | ".join(cells[1:] if ranked else cells), line))
-    return out
-
-
-def changed_rows(old_markdown: str, new_markdown: str) -> list[str]:
-    """The table rows that differ between two leaderboards, grouped under their section headings.
-
-    ``+ | row |`` a new row, ``- | row |`` a row gone (a changed row shows as both), and
-    ``~ method (source): rank a -> b`` a row that only moved. Empty when no row differs.
-    """
-    old_rows, new_rows = _table_rows(old_markdown), _table_rows(new_markdown)
-    out: list[str] = []
-    headings: list[str] = []
-    for heading, *_ in old_rows + new_rows:
-        if heading not in headings:
-            headings.append(heading)
-    for heading in headings:
-        old = {ident: (rank, line) for h, rank, ident, line in old_rows if h == heading}
-        new = {ident: (rank, line) for h, rank, ident, line in new_rows if h == heading}
-        lines = [f"- {old[k][1]}" for k in old if k not in new] + [f"+ {new[k][1]}" for k in new if k not in old]
-        for key in (k for k in new if k in old and old[k][0] != new[k][0]):
-            cells = key.split(" | ")
-            lines.append(f"~ {cells[0]} ({cells[1]}): rank {old[key][0]} -> {new[key][0]}")
-        if lines:
-            out.append(heading)
-            out.extend(lines)
-    return out
 
 
 def output_problems(submissions_dir: str | Path, leaderboard: str | Path, html_dir: str | Path | None = None, *,
