@@ -11,10 +11,18 @@ torch = pytest.importorskip("torch")
 
 from PIL import Image, ImageEnhance  # noqa: E402
 
-from occbench_baselines.common.data import (DataConfig, SSCDataset, adjust_brightness_uint8,  # noqa: E402
-                                            adjust_contrast_uint8, adjust_saturation_uint8, apply_color_jitter,
-                                            color_jitter_uint8, hash_seed, jitter_params,
-                                            pil_luma)
+from occbench_baselines.common.data import (  # noqa: E402
+    DataConfig,
+    SSCDataset,
+    adjust_brightness_uint8,
+    adjust_contrast_uint8,
+    adjust_saturation_uint8,
+    apply_color_jitter,
+    color_jitter_uint8,
+    hash_seed,
+    jitter_params,
+    pil_luma,
+)
 
 OURS = {"brightness": adjust_brightness_uint8, "contrast": adjust_contrast_uint8,
         "saturation": adjust_saturation_uint8}
@@ -122,8 +130,9 @@ def test_jitter_params_random_order_and_range():
 
 
 def test_dataset_uses_it_in_training_only_and_keeps_raw_image():
+    from room_fixture import FixtureReader
+
     from occbench.protocols import SplitSpec
-    from occbench_baselines.common.fixture import FixtureReader
 
     reader = FixtureReader(n_train=2, n_val=1)
     ids = reader.frame_ids(SplitSpec(name="train", frames={}, expected_frames=None))

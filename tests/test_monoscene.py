@@ -16,10 +16,11 @@ import pytest
 
 torch = pytest.importorskip("torch")
 
-from occbench_baselines.common.data import DataConfig, SSCDataset, collate  # noqa: E402
-from occbench_baselines.common.fixture import FixtureReader  # noqa: E402
-from occbench_baselines.monoscene.model import MonoScene, MonoSceneConfig  # noqa: E402
 from reference_data import REFERENCE_DIR, reference_file  # noqa: E402
+from room_fixture import FixtureReader  # noqa: E402
+
+from occbench_baselines.common.data import DataConfig, SSCDataset, collate  # noqa: E402
+from occbench_baselines.monoscene.model import MonoScene, MonoSceneConfig  # noqa: E402
 
 MANIFEST = REFERENCE_DIR / "checkpoints" / "monoscene_nyu_state_dict.json"
 needs_manifest = pytest.mark.golden

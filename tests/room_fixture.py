@@ -1,10 +1,10 @@
 """A tiny procedural in-memory dataset in the Occ-ScanNet layout conventions (60x60x36, X-Y-Z stored).
 
-Used by the tests and as the fallback of ``run-baseline`` while ``occbench.synth`` (the real embedded
-synthetic benchmark, written separately) is not installed. Each frame is a box room (floor, ceiling,
-walls, a window) with a few furniture boxes, seen by a camera standing near one wall; the image is the
-voxel colours splatted with a z-buffer, so the image carries the layout a model has to learn. Voxels behind
-the walls are unknown (255). Everything is a pure function of (seed, frame index).
+Test scaffolding (tests/test_monoscene.py, tests/test_color_jitter.py): seconds-sized frames held in memory,
+where the embedded synthetic benchmark (``occbench.synth``) would be generated to disk first. Each frame is a
+box room (floor, ceiling, walls, a window) with a few furniture boxes, seen by a camera standing near one wall;
+the image is the voxel colours splatted with a z-buffer, so the image carries the layout a model has to learn.
+Voxels behind the walls are unknown (255). Everything is a pure function of (seed, frame index).
 """
 
 from __future__ import annotations
