@@ -22,7 +22,7 @@ processes, while inside one session each runnable thread gets an equal share. Po
 * ``ranks``: ``run-baseline iso --preset cpu-ranks``: batch 4 in one-frame passes, one single-threaded rank per
   frame (4 processes, started as run-baseline starts them, ``occbench_baselines.common.ranks``; threads per
   rank from the free cores shared among the ranks: 1 each here);
-* ``old``: the behaviour before issue 11: the ``cpu`` preset, as many intra-op threads as cores (torch's
+* ``old``: the behaviour before the thread policy: the ``cpu`` preset, as many intra-op threads as cores (torch's
   default, 2 here) and OpenMP's default wait policy;
 * ``old-active``: 2 threads with ``OMP_WAIT_POLICY=ACTIVE`` (workers always spin);
 * ``ranks3``: ``cpu-ranks`` in 3 ranks (batch 3, lr 1.5e-3, as ``--set train.batch_size=3 --set
@@ -31,7 +31,7 @@ processes, while inside one session each runnable thread gets an equal share. Po
   lr 1.7e-3, as ``--set train.batch_size=6 --set train.micro_batch=2 --set train.lr=0.0017``).
 
 A ``cpu`` step is 2 frames and a ``cpu-ranks`` step 4 (both presets see 600 frames in a run), so the table
-also gives the time per frame. Goals (issue 11): with 1 competitor at most 1.5x the idle step time, with 3 at
+also gives the time per frame. Goals: with 1 competitor at most 1.5x the idle step time, with 3 at
 most 3.5x (each ratio against the same policy's idle time, all in the same run). Prints a markdown table.
 """
 

@@ -2,13 +2,13 @@
 
 Run: ``nice python benchmarks/bench_hostile.py [--dataset synth-occscannet] [--keep DIR]``
 
-The clean submission holds one prediction per frame of the split (the ground truth with 20 % of the
-voxels flipped, as ``.npy`` in scene folders) of the embedded synthetic benchmark (``synth-occscannet``:
-90 val frames; generated on first use). Each hostile case is a copy of it with one attack (issue 10, part
-A), evaluated by ``occbench eval`` in a fresh process. Reported per case: the exit code, the first error
-line, the time of the command inside the process (imports excluded, ``time.perf_counter`` around the CLI
-call) and its CPU time, and the process's peak RSS (VmHWM) with its difference to the clean run. The
-clean run's figures come from the same fresh-process setup, measured first.
+The clean submission holds one prediction per frame of the split (the ground truth with 20 % of the voxels
+flipped, as ``.npy`` in scene folders) of the embedded synthetic benchmark (``synth-occscannet``: 90 val frames;
+generated on first use). Each hostile case is a copy of it with one attack (the classes of
+tests/test_hostile.py), evaluated by ``occbench eval`` in a fresh process. Reported per case: the exit code, the
+first error line, the time of the command inside the process (imports excluded, ``time.perf_counter`` around the
+CLI call) and its CPU time, and the process's peak RSS (VmHWM) with its difference to the clean run. The clean
+run's figures come from the same fresh-process setup, measured first.
 
 The memory attacks are sized to hurt: a 3 GB sparse ``.npy``, a 1.5 GB declared ``.npy`` and HDF5
 dataset, an ``.npz`` member inflating to 1 GB (its zip entry declaring one grid), an HDF5 chunk inflating to

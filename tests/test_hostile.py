@@ -2,7 +2,7 @@
 
 Every case is built at test time in a tmp folder (nothing large is written: huge arrays are sparse files or
 lying headers) and must end in exit status 2 with one ``error:`` line per problem naming the file, no
-traceback, no ``--out`` written and nothing of a file outside the submission quoted. The classes (issue 10):
+traceback, no ``--out`` written and nothing of a file outside the submission quoted. The classes:
 
 * the rules never come from the submission (manifest ``protocol``; protocol files only from the command line,
   marked unregistered; split lists only inside the data root);

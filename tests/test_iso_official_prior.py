@@ -70,7 +70,7 @@ def test_release_size_module_has_the_455_released_entries_in_order(release_prior
         assert list(tensor.shape) == e["shape"], e["key"]
         assert str(tensor.dtype) == f"torch.{e['dtype']}", e["key"]
     head = sum(v.numel() for k, v in vitl_meta.named_parameters() if not k.startswith("core."))
-    assert head == 478_145  # the ZoeDepth metric head's parameter count (issue 13)
+    assert head == 478_145  # the ZoeDepth metric head's parameter count (the official metric head's)
     assert sum(1 for k in own if not k.startswith("core.")) == 48
 
 

@@ -1,6 +1,6 @@
 """CPU data parallelism of ``run-baseline``: the run starts its own ranks (as ``torchrun`` would) and joins them.
 
-Why (issue 11): on a machine whose cores are shared, intra-op threads meet at a barrier after every operator
+Why: on a machine whose cores are shared, intra-op threads meet at a barrier after every operator
 (a few ms, shorter than the scheduler's time slice), so one descheduled thread stalls the others; and Linux
 gives every runnable thread an equal share, so a run of k busy threads against one CPU-bound competitor on
 2 cores gets 2k/(k+1) cores. A training step split into frames handled by separate single-threaded processes

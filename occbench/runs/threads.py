@@ -2,7 +2,7 @@
 
 Why: on a machine whose cores are shared, intra-op threads collapse when another process holds one of
 the cores: an OpenMP parallel region ends only when its slowest thread does, and a thread that lost its
-core stalls its partners, which spin while they wait (issue 11: 1.82 s per training step idle, 5.68 s with
+core stalls its partners, which spin while they wait (measured here: 1.82 s per training step idle, 5.68 s with
 one competing CPU-bound process at 2 threads but 2.33 s at 1 thread; over 20 s with two competitors). The
 policy: **intra-op threads from the cores actually free**. :func:`auto_threads` is a pure function,
 ``threads = clamp(floor(cores - others + 1/2), 1, cores)``, where ``cores`` is the number of cores this
