@@ -9,15 +9,16 @@ import json
 import sys
 from collections.abc import Callable
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import click
 
 from occbench.errors import DataError, OccbenchError, printable
 from occbench.labels import CLASS_NAMES
-from occbench.reporting.text import pct
-from occbench.result_schema import Result
-from occbench.submissions.submission import Submission
+
+if TYPE_CHECKING:  # every `occbench` start imports this module: the submission reader loads with a command
+    from occbench.result_schema import Result
+    from occbench.submissions.submission import Submission
 
 
 def resolve_data_root(dataset: str, data_root: str | Path | None) -> Path:
@@ -51,6 +52,8 @@ def protocol_files(protocol_option: str | None) -> list[Path]:
 
 def score_rows(result: Result, label: str) -> tuple[list[str], list[list[str]]]:
     """Headers and the one row of the ISO-paper table: IoU, Prec, Rec, the 11 classes, mIoU (x100)."""
+    from occbench.reporting.text import pct
+
     classes = [c for c in CLASS_NAMES[1:] if c in result["per_class_iou"]]
     headers = ["method", "IoU", "Prec", "Rec", *classes, "mIoU"]
     row = [printable(label), pct(result["iou"]), pct(result["precision"]), pct(result["recall"]),

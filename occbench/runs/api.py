@@ -17,13 +17,15 @@ from __future__ import annotations
 import re
 from collections.abc import Mapping
 from dataclasses import dataclass, field
-from importlib.metadata import EntryPoint, entry_points
 from pathlib import Path
-from typing import Any, Protocol, runtime_checkable
+from typing import TYPE_CHECKING, Any, Protocol, runtime_checkable
 
 from occbench.errors import UsageError
 from occbench.registry import Registry
 from occbench.result_schema import Result
+
+if TYPE_CHECKING:
+    from importlib.metadata import EntryPoint
 
 #: the entry-point group baselines register under (pyproject.toml)
 ENTRY_POINT_GROUP = "occbench.baselines"
@@ -207,6 +209,9 @@ def check_overrides(spec: BaselineSpec, overrides: Mapping[str, str]) -> None:
 
 def _installed_baselines() -> dict[str, EntryPoint]:
     """The ``occbench.baselines`` entry points of the installed packages (not loaded: loading may import torch)."""
+    # imported here: importlib.metadata costs every `occbench` start ~15 ms, and only a baseline lookup needs it
+    from importlib.metadata import entry_points
+
     return {ep.name: ep for ep in entry_points(group=ENTRY_POINT_GROUP)}
 
 
