@@ -8,7 +8,9 @@ Fixtures:
   default data share one generated copy through the session's cache);
 * ``mock_submission``: ``make(like, n_frames=..., seed=...)`` -> ``(bench, pred_dir)``, a mock dataset registered
   for the test (:func:`occbench.testing.mock_dataset_registered`) and noisy predictions of its frames with a
-  ``submission.json`` naming the dataset (and ``method`` when given).
+  ``submission.json`` naming the dataset (and ``method`` when given);
+* ``tiny_occscannet_root``: one synthetic root in Occ-ScanNet's layout (2 rooms, 2 views each, seed 0), made
+  once per session for the tiny end-to-end runs; read only (no test may write into it).
 
 Hooks: golden tests (``@pytest.mark.golden``: they read ``tests/data/reference/``) must run in CI: under
 ``CI=true`` a session in which one of them was skipped fails (exit status 1), and the skipped ones are listed
@@ -36,6 +38,16 @@ def private_cache(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> Path:
     cache = tmp_path / "cache"
     monkeypatch.setenv("OCCBENCH_CACHE", str(cache))
     return cache
+
+
+@pytest.fixture(scope="session")
+def tiny_occscannet_root(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """The 2-room synthetic root the tiny ``run-baseline`` tests read (``synth-occscannet``, or ``occscannet``)."""
+    from occbench.synth import SynthConfig, generate_dataset
+
+    root = tmp_path_factory.mktemp("synth") / "occscannet"
+    generate_dataset(SynthConfig("occscannet", scenes=2, views_per_scene=2, seed=0), root)
+    return root
 
 
 @pytest.fixture()

@@ -89,32 +89,23 @@ TINY = ["--set", "data.image_size=64x48", "--set", "model.feature=4", "--set", "
         "--set", "model.depthnet_mid=8", "--set", "train.max_steps=1", "--epochs", "1", "--threads", "1"]
 
 
-@pytest.fixture(scope="module")
-def tiny_root(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    from occbench.synth import SynthConfig, generate_dataset
-
-    root = tmp_path_factory.mktemp("cache") / "tiny"
-    generate_dataset(SynthConfig("occscannet", scenes=2, views_per_scene=2, seed=0), root)
-    return root
-
-
 def _run(*args: object):  # noqa: ANN202
     return CliRunner().invoke(cli, [str(a) for a in args], catch_exceptions=False)
 
 
-def test_the_cache_goes_to_the_cache_folder_or_cache_dir_never_the_data_root(tiny_root: Path, tmp_path: Path,
+def test_the_cache_goes_to_the_cache_folder_or_cache_dir_never_the_data_root(tiny_occscannet_root: Path, tmp_path: Path,
                                                                               private_cache: Path) -> None:
     pytest.importorskip("torch")
-    res = _run("run-baseline", "iso", "--data-root", tiny_root, "--out", tmp_path / "a", *TINY)
+    res = _run("run-baseline", "iso", "--data-root", tiny_occscannet_root, "--out", tmp_path / "a", *TINY)
     assert res.exit_code == 0, res.output
-    assert not (tiny_root / ".occbench-cache").exists()  # the old place
+    assert not (tiny_occscannet_root / ".occbench-cache").exists()  # the old place
     default = C.entries(private_cache / "derived")
     assert len(default) == 4  # 2 training + 2 evaluation frames
-    res = _run("run-baseline", "iso", "--data-root", tiny_root, "--out", tmp_path / "b", "--cache-dir",
+    res = _run("run-baseline", "iso", "--data-root", tiny_occscannet_root, "--out", tmp_path / "b", "--cache-dir",
                tmp_path / "mine", *TINY)
     assert res.exit_code == 0, res.output
     assert len(C.entries(tmp_path / "mine" / "derived")) == 4 and (tmp_path / "mine" / "gt").is_dir()
-    res = _run("run-baseline", "iso", "--data-root", tiny_root, "--out", tmp_path / "c", "--cache-dir",
+    res = _run("run-baseline", "iso", "--data-root", tiny_occscannet_root, "--out", tmp_path / "c", "--cache-dir",
                tmp_path / "none", "--no-cache", *TINY)
     assert res.exit_code == 0, res.output
     assert C.entries(tmp_path / "none" / "derived") == []
@@ -126,16 +117,16 @@ def test_the_cache_goes_to_the_cache_folder_or_cache_dir_never_the_data_root(tin
     assert len(digests) == 1
 
 
-def test_a_large_run_is_announced_and_data_cache_prunes(tiny_root: Path, tmp_path: Path, private_cache: Path,
+def test_a_large_run_is_announced_and_data_cache_prunes(tiny_occscannet_root: Path, tmp_path: Path, private_cache: Path,
                                                         monkeypatch: pytest.MonkeyPatch) -> None:
     pytest.importorskip("torch")
     monkeypatch.setattr(C, "NOTICE_BYTES", 1000)  # these 4 frames stand in for a data set of 50 GB
-    res = _run("run-baseline", "iso", "--data-root", tiny_root, "--out", tmp_path / "a", "--cache-max", "1G",
+    res = _run("run-baseline", "iso", "--data-root", tiny_occscannet_root, "--out", tmp_path / "a", "--cache-max", "1G",
                *TINY)
     assert res.exit_code == 0, res.output
     notices = [ln for ln in res.output.splitlines() if ln.startswith("derived-tensor cache: about")]
     assert len(notices) == 1 and "for 4 frames" in notices[0] and "--cache-max 1.0 GB" in notices[0]
-    res = _run("run-baseline", "iso", "--data-root", tiny_root, "--out", tmp_path / "b", *TINY)
+    res = _run("run-baseline", "iso", "--data-root", tiny_occscannet_root, "--out", tmp_path / "b", *TINY)
     assert not [ln for ln in res.output.splitlines() if ln.startswith("derived-tensor cache")]  # all cached now
     res = _run("data", "cache")
     assert res.exit_code == 0 and res.output.startswith(f"{private_cache / 'derived'}: 4 entries")

@@ -23,20 +23,14 @@ from reference_data import REFERENCE_DIR, reference_file  # noqa: E402
 TINY = TINY_ISO
 
 
-@pytest.fixture(scope="module")
-def tiny_root(tmp_path_factory) -> Path:
-    root = tmp_path_factory.mktemp("synth") / "occscannet"
-    generate_dataset(SynthConfig("occscannet", scenes=2, views_per_scene=2, seed=0), root)
-    return root
-
-
 def _run(args: list[str]):
     return CliRunner().invoke(cli, ["run-baseline", "iso", *[str(a) for a in args]], catch_exceptions=False)
 
 
-def test_run_baseline_iso_tiny_end_to_end(tiny_root, tmp_path):
+def test_run_baseline_iso_tiny_end_to_end(tiny_occscannet_root, tmp_path):
     out = tmp_path / "run"
-    res = _run(["--data-root", tiny_root, "--out", out, *TINY, "--set", "fusion=paper", "--set", "multi_scale=true"])
+    res = _run(["--data-root", tiny_occscannet_root, "--out", out, *TINY, "--set", "fusion=paper",
+                "--set", "multi_scale=true"])
     assert res.exit_code == 0, res.output
     assert "mIoU" in res.output
     result = json.loads((out / "results.json").read_text())
@@ -59,11 +53,11 @@ def test_run_baseline_iso_tiny_end_to_end(tiny_root, tmp_path):
     model.load_state_dict(ckpt["state_dict"], strict=True)
 
 
-def test_run_baseline_iso_bad_switches_are_one_line_errors(tiny_root, tmp_path):
+def test_run_baseline_iso_bad_switches_are_one_line_errors(tiny_occscannet_root, tmp_path):
     for bad, expect in ((["--set", "fusion=sum"], "must be one of"),
                         (["--set", "depth_sourc=gt"], "unknown option"),
                         (["--set", "depth_source=depth-anything"], "depth_model_dir")):
-        res = _run(["--data-root", tiny_root, "--out", tmp_path / "bad", *TINY, *bad])
+        res = _run(["--data-root", tiny_occscannet_root, "--out", tmp_path / "bad", *TINY, *bad])
         assert res.exit_code == 2, res.output
         assert expect in res.output and "Traceback" not in res.output
         assert not (tmp_path / "bad" / "results.json").exists()
@@ -119,7 +113,7 @@ def _tiny_paper_model():
     return build_model(preset, (60, 60, 36), {})
 
 
-def test_paper_preset_scores_a_lightning_checkpoint_and_refuses_a_partial_one(tiny_root, tmp_path,
+def test_paper_preset_scores_a_lightning_checkpoint_and_refuses_a_partial_one(tiny_occscannet_root, tmp_path,
                                                                               tiny_official_prior):
     torch.manual_seed(3)
     model = _tiny_paper_model()
@@ -129,7 +123,7 @@ def test_paper_preset_scores_a_lightning_checkpoint_and_refuses_a_partial_one(ti
     torch.save({"state_dict": state, "epoch": 29, "global_step": 5970, "pytorch-lightning_version": "2.0.9",
                 "callbacks": {"ModelCheckpoint{'monitor': 'val/mIoU'}": {}}, "loops": {}}, good)
     out = tmp_path / "scored"
-    res = _run(["--data-root", tiny_root, "--out", out, "--weights", good, *TINY_PAPER])
+    res = _run(["--data-root", tiny_occscannet_root, "--out", out, "--weights", good, *TINY_PAPER])
     assert res.exit_code == 0, res.output
     result = json.loads((out / "results.json").read_text())
     training = result["extra"]["training"]
@@ -144,7 +138,7 @@ def test_paper_preset_scores_a_lightning_checkpoint_and_refuses_a_partial_one(ti
     from occbench_baselines.iso import SPEC
 
     preset = apply_overrides(SPEC.preset("paper", "synth-occscannet"), dict(p.split("=", 1) for p in TINY_PAPER[3::2]))
-    reader = open_dataset("synth-occscannet", tiny_root)
+    reader = open_dataset("synth-occscannet", tiny_occscannet_root)
     frame_id = reader.frame_ids(load_protocol("synth-occscannet").resolve_split("val"))[0]
     ds = SSCDataset(reader, [frame_id], replace(preset.data, with_cp=False), train=False)
     with torch.no_grad():
@@ -159,7 +153,7 @@ def test_paper_preset_scores_a_lightning_checkpoint_and_refuses_a_partial_one(ti
     bad_state["net_depth.model.head.weight"] = torch.zeros(1)
     bad = tmp_path / "partial.ckpt"
     torch.save({"state_dict": bad_state}, bad)
-    res = _run(["--data-root", tiny_root, "--out", tmp_path / "bad", "--weights", bad, *TINY_PAPER])
+    res = _run(["--data-root", tiny_occscannet_root, "--out", tmp_path / "bad", "--weights", bad, *TINY_PAPER])
     assert res.exit_code == 2, res.output
     lines = [ln for ln in res.output.splitlines() if "partial.ckpt" in ln]
     assert len(lines) == 1 and "Traceback" not in res.output
@@ -169,16 +163,16 @@ def test_paper_preset_scores_a_lightning_checkpoint_and_refuses_a_partial_one(ti
     assert not (tmp_path / "bad" / "results.json").exists()
 
 
-def test_paper_preset_refuses_to_train_the_official_prior_without_its_weights(tiny_root, tmp_path,
+def test_paper_preset_refuses_to_train_the_official_prior_without_its_weights(tiny_occscannet_root, tmp_path,
                                                                                tiny_official_prior):
     # (the encoder's weights chosen, random: that check comes first, tests/test_encoder_weights.py)
-    res = _run(["--data-root", tiny_root, "--out", tmp_path / "nope", *TINY_PAPER, "--epochs", "1",
+    res = _run(["--data-root", tiny_occscannet_root, "--out", tmp_path / "nope", *TINY_PAPER, "--epochs", "1",
                 "--set", "train.max_steps=1", "--set", "model.encoder_weights=none"])
     assert res.exit_code == 2, res.output
     assert "depth_source=official has no weights" in res.output and "Traceback" not in res.output
     assert not (tmp_path / "nope" / "results.json").exists()
     # with the metric-indoor file (stood in for here) it trains one step, prior frozen
-    res = _run(["--data-root", tiny_root, "--out", tmp_path / "yes", *TINY_PAPER, "--epochs", "1",
+    res = _run(["--data-root", tiny_occscannet_root, "--out", tmp_path / "yes", *TINY_PAPER, "--epochs", "1",
                 "--set", "train.max_steps=1", "--set", f"depth_model_dir={tmp_path / 'metric.pt'}",
                 "--set", "model.encoder_weights=none"])
     assert res.exit_code == 0, res.output
