@@ -55,8 +55,8 @@ from occbench.runs import (
 from occbench.runs.cache import (
     DEFAULT_MAX_BYTES,
     CachePlan,
-    cached_frame_keys,
     derived_cache_dir,
+    frame_key,
     frame_key_of,
     prune,
 )
@@ -194,8 +194,7 @@ def _run_process(spec: TorchBaseline, options: RunOptions, preset: Preset, extra
     if frames_cache is not None and dist_info.is_main:
         # room for what this run will write: the least recently used entries of other frames go first
         plan = cache_plan(preset, options, reader, protocol)
-        prune(frames_cache.root, max(0, frames_cache.max_bytes - plan.new_bytes), keep=plan_keys(options, preset,
-                                                                                                 reader, protocol))
+        prune(frames_cache.root, max(0, frames_cache.max_bytes - plan.new_bytes), keep=plan.frame_keys)
     train_split = protocol.resolve_split("train")
     eval_split_name = protocol.evaluation_split
     eval_split = protocol.resolve_split(eval_split_name)
@@ -356,12 +355,6 @@ def _run_frames(options: RunOptions, preset: Preset, reader: Any, protocol: Prot
     return train, reader.frame_ids(protocol.resolve_split(protocol.evaluation_split))
 
 
-def plan_keys(options: RunOptions, preset: Preset, reader: Any, protocol: Protocol) -> set[str]:
-    """The cache frame keys of every frame the run reads (never pruned to make room for it)."""
-    train, evaluation = _run_frames(options, preset, reader, protocol)
-    return {frame_key_of(f) for f in (*train, *evaluation)}
-
-
 def cache_plan(preset: Preset, options: RunOptions, reader: Any, protocol: Protocol) -> CachePlan:
     """The :class:`occbench.runs.cache.CachePlan` of a run: its frames without an entry yet, times the size of
     one entry at its settings (the training entry, with the CRP relation matrix when the preset computes it,
@@ -371,12 +364,14 @@ def cache_plan(preset: Preset, options: RunOptions, reader: Any, protocol: Proto
     root = derived_cache_dir(options.cache_dir)
     max_bytes = options.cache_max or DEFAULT_MAX_BYTES
     train, evaluation = _run_frames(options, preset, reader, protocol)
-    present = cached_frame_keys(root)
+    keys = frozenset(frame_key_of(f) for f in (*train, *evaluation))
+    found = cache_entries(root)
+    present = {frame_key(e.path.name) for e in found}
     new_train = [f for f in train if frame_key_of(f) not in present]
     new_eval = [f for f in evaluation if frame_key_of(f) not in present]
-    current = sum(e.size for e in cache_entries(root))
+    current = sum(e.size for e in found)
     if not new_train and not new_eval:
-        return CachePlan(root, 0, 0, current, max_bytes)
+        return CachePlan(root, 0, 0, current, max_bytes, keys)
     frame = reader.load_frame((new_train or new_eval)[0], with_image=False)
     cfg = preset.data
 
@@ -391,7 +386,7 @@ def cache_plan(preset: Preset, options: RunOptions, reader: Any, protocol: Proto
         sizes[True] = entry_bytes(True)
     total = len(new_train) * sizes.get(True, sizes[False]) + len(new_eval) * sizes[False]
     n_new = len(new_train) + len(new_eval)
-    return CachePlan(root, n_new, round(total / n_new), current, max_bytes)
+    return CachePlan(root, n_new, round(total / n_new), current, max_bytes, keys)
 
 
 def _trains(options: RunOptions, preset: Preset) -> bool:

@@ -99,11 +99,6 @@ def entries(root: Path) -> list[Entry]:
     return sorted(found, key=lambda e: (e.used_ns, e.path.name))
 
 
-def cached_frame_keys(root: Path) -> set[str]:
-    """The frame keys (:func:`frame_key`) that have an entry."""
-    return {frame_key(e.path.name) for e in entries(root)}
-
-
 @dataclass(frozen=True)
 class PruneReport:
     """What :func:`prune` did: entries removed, bytes freed, bytes and entries left."""
@@ -152,7 +147,8 @@ class CachePlan:
     """What a run will add to the derived-tensor cache (estimated before it starts).
 
     ``new_frames`` frames have no entry in ``root`` yet; one entry takes about ``bytes_per_frame`` (measured on
-    the run's first frame at its settings); ``current_bytes`` are there now, ``max_bytes`` is the bound.
+    the run's first frame at its settings); ``current_bytes`` are there now, ``max_bytes`` is the bound;
+    ``frame_keys`` (:func:`frame_key_of`) are those of every frame the run reads, which pruning for it keeps.
     """
 
     root: Path
@@ -160,6 +156,7 @@ class CachePlan:
     bytes_per_frame: int
     current_bytes: int
     max_bytes: int
+    frame_keys: frozenset[str] = frozenset()
 
     @property
     def new_bytes(self) -> int:
@@ -178,5 +175,5 @@ class CachePlan:
 
 
 __all__ = ["DEFAULT_MAX_BYTES", "DERIVED_DIRNAME", "ENTRY_SUFFIX", "NOTICE_BYTES", "CachePlan", "Entry",
-           "PruneReport", "cached_frame_keys", "derived_cache_dir", "entries", "format_size", "frame_key",
+           "PruneReport", "derived_cache_dir", "entries", "format_size", "frame_key",
            "frame_key_of", "parse_size", "prune"]
