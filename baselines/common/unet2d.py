@@ -77,11 +77,8 @@ def encoder_weights_problem(weights: str | Path | None, what: str) -> str | None
 
 
 def _sha256(path: Path) -> str:
-    h = hashlib.sha256()
     with open(path, "rb") as fh:
-        for block in iter(lambda: fh.read(1 << 20), b""):
-            h.update(block)
-    return f"sha256:{h.hexdigest()}"
+        return f"sha256:{hashlib.file_digest(fh, 'sha256').hexdigest()}"
 
 
 def read_encoder_file(path: Path) -> dict[str, torch.Tensor]:
