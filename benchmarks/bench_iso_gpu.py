@@ -42,6 +42,7 @@ import numpy as np
 import torch
 
 from occbench.geometry import vox2pix
+from occbench.runs import load_baseline
 
 NYU_K = np.array([[518.8579, 0.0, 320.0], [0.0, 519.4696, 240.0], [0.0, 0.0, 1.0]])
 GRID = (60, 36, 60)
@@ -98,12 +99,9 @@ TINY_SET = ["--set", "model.encoder=efficientnet_b0", "--set", "model.decoder_fe
 def paper_preset(which: str):  # noqa: ANN201
     """(spec, paper preset on synth-nyuv2) of ``which``; the encoder randomly initialised (memory and time do
     not depend on the weights)."""
-    if which == "iso":
-        from occbench_baselines.iso import SPEC
-    else:
-        from occbench_baselines.monoscene import SPEC
-    preset = SPEC.preset("paper", "synth-nyuv2")
-    return SPEC, replace(preset, model=replace(preset.model, encoder_weights="none"))
+    spec = load_baseline(which)
+    preset = spec.preset("paper", "synth-nyuv2")
+    return spec, replace(preset, model=replace(preset.model, encoder_weights="none"))
 
 
 def build(which: str, tiny: bool, prior_weights: Path | None) -> torch.nn.Module:

@@ -40,6 +40,8 @@ from pathlib import Path
 
 import torch
 
+from occbench.runs import load_baseline
+
 CARDS_GB = (24, 40, 48, 80)
 BATCHES = (1, 2, 4)
 #: what the projection leaves out and a card must still hold: CUDA context, cuDNN workspaces (GB)
@@ -82,18 +84,15 @@ def saved_bytes(model: torch.nn.Module, batch: dict) -> tuple[int, int]:
 
 def build(which: str, tiny: bool):  # noqa: ANN201
     """(spec, paper preset) of ``which``, shrunk with ``tiny``."""
-    if which == "iso":
-        from occbench_baselines.iso import SPEC
-    else:
-        from occbench_baselines.monoscene import SPEC
-    preset = SPEC.preset("paper", "synth-nyuv2")
+    spec = load_baseline(which)
+    preset = spec.preset("paper", "synth-nyuv2")
     preset = replace(preset, model=replace(preset.model, encoder_weights="none"))
     if tiny:
         preset = replace(preset, model=replace(preset.model, encoder="tinynet_e", decoder_features=32, feature=8,
                                                **({"depth_source": "simulated", "depthnet_mid": 8}
                                                   if which == "iso" else {})),
                          data=replace(preset.data, image_size=(64, 48)))
-    return SPEC, preset
+    return spec, preset
 
 
 def measure(which: str, root: Path, tiny: bool) -> dict:
